@@ -1,0 +1,1 @@
+"""companion: onboard MAVLink companion running the paper's identification + PIQP MPC Pilot."""

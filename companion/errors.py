@@ -1,0 +1,26 @@
+"""The companion's exception tree: every error this package raises on purpose derives from
+:class:`CompanionError`, so a caller can catch ours without catching everything."""
+
+from __future__ import annotations
+
+__all__ = ["CompanionError", "ConfigError", "ShapeError", "LinkError", "HandshakeTimeout"]
+
+
+class CompanionError(Exception):
+    """Root of every error raised by the companion package."""
+
+
+class ConfigError(CompanionError, ValueError):
+    """A configuration or scenario file (or value) is malformed; the message names file and key."""
+
+
+class ShapeError(CompanionError, ValueError):
+    """An array argument has the wrong shape or holds non-finite values; the message names it."""
+
+
+class LinkError(CompanionError, OSError):
+    """The MAVLink link could not be opened or used."""
+
+
+class HandshakeTimeout(CompanionError, TimeoutError):
+    """The vehicle did not acknowledge a handshake step in time."""

@@ -1,0 +1,91 @@
+"""Linear Kalman filter: predict/update as pure functions plus a thin stateful class.
+
+Shapes: state ``x (n,)``, covariance ``p (n, n)``, transition ``a (n, n)``, input matrix
+``b (n, m)``, control ``u (m,)``, process noise ``q (n, n)``, observation ``z (k,)``,
+observation matrix ``h (k, n)``, observation noise ``r (k, k)``.
+
+The update uses the Joseph form and re-symmetrises, so the covariance stays symmetric positive
+semi-definite in floating point (a property test checks it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.errors import ShapeError
+
+__all__ = ["kf_predict", "kf_update", "KalmanFilter"]
+
+
+def kf_predict(
+    x: np.ndarray,
+    p: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    u: np.ndarray,
+    q: np.ndarray,
+    offset: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Prior ``x' = a x + b u (+ offset)``, ``p' = a p a^T + q``."""
+    x_next = a @ x + b @ u
+    if offset is not None:
+        x_next = x_next + offset
+    p_next = a @ p @ a.T + q
+    return x_next, 0.5 * (p_next + p_next.T)
+
+
+def kf_update(
+    x: np.ndarray, p: np.ndarray, z: np.ndarray, h: np.ndarray, r: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Posterior after observing ``z = h x + noise(r)`` (Joseph form)."""
+    innovation = z - h @ x
+    s = h @ p @ h.T + r
+    gain = np.linalg.solve(s, h @ p).T  # p h^T s^-1, s symmetric
+    x_post = x + gain @ innovation
+    i_kh = np.eye(p.shape[0]) - gain @ h
+    p_post = i_kh @ p @ i_kh.T + gain @ r @ gain.T
+    return x_post, 0.5 * (p_post + p_post.T)
+
+
+class KalmanFilter:
+    """Stateful wrapper over :func:`kf_predict` / :func:`kf_update` with H = I."""
+
+    def __init__(self, *, q: np.ndarray, r: np.ndarray, p0: np.ndarray) -> None:
+        self.q = np.array(q, dtype=float)
+        self.r = np.array(r, dtype=float)
+        self.p0 = np.array(p0, dtype=float)
+        n = self.p0.shape[0]
+        for name, m in (("q", self.q), ("r", self.r), ("p0", self.p0)):
+            if m.shape != (n, n):
+                raise ShapeError(f"KalmanFilter: {name} must have shape ({n}, {n}), got {m.shape}")
+        self.h = np.eye(n)
+        self.x: np.ndarray | None = None
+        self.p = self.p0.copy()
+
+    @property
+    def initialised(self) -> bool:
+        return self.x is not None
+
+    def reset(self, z: np.ndarray) -> np.ndarray:
+        """Start from an observation: x = z, P = P0."""
+        self.x = np.array(z, dtype=float)
+        self.p = self.p0.copy()
+        return self.x
+
+    def step(
+        self,
+        z: np.ndarray,
+        a: np.ndarray,
+        b: np.ndarray,
+        u: np.ndarray,
+        offset: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Predict with the model and the previous control, then update with ``z``."""
+        if self.x is None:
+            return self.reset(z)
+        x_prior, p_prior = kf_predict(self.x, self.p, a, b, u, self.q, offset)
+        self.x, self.p = kf_update(x_prior, p_prior, z, self.h, self.r)
+        if not (np.all(np.isfinite(self.x)) and np.all(np.isfinite(self.p))):
+            # A diverged estimate is worth less than the raw observation: restart from it.
+            return self.reset(z)
+        return self.x

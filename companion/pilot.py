@@ -1,0 +1,267 @@
+"""The Pilot: one step of the paper's pipeline, observation in, command out, no I/O.
+
+``Pilot.step(observation)`` at step n (DESIGN §3):
+
+1. state estimate ŝ_n: the KF (predict with the current model and u_{n-1}, update with o_n), or
+   ŝ_n = o_n for the none-estimator and while there is no model yet;
+2. append the sample (ŝ_{n-1}, u_{n-1}, ŝ_n) to the window;
+3. every ``identification.every`` steps re-estimate: T by eq. 19, TCDE by Algorithm 2, TFDE by
+   Algorithm 1 (FDE warm-started from the previous fit).  A rejected fit keeps the previous model;
+4. during exploration (the first E steps, and until a first model is accepted) the command is
+   uniform random in the actuator box; afterwards it is the MPC's u_0;
+5. the :class:`StepRecord` holds everything the step decided, for logs and replay.
+
+The same object is driven by ``simbridge episode``, ``simbridge sweep`` and the MAVLink
+companion, so the code that flies is the code that is evaluated.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.config import ModelKind, PilotConfig, StateEstimatorKind
+from companion.disturbance import DisturbanceEstimate, FamilyFit, cde_fit, fde_fit, residual_accel
+from companion.errors import ShapeError
+from companion.identification import LeastSquaresResult, SampleWindow, least_squares_ab
+from companion.kalman import KalmanFilter
+from companion.model import N_INPUT, N_STATE, disturbance_state, field_accel, paper_matrices
+from companion.mpc import MpcController, MpcResult
+
+__all__ = ["Pilot", "StepRecord", "Phase"]
+
+
+class Phase:
+    EXPLORATION = "exploration"
+    MPC = "mpc"
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """What one Pilot step saw and decided (arrays are copies, safe to keep)."""
+
+    step: int
+    phase: str
+    observation: np.ndarray  # (4,)
+    state_estimate: np.ndarray  # (4,)
+    covariance: np.ndarray | None  # (4, 4) KF posterior, None without KF
+    a: np.ndarray | None  # (4, 4) model in use after this step's identification
+    b: np.ndarray | None  # (4, 2)
+    model_version: int  # increments on every accepted model
+    identification: LeastSquaresResult | None  # on re-estimation steps
+    disturbance_update: DisturbanceEstimate | None  # on re-estimation steps
+    disturbance: FamilyFit | None  # field estimate in use
+    mpc: MpcResult | None
+    command: np.ndarray  # (2,) m/s^2, inside the actuator box
+    timing_s: dict[str, float] = field(default_factory=dict)
+    deadline_missed: bool = False
+
+
+def _cde_estimate(accel_m_s2: np.ndarray) -> DisturbanceEstimate:
+    t0 = time.perf_counter()
+    n = accel_m_s2.shape[0]
+    if n == 0 or not np.all(np.isfinite(accel_m_s2)):
+        return DisturbanceEstimate(False, None, (), n, time.perf_counter() - t0, "no finite residuals")
+    fit = cde_fit(accel_m_s2)
+    return DisturbanceEstimate(True, fit, (fit,), n, time.perf_counter() - t0, "ok")
+
+
+class Pilot:
+    """Observation → command for one vehicle; see the module docstring for the step."""
+
+    def __init__(self, config: PilotConfig, *, rng: np.random.Generator) -> None:
+        self.config = config
+        self.rng = rng
+        self.dt_s = config.dt_s
+        self.model_kind = config.model
+        self.input_bound = np.asarray(config.mpc.input_bound, dtype=float)
+        self.mpc = MpcController(config.mpc)
+        self.window = SampleWindow(config.identification.window)
+        kc = config.kalman
+        self.kf: KalmanFilter | None = None
+        if config.state_estimator is StateEstimatorKind.KF:
+            self.kf = KalmanFilter(
+                q=np.diag(np.square(kc.process_noise_std)),
+                r=np.diag(np.square(kc.observation_noise_std)),
+                p0=np.diag(np.square(kc.initial_std)),
+            )
+        self.a: np.ndarray | None = None
+        self.b: np.ndarray | None = None
+        self.model_version = 0
+        self.disturbance: FamilyFit | None = None
+        self._fde_previous: DisturbanceEstimate | None = None
+        if not config.model.estimates_transition:
+            a, b = paper_matrices(config.dt_s, config.known_friction_per_s)
+            self._set_model(a, b)
+        self.n = 0
+        self._prev_estimate: np.ndarray | None = None
+        self._prev_command: np.ndarray | None = None
+        self._last_plan: MpcResult | None = None
+
+    # ------------------------------------------------------------------ public
+
+    def restart(self) -> None:
+        """Begin a new trajectory keeping what was learned (model, window, field estimate).
+
+        Used after the authors' random-control burn-in: the vehicle is put back at its initial
+        state, so the next sample must not link across the jump, and exploration is over.
+        """
+        self._prev_estimate = None
+        self._prev_command = None
+        self._last_plan = None
+        if self.kf is not None:
+            self.kf.x = None
+        self.n = max(self.n, self.config.exploration.steps)
+
+    def step(self, observation: np.ndarray) -> tuple[np.ndarray, StepRecord]:
+        """One control step for observation ``(4,)``; returns command ``(2,)`` and the record."""
+        t_start = time.perf_counter()
+        obs = np.asarray(observation, dtype=float)
+        if obs.shape != (N_STATE,):
+            raise ShapeError(f"Pilot.step: observation must have shape (4,), got {obs.shape}")
+        if not np.all(np.isfinite(obs)):
+            raise ShapeError(f"Pilot.step: observation must be finite, got {obs.tolist()}")
+        cfg = self.config
+        n = self.n
+
+        # 1. state estimate
+        covariance = None
+        if self.kf is not None and self.a is not None and self._prev_command is not None:
+            offset = None
+            estimate = self.kf.step(obs, self.a, self.b, self._prev_command, offset)
+            covariance = self.kf.p.copy()
+        elif self.kf is not None:
+            estimate = self.kf.reset(obs)
+            covariance = self.kf.p.copy()
+        else:
+            estimate = obs
+        estimate = np.array(estimate, dtype=float)
+        t_est = time.perf_counter()
+
+        # 2. sample window
+        if self._prev_estimate is not None and self._prev_command is not None:
+            self.window.append(self._prev_estimate, self._prev_command, estimate)
+
+        # 3. identification
+        ident: LeastSquaresResult | None = None
+        dist_update: DisturbanceEstimate | None = None
+        ic = cfg.identification
+        if (
+            cfg.model.estimates_transition
+            and n > 0
+            and n % ic.every == 0
+            and len(self.window) >= ic.min_samples
+        ):
+            ident, dist_update = self._identify()
+        t_id = time.perf_counter()
+
+        # 4-5. control
+        mpc_result: MpcResult | None = None
+        if n < cfg.exploration.steps or self.a is None:
+            phase = Phase.EXPLORATION
+            command = self.rng.uniform(-self.input_bound, self.input_bound)
+        else:
+            phase = Phase.MPC
+            offset = self._prediction_offset(estimate)
+            mpc_result = self.mpc.solve(estimate, offset=offset)
+            command = np.array(mpc_result.u0, dtype=float)
+            self._last_plan = mpc_result
+        command = np.clip(command, -self.input_bound, self.input_bound)
+        t_end = time.perf_counter()
+
+        self._prev_estimate = estimate
+        self._prev_command = command
+        self.n = n + 1
+        total = t_end - t_start
+        record = StepRecord(
+            step=n,
+            phase=phase,
+            observation=obs.copy(),
+            state_estimate=estimate.copy(),
+            covariance=covariance,
+            a=None if self.a is None else self.a.copy(),
+            b=None if self.b is None else self.b.copy(),
+            model_version=self.model_version,
+            identification=ident,
+            disturbance_update=dist_update,
+            disturbance=self.disturbance,
+            mpc=mpc_result,
+            command=command.copy(),
+            timing_s={
+                "estimate": t_est - t_start,
+                "identify": t_id - t_est,
+                "control": t_end - t_id,
+                "total": total,
+            },
+            deadline_missed=total > cfg.mpc.time_budget_s,
+        )
+        return command, record
+
+    # ------------------------------------------------------------------ internals
+
+    def _set_model(self, a: np.ndarray, b: np.ndarray) -> None:
+        self.a, self.b = a, b
+        self.model_version += 1
+        self.mpc.set_model(a, b)
+
+    def _identify(self) -> tuple[LeastSquaresResult, DisturbanceEstimate | None]:
+        ic = self.config.identification
+        s, u, s_next = self.window.arrays()
+        estimator = self.model_kind.disturbance_estimator
+        dist_update: DisturbanceEstimate | None = None
+        d_state = None
+        if estimator is not None and self.a is not None:
+            accel = residual_accel(s, u, s_next, self.a, self.b, self.dt_s)
+            positions = s[:, :2]
+            if estimator == "cde":
+                dist_update = _cde_estimate(accel)
+            else:
+                dist_update = fde_fit(
+                    positions, accel, previous=self._fde_previous, options=self.config.fde
+                )
+                if dist_update.found:
+                    self._fde_previous = dist_update
+            if dist_update.found and dist_update.selected is not None:
+                sel = dist_update.selected
+                self.disturbance = sel
+                field = field_accel(sel.kind, np.asarray(sel.params), positions)
+                d_state = disturbance_state(field, self.dt_s)
+        result = least_squares_ab(
+            s,
+            u,
+            s_next,
+            disturbance_state=d_state,
+            zero_threshold=ic.zero_threshold,
+            max_condition=ic.max_condition,
+            ridge=ic.ridge,
+        )
+        if result.found and result.a is not None and result.b is not None:
+            self._set_model(result.a, result.b)
+        return result, dist_update
+
+    def _prediction_offset(self, estimate: np.ndarray) -> np.ndarray | None:
+        """Per-step affine term ``(N0, 4)`` for the +D models: the estimated field evaluated
+        along the previous plan (shifted by one step), or at the current position."""
+        if not self.model_kind.disturbance_in_prediction or self.disturbance is None:
+            return None
+        horizon = self.config.mpc.horizon
+        positions = np.repeat(estimate[None, :2], horizon, axis=0)
+        plan = self._last_plan
+        if plan is not None and plan.found:
+            # old plan's s_j is this step's s_{j-1}: old s_1..s_N0 -> new s_0..s_{N0-1};
+            # the new s_0 is the estimate itself.
+            predicted = np.asarray(plan.plan_s)[-horizon:, :2]  # s_1..s_N0 of the last plan
+            positions[1:] = predicted[1:]
+        sel = self.disturbance
+        field = field_accel(sel.kind, np.asarray(sel.params), positions)
+        return disturbance_state(field, self.dt_s)
+
+
+def command_is_valid(command: np.ndarray, input_bound: np.ndarray) -> bool:
+    """True when ``command (2,)`` is finite and inside the box (used by tests and the link)."""
+    c = np.asarray(command, dtype=float)
+    return c.shape == (N_INPUT,) and bool(np.all(np.isfinite(c))) and bool(
+        np.all(np.abs(c) <= input_bound + 1e-12)
+    )

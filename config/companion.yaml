@@ -1,0 +1,26 @@
+# Companion configuration: every key is optional; the defaults are the paper's Section 4.1.
+# Unknown keys, wrong types and out-of-range values are rejected with the file and key named.
+model: TFDE                 # K | T | TCDE | TFDE | TCDE+D | TFDE+D
+state_estimator: kf         # none | kf
+dt_s: 0.1                   # control period (s); the vehicle streams at 1/dt
+known_friction_per_s: 0.5   # k_f, used only by model K
+exploration:
+  steps: 20                 # random controls in the actuator box for the first E steps
+identification:
+  every: 5                  # re-estimate every 5 steps (paper 4.1.4)
+  zero_threshold: 0.01      # entries of Â, B̂ below this are set to 0
+  window: 1000              # least squares on at most the last 1000 samples
+  min_samples: 10           # samples needed before the first estimate
+  max_condition: 1.0e+8     # a worse-conditioned window keeps the previous model
+  ridge: 0.0                # > 0: ridge-regularised least squares (authors' fallback)
+kalman:
+  observation_noise_std: [0.1, 0.1, 0.1, 0.1]
+  process_noise_std: [0.01, 0.01, 0.05, 0.05]
+  initial_std: [1.0, 1.0, 1.0, 1.0]
+mpc:
+  horizon: 20               # N0
+  q_diag: [100, 100, 1, 1]
+  r_diag: [0.1, 0.1]
+  state_bound: [10, 10, 2, 2]
+  input_bound: [2, 2]
+  time_budget_s: 0.05
