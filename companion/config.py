@@ -31,6 +31,8 @@ from companion.mpc import MpcSettings
 __all__ = [
     "ModelKind",
     "StateEstimatorKind",
+    "DisturbanceFit",
+    "ResidualModel",
     "ExplorationConfig",
     "IdentificationConfig",
     "KalmanConfig",
@@ -73,6 +75,20 @@ class StateEstimatorKind(enum.StrEnum):
     KF = "kf"
 
 
+class DisturbanceFit(enum.StrEnum):
+    """How TCDE/TFDE combine the field fit with least squares (see companion.joint)."""
+
+    JOINT = "joint"  # min over (A, B, p) of one sum of squares (variable projection)
+    ALTERNATING = "alternating"  # the paper's Algorithm 1/2: eq 22 with the previous model
+
+
+class ResidualModel(enum.StrEnum):
+    """Which model gives the eq. 22 residuals in the alternating form."""
+
+    ESTIMATED = "estimated"  # the paper: the previous Â, B̂
+    KNOWN = "known"  # the authors' code: the true Δ and k_f
+
+
 @dataclass(frozen=True)
 class ExplorationConfig:
     """Random controls, uniform in the actuator box, for the first ``steps`` steps."""
@@ -94,6 +110,8 @@ class IdentificationConfig:
     min_samples: int = 10
     max_condition: float = 1e8
     ridge: float = 0.0
+    disturbance_fit: DisturbanceFit = DisturbanceFit.JOINT
+    residual_model: ResidualModel = ResidualModel.ESTIMATED
 
     def __post_init__(self) -> None:
         if self.every < 1:
@@ -236,7 +254,9 @@ def load_mapping(cls: type, data: Any, *, source: str) -> Any:
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{source}: expected a mapping at the top level, got {type(data).__name__}")
+        raise ConfigError(
+            f"{source}: expected a mapping at the top level, got {type(data).__name__}"
+        )
     try:
         return _build(cls, data, "")
     except ConfigError as exc:

@@ -67,7 +67,9 @@ def least_squares_ab(
         target = s_next - d
     n_reg = N_STATE + N_INPUT
     if m < n_reg:
-        return LeastSquaresResult(False, None, None, m, float("inf"), f"only {m} samples (< {n_reg})")
+        return LeastSquaresResult(
+            False, None, None, m, float("inf"), f"only {m} samples (< {n_reg})"
+        )
     regressors = np.hstack([s, u])  # (M, 6)
     if not (np.all(np.isfinite(regressors)) and np.all(np.isfinite(target))):
         return LeastSquaresResult(False, None, None, m, float("inf"), "non-finite samples")
@@ -77,7 +79,12 @@ def least_squares_ab(
     condition = float(np.linalg.cond(normal))
     if not condition < max_condition:
         return LeastSquaresResult(
-            False, None, None, m, condition, f"ill-conditioned (cond {condition:.3g} >= {max_condition:.3g})"
+            False,
+            None,
+            None,
+            m,
+            condition,
+            f"ill-conditioned (cond {condition:.3g} >= {max_condition:.3g})",
         )
     theta = np.linalg.solve(normal, regressors.T @ target)  # (6, 4): column i = [a_i; b_i]
     theta[np.abs(theta) < zero_threshold] = 0.0

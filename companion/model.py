@@ -131,6 +131,15 @@ def paper_matrices(dt_s: float = 0.1, friction_per_s: float = 0.5) -> tuple[np.n
     return a, b
 
 
+def _kind(kind: DisturbanceKind | str) -> DisturbanceKind:
+    """The family as an enum member (a plain name such as ``"swirl"`` used to fall through the
+    ``is`` tests: an all-zero Jacobian); unknown names raise :class:`ConfigError`."""
+    try:
+        return DisturbanceKind(kind)
+    except ValueError:
+        raise ConfigError(f"unknown disturbance kind {kind!r}") from None
+
+
 def _positions(position_m: np.ndarray) -> np.ndarray:
     pos = np.asarray(position_m, dtype=float)
     if pos.ndim != 2 or pos.shape[1] != 2:
@@ -140,6 +149,7 @@ def _positions(position_m: np.ndarray) -> np.ndarray:
 
 def field_accel(kind: DisturbanceKind, params: np.ndarray, position_m: np.ndarray) -> np.ndarray:
     """Disturbance acceleration ``(M, 2)`` in m/s^2 at positions ``(M, 2)`` in m (eq. 2-4)."""
+    kind = _kind(kind)
     pos = _positions(position_m)
     x, y = pos[:, 0], pos[:, 1]
     out = np.zeros_like(pos)
@@ -163,10 +173,9 @@ def field_accel(kind: DisturbanceKind, params: np.ndarray, position_m: np.ndarra
     return out
 
 
-def field_jacobian(
-    kind: DisturbanceKind, params: np.ndarray, position_m: np.ndarray
-) -> np.ndarray:
+def field_jacobian(kind: DisturbanceKind, params: np.ndarray, position_m: np.ndarray) -> np.ndarray:
     """Jacobian ``(M, 2, P)`` of :func:`field_accel` with respect to the family's parameters."""
+    kind = _kind(kind)
     pos = _positions(position_m)
     x, y = pos[:, 0], pos[:, 1]
     m = pos.shape[0]

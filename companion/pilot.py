@@ -19,15 +19,24 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
-from companion.config import ModelKind, PilotConfig, StateEstimatorKind
+from companion.config import DisturbanceFit, PilotConfig, ResidualModel, StateEstimatorKind
 from companion.disturbance import DisturbanceEstimate, FamilyFit, cde_fit, fde_fit, residual_accel
 from companion.errors import ShapeError
 from companion.identification import LeastSquaresResult, SampleWindow, least_squares_ab
+from companion.joint import joint_fit
 from companion.kalman import KalmanFilter
-from companion.model import N_INPUT, N_STATE, disturbance_state, field_accel, paper_matrices
+from companion.model import (
+    N_INPUT,
+    N_STATE,
+    DisturbanceKind,
+    disturbance_state,
+    field_accel,
+    paper_matrices,
+)
 from companion.mpc import MpcController, MpcResult
 
 __all__ = ["Pilot", "StepRecord", "Phase"]
@@ -63,7 +72,9 @@ def _cde_estimate(accel_m_s2: np.ndarray) -> DisturbanceEstimate:
     t0 = time.perf_counter()
     n = accel_m_s2.shape[0]
     if n == 0 or not np.all(np.isfinite(accel_m_s2)):
-        return DisturbanceEstimate(False, None, (), n, time.perf_counter() - t0, "no finite residuals")
+        return DisturbanceEstimate(
+            False, None, (), n, time.perf_counter() - t0, "no finite residuals"
+        )
     fit = cde_fit(accel_m_s2)
     return DisturbanceEstimate(True, fit, (fit,), n, time.perf_counter() - t0, "ok")
 
@@ -92,6 +103,7 @@ class Pilot:
         self.model_version = 0
         self.disturbance: FamilyFit | None = None
         self._fde_previous: DisturbanceEstimate | None = None
+        self._joint_previous: DisturbanceEstimate | None = None
         if not config.model.estimates_transition:
             a, b = paper_matrices(config.dt_s, config.known_friction_per_s)
             self._set_model(a, b)
@@ -207,39 +219,86 @@ class Pilot:
         self.mpc.set_model(a, b)
 
     def _identify(self) -> tuple[LeastSquaresResult, DisturbanceEstimate | None]:
+        """One re-estimation: Algorithm 1/2 (alternating) or its joint least-squares form."""
         ic = self.config.identification
         s, u, s_next = self.window.arrays()
         estimator = self.model_kind.disturbance_estimator
-        dist_update: DisturbanceEstimate | None = None
-        d_state = None
-        if estimator is not None and self.a is not None:
-            accel = residual_accel(s, u, s_next, self.a, self.b, self.dt_s)
-            positions = s[:, :2]
-            if estimator == "cde":
-                dist_update = _cde_estimate(accel)
-            else:
-                dist_update = fde_fit(
-                    positions, accel, previous=self._fde_previous, options=self.config.fde
-                )
-                if dist_update.found:
-                    self._fde_previous = dist_update
-            if dist_update.found and dist_update.selected is not None:
-                sel = dist_update.selected
-                self.disturbance = sel
-                field = field_accel(sel.kind, np.asarray(sel.params), positions)
-                d_state = disturbance_state(field, self.dt_s)
-        result = least_squares_ab(
+        fit_ls = partial(
+            least_squares_ab,
             s,
             u,
             s_next,
-            disturbance_state=d_state,
             zero_threshold=ic.zero_threshold,
             max_condition=ic.max_condition,
             ridge=ic.ridge,
         )
+        dist_update: DisturbanceEstimate | None = None
+        d_state = None
+        if estimator is not None:
+            a_ref, b_ref = self._residual_model(fit_ls)
+            if a_ref is not None and b_ref is not None:
+                dist_update = self._fit_disturbance(estimator, s, u, s_next, a_ref, b_ref)
+            if dist_update is not None and dist_update.found and dist_update.selected is not None:
+                sel = dist_update.selected
+                self.disturbance = sel
+                field = field_accel(sel.kind, np.asarray(sel.params), s[:, :2])
+                d_state = disturbance_state(field, self.dt_s)
+        result = fit_ls(disturbance_state=d_state)
         if result.found and result.a is not None and result.b is not None:
             self._set_model(result.a, result.b)
         return result, dist_update
+
+    def _residual_model(self, fit_ls) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The model that gives eq. 22 residuals: known (authors), previous, or a fresh eq. 19."""
+        ic = self.config.identification
+        if ic.residual_model is ResidualModel.KNOWN:
+            return paper_matrices(self.dt_s, self.config.known_friction_per_s)
+        if self.a is not None:
+            return self.a, self.b
+        if ic.disturbance_fit is DisturbanceFit.JOINT:
+            first = fit_ls()  # only to seed the joint fit's starting points
+            return first.a, first.b
+        return None, None  # Algorithm 1 line 10: the first update is eq. 19 alone
+
+    def _fit_disturbance(
+        self,
+        estimator: str,
+        s: np.ndarray,
+        u: np.ndarray,
+        s_next: np.ndarray,
+        a_ref: np.ndarray,
+        b_ref: np.ndarray,
+    ) -> DisturbanceEstimate:
+        accel = residual_accel(s, u, s_next, a_ref, b_ref, self.dt_s)
+        positions = s[:, :2]
+        joint = self.config.identification.disturbance_fit is DisturbanceFit.JOINT
+        if estimator == "cde":
+            if joint:
+                return joint_fit(
+                    s,
+                    u,
+                    s_next,
+                    self.dt_s,
+                    starts={},
+                    options=self.config.fde,
+                    families=(DisturbanceKind.CONSTANT,),
+                )
+            return _cde_estimate(accel)
+        alternating = fde_fit(
+            positions, accel, previous=self._fde_previous, options=self.config.fde
+        )
+        if alternating.found:
+            self._fde_previous = alternating
+        if not joint:
+            return alternating
+        starts: dict[DisturbanceKind, list[tuple[float, ...]]] = {}
+        for source in (alternating, self._joint_previous):
+            for fit in source.fits if source is not None else ():
+                starts.setdefault(fit.kind, []).append(fit.params)
+        estimate = joint_fit(s, u, s_next, self.dt_s, starts=starts, options=self.config.fde)
+        if estimate.found:
+            self._joint_previous = estimate
+        return estimate
 
     def _prediction_offset(self, estimate: np.ndarray) -> np.ndarray | None:
         """Per-step affine term ``(N0, 4)`` for the +D models: the estimated field evaluated
@@ -262,6 +321,8 @@ class Pilot:
 def command_is_valid(command: np.ndarray, input_bound: np.ndarray) -> bool:
     """True when ``command (2,)`` is finite and inside the box (used by tests and the link)."""
     c = np.asarray(command, dtype=float)
-    return c.shape == (N_INPUT,) and bool(np.all(np.isfinite(c))) and bool(
-        np.all(np.abs(c) <= input_bound + 1e-12)
+    return (
+        c.shape == (N_INPUT,)
+        and bool(np.all(np.isfinite(c)))
+        and bool(np.all(np.abs(c) <= input_bound + 1e-12))
     )

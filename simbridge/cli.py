@@ -89,16 +89,29 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, Handler]]:
 
     ep = sub.add_parser("episode", help="run one closed-loop episode in-process")
     ep.add_argument("--scenario", default="swirl", help="scenario name or YAML file")
-    ep.add_argument("--model", default="TFDE", choices=["K", "T", "TCDE", "TFDE", "TCDE+D", "TFDE+D"])
-    ep.add_argument("--observation", choices=["total", "partial"], default=None,
-                    help="total: no noise; partial: the file's noise_std (0.1 if unset)")
+    ep.add_argument(
+        "--model", default="TFDE", choices=["K", "T", "TCDE", "TFDE", "TCDE+D", "TFDE+D"]
+    )
+    ep.add_argument(
+        "--observation",
+        choices=["total", "partial"],
+        default=None,
+        help="total: no noise; partial: the file's noise_std (0.1 if unset)",
+    )
     ep.add_argument("--state-estimator", choices=["none", "kf"], default="none")
     ep.add_argument("--seed", type=int, default=0)
     ep.add_argument("--config", default=None, help="companion config YAML (default: built-in)")
-    ep.add_argument("--burn-in", type=int, default=0,
-                    help="authors' random-control burn-in steps before the episode (default 0)")
-    ep.add_argument("--float32", action="store_true",
-                    help="quantise observations and commands to float32 as the MAVLink wire does")
+    ep.add_argument(
+        "--burn-in",
+        type=int,
+        default=0,
+        help="authors' random-control burn-in steps before the episode (default 0)",
+    )
+    ep.add_argument(
+        "--float32",
+        action="store_true",
+        help="quantise observations and commands to float32 as the MAVLink wire does",
+    )
     ep.add_argument("--json", action="store_true", help="print one JSON object")
     handlers["episode"] = _episode
 

@@ -64,7 +64,9 @@ class Distributions:
     def __post_init__(self) -> None:
         lo, hi = self.k_range
         if not lo <= hi:
-            raise ScenarioError(f"k_range: expected [low, high] with low <= high, got {self.k_range}")
+            raise ScenarioError(
+                f"k_range: expected [low, high] with low <= high, got {self.k_range}"
+            )
         for name in ("center_std", "width_std", "position_range", "velocity_range"):
             if getattr(self, name) < 0:
                 raise ScenarioError(f"{name}: expected >= 0, got {getattr(self, name)}")
@@ -222,8 +224,10 @@ def _parse(data: Any, source: str, distributions: Distributions) -> ScenarioSpec
         raise ScenarioError("disturbance: missing (expected e.g. {type: swirl, k: 1.2, ...})")
     dist = top["disturbance"]
     if not isinstance(dist, dict) or "type" not in dist:
-        raise ScenarioError(f"disturbance.type: missing (expected one of: "
-                            f"{', '.join(k.value for k in DisturbanceKind)})")
+        raise ScenarioError(
+            f"disturbance.type: missing (expected one of: "
+            f"{', '.join(k.value for k in DisturbanceKind)})"
+        )
     try:
         kind = DisturbanceKind(dist["type"])
     except ValueError:
@@ -238,9 +242,7 @@ def _parse(data: Any, source: str, distributions: Distributions) -> ScenarioSpec
         if dist.get(name) is None:
             params[name] = None
             continue
-        params[name] = _number(
-            dist[name], f"disturbance.{name}", positive=(name == "width")
-        )
+        params[name] = _number(dist[name], f"disturbance.{name}", positive=(name == "width"))
     s0 = top.get("initial_state")
     initial: tuple[float, ...] | None = None
     if s0 is not None:
@@ -255,16 +257,16 @@ def _parse(data: Any, source: str, distributions: Distributions) -> ScenarioSpec
         if obs.get("noise_std") is not None:
             noise_std = _number(obs["noise_std"], "observation.noise_std", nonneg=True)
     dyn = _mapping(top.get("dynamics") or {}, "dynamics", ("dt", "friction"))
-    ep = _mapping(top.get("episode") or {}, "episode", ("reach_radius", "fail_distance", "max_steps"))
+    ep = _mapping(
+        top.get("episode") or {}, "episode", ("reach_radius", "fail_distance", "max_steps")
+    )
     max_steps = ep.get("max_steps", 500)
     if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
         raise ScenarioError(f"episode.max_steps: expected an integer >= 1, got {max_steps!r}")
     reach = _number(ep.get("reach_radius", 1.0), "episode.reach_radius", positive=True)
     fail = _number(ep.get("fail_distance", 20.0), "episode.fail_distance", positive=True)
     if not fail > reach:
-        raise ScenarioError(
-            f"episode.fail_distance: expected > reach_radius ({reach}), got {fail}"
-        )
+        raise ScenarioError(f"episode.fail_distance: expected > reach_radius ({reach}), got {fail}")
     if initial is not None and math.hypot(initial[0], initial[1]) >= fail:
         raise ScenarioError(f"initial_state: starts at or beyond fail_distance ({fail} m)")
     return ScenarioSpec(

@@ -37,7 +37,7 @@ def test_shipped_companion_yaml_loads_and_matches_defaults():
         ("identification: {every: 0}\n", "identification.every: expected an integer >= 1"),
         ("identification: {evry: 5}\n", "identification.evry: unknown key"),
         ("identification: {every: 2.5}\n", "identification.every: expected an integer"),
-        ("mpc: {horizon: 0}\n", "mpc.horizon"),
+        ("mpc: {horizon: 0}\n", "horizon"),
         ("kalman: {initial_std: [1, 1, 1]}\n", "kalman.initial_std: expected 4 positive"),
         ("exploration: 5\n", "exploration: expected a mapping"),
         ("- a\n- b\n", "expected a mapping at the top level"),

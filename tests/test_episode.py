@@ -86,13 +86,34 @@ def test_burn_in_is_not_counted():
 
 def test_cli_episode_json_has_the_issue_keys(capsys):
     code = simbridge_main(
-        ["episode", "--scenario", "swirl", "--model", "TFDE", "--observation", "partial",
-         "--state-estimator", "kf", "--seed", "2", "--json"]
+        [
+            "episode",
+            "--scenario",
+            "swirl",
+            "--model",
+            "TFDE",
+            "--observation",
+            "partial",
+            "--state-estimator",
+            "kf",
+            "--seed",
+            "2",
+            "--json",
+        ]
     )
     assert code == 0
     out = json.loads(capsys.readouterr().out)
-    for key in ("reached", "steps", "cost", "disturbance_detected", "disturbance_params",
-                "model_error", "mpc_solve_us", "fallbacks", "deadline_misses"):
+    for key in (
+        "reached",
+        "steps",
+        "cost",
+        "disturbance_detected",
+        "disturbance_params",
+        "model_error",
+        "mpc_solve_us",
+        "fallbacks",
+        "deadline_misses",
+    ):
         assert key in out
     assert set(out["mpc_solve_us"]) >= {"p50", "p99"}
     assert out["observation_noise_std"] == 0.1

@@ -52,7 +52,10 @@ def test_missing_values_are_sampled_with_the_seed_and_shared_across_specs():
     # A partly specified spec shares the other draws (common random numbers).
     part = parse_scenario({"disturbance": {"type": "hcurrent", "k": 1.0}}, source="h.yaml")
     pa = part.resolve(episode_streams(7))
-    assert pa.disturbance.params[1:] == a.disturbance.params[1:] and pa.initial_state == a.initial_state
+    assert (
+        pa.disturbance.params[1:] == a.disturbance.params[1:]
+        and pa.initial_state == a.initial_state
+    )
 
 
 def test_sampling_distributions_look_like_the_papers():
@@ -64,12 +67,27 @@ def test_sampling_distributions_look_like_the_papers():
 @pytest.mark.parametrize(
     ("data", "needle"),
     [
-        ({"disturbance": {"type": "swirl", "k": 1, "x0": 0, "y0": 0, "w": 1}}, "disturbance.w: unknown key"),
+        (
+            {"disturbance": {"type": "swirl", "k": 1, "x0": 0, "y0": 0, "w": 1}},
+            "disturbance.w: unknown key",
+        ),
         ({"disturbance": {"type": "whirlpool"}}, "disturbance.type: expected one of"),
-        ({"disturbance": {"type": "swirl", "k": "strong"}}, "disturbance.k: expected a finite number"),
-        ({"disturbance": {"type": "hcurrent", "width": -1}}, "disturbance.width: expected a number > 0"),
-        ({"disturbance": {"type": "none"}, "initial_state": [1, 2, 3]}, "initial_state: expected a list of 4"),
-        ({"disturbance": {"type": "none"}, "observation": {"noise_std": -0.1}}, "observation.noise_std"),
+        (
+            {"disturbance": {"type": "swirl", "k": "strong"}},
+            "disturbance.k: expected a finite number",
+        ),
+        (
+            {"disturbance": {"type": "hcurrent", "width": -1}},
+            "disturbance.width: expected a number > 0",
+        ),
+        (
+            {"disturbance": {"type": "none"}, "initial_state": [1, 2, 3]},
+            "initial_state: expected a list of 4",
+        ),
+        (
+            {"disturbance": {"type": "none"}, "observation": {"noise_std": -0.1}},
+            "observation.noise_std",
+        ),
         ({"disturbance": {"type": "none"}, "episode": {"max_steps": 0}}, "episode.max_steps"),
         ({"disturbance": {"type": "none"}, "dynamics": {"dt": 0}}, "dynamics.dt"),
         ({"disturbance": {"type": "none"}, "extra": 1}, "scenario.extra: unknown key"),

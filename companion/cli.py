@@ -1,0 +1,183 @@
+"""``companion``: the onboard computer.
+
+``companion --udp HOST:PORT [...]`` binds HOST:PORT (udpin), finds the vehicle that sends there,
+does the handshake and flies it with the Pilot (see :mod:`companion.runner`).
+``companion inspect ...`` hands over to :func:`companion.inspect.main` when that module exists.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from companion.errors import CompanionError, HandshakeTimeout
+
+__all__ = ["main", "build_parser"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="companion",
+        description="MAVLink companion computer running the identification + MPC Pilot "
+        "(Barreno et al. 2023).  'companion inspect LOG' summarises a log.",
+    )
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--udp", metavar="HOST:PORT", default=None,
+                       help="bind HOST:PORT and serve the vehicle that sends there "
+                       "(default 127.0.0.1:14550)")
+    where.add_argument("--serial", metavar="DEVICE", default=None,
+                       help="talk to real hardware on a serial device")
+    p.add_argument("--baud", type=int, default=115200, help="serial baud rate (default 115200)")
+    p.add_argument("--config", default=None, help="companion YAML (default: built-in defaults)")
+    p.add_argument("--log-dir", default="logs", help="where the MCAP log goes (default logs/)")
+    p.add_argument("--no-log", action="store_true", help="do not write an MCAP log")
+    p.add_argument("--signing-key", metavar="FILE", default=None,
+                   help="MAVLink 2 signing: 64 hex characters, or a passphrase (SHA-256)")
+    p.add_argument("--setpoint", choices=["accel", "velocity"], default="accel",
+                   help="acceleration setpoints (0x0C3F) or velocity v̂+a·dt (0x0DC7, for ArduSub)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="exploration seed: the Pilot draws what 'simbridge episode --seed N' draws")
+    p.add_argument("--target-system", type=int, default=1, help="vehicle system id (default 1)")
+    p.add_argument("--time-budget", type=float, default=None,
+                   help="observation-to-setpoint budget in s (default: the config's mpc budget)")
+    p.add_argument("--heartbeat-period", type=float, default=1.0, help="s between heartbeats")
+    p.add_argument("--link-timeout", type=float, default=1.0,
+                   help="telemetry silence (s) that counts as a lost link (default 1.0)")
+    p.add_argument("--ack-timeout", type=float, default=0.5, help="s to wait for each ack")
+    p.add_argument("--retries", type=int, default=5, help="tries per handshake step")
+    p.add_argument("--max-handshake-failures", type=int, default=None,
+                   help="exit with status 3 after this many failed handshakes (default: never)")
+    p.add_argument("--summary-json", metavar="FILE", default=None,
+                   help="write the run's counters and timings here on exit")
+    return p
+
+
+def _inspect(argv: list[str]) -> int:
+    import importlib
+
+    try:
+        module = importlib.import_module("companion.inspect")
+    except ModuleNotFoundError as exc:
+        if exc.name != "companion.inspect":
+            raise
+        print("companion inspect: not available in this installation", file=sys.stderr)
+        return 2
+    return int(module.main(argv) or 0)
+
+
+def _recorder(args: argparse.Namespace, *, metadata: dict[str, str],
+              attachments: dict[str, bytes]) -> tuple[Any, Path | None]:
+    if args.no_log:
+        return None, None
+    try:
+        from companion.recorder import McapRecorder
+    except ImportError as exc:
+        print(f"companion: warning: no MCAP recorder ({exc}); running without a log",
+              file=sys.stderr)
+        return None, None
+    folder = Path(args.log_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"companion-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.mcap"
+    return McapRecorder(path, metadata=metadata, attachments=attachments), path
+
+
+def _run(args: argparse.Namespace) -> int:
+    from companion.config import load_pilot_config
+    from companion.link import (
+        MavlinkLink,
+        SerialTransport,
+        load_signing_key,
+        open_transport,
+        parse_endpoint,
+    )
+    from companion.pilot import Pilot
+    from companion.runner import LinkSettings, Runner, SetpointMode, exploration_rng
+
+    config = load_pilot_config(args.config)
+    settings = LinkSettings(
+        heartbeat_period_s=args.heartbeat_period,
+        link_loss_timeout_s=args.link_timeout,
+        ack_timeout_s=args.ack_timeout,
+        retries=args.retries,
+        time_budget_s=(args.time_budget if args.time_budget is not None
+                       else config.mpc.time_budget_s),
+        setpoint_mode=SetpointMode(args.setpoint),
+        target_system=args.target_system,
+        max_handshake_failures=args.max_handshake_failures,
+    )
+    key = load_signing_key(args.signing_key) if args.signing_key else None
+    if args.serial:
+        transport: Any = SerialTransport(args.serial, args.baud)
+        where = f"serial {args.serial} at {args.baud} baud"
+    else:
+        endpoint = parse_endpoint(args.udp or "127.0.0.1:14550", default_kind="udpin")
+        transport = open_transport([endpoint])
+        where = str(endpoint)
+    link = MavlinkLink(transport, system_id=1, component_id=191, signing_key=key,
+                       signing_link_id=1)
+    pilot = Pilot(config, rng=exploration_rng(args.seed))
+    metadata = {
+        "role": "companion",
+        "link": where,
+        "config": str(args.config or "built-in defaults"),
+        "model": config.model.value,
+        "state_estimator": config.state_estimator.value,
+        "seed": "" if args.seed is None else str(args.seed),
+        "setpoint_mode": settings.setpoint_mode.value,
+        "signing": "on" if key else "off",
+    }
+    attachments = {"companion.yaml": Path(args.config).read_bytes()} if args.config else {}
+    recorder, log_path = _recorder(args, metadata=metadata, attachments=attachments)
+    runner = Runner(link, pilot, dt_s=config.dt_s, settings=settings, recorder=recorder)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: runner.request_stop())
+    runner.say("info", f"listening on {where} (model {config.model.value}, "
+               f"{settings.setpoint_mode.value} setpoints, signing {metadata['signing']})")
+    code = 0
+    try:
+        runner.run()
+    except HandshakeTimeout as exc:
+        print(f"companion: error: {exc}", file=sys.stderr)
+        code = 3
+    summary = runner.summary() | {"log_file": str(log_path) if log_path else None}
+    lat = summary["latency_us"]
+    print(
+        f"companion: stopped after {summary['steps']} steps; latency p50 "
+        f"{_us(lat['p50'])} p99 {_us(lat['p99'])}, deadline misses {summary['deadline_misses']},"
+        f" link losses {summary['link_losses']}, link {summary['link']}",
+        file=sys.stderr,
+    )
+    if args.summary_json:
+        Path(args.summary_json).write_text(json.dumps(summary, indent=1), encoding="utf-8")
+    return code
+
+
+def _us(value: float | None) -> str:
+    return "-" if value is None else f"{value:.0f} µs"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    if args_list and args_list[0] == "inspect":
+        return _inspect(args_list[1:])
+    args = build_parser().parse_args(args_list)
+    try:
+        return _run(args)
+    except CompanionError as exc:
+        print(f"companion: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,195 @@
+"""Joint least squares of the transition model and the disturbance field (variable projection).
+
+Algorithm 1 of the paper *alternates*: residuals (eq. 22) with the previous model, a field fit
+(eq. 23), then the model again with that field (eq. 21).  Each pass is cheap, but when the
+window's positions are nearly collinear with a field (a short exploration near the start point,
+a straight approach), eq. 19 lets the position columns of Â absorb the field and the alternation
+creeps towards the joint optimum very slowly: a constant field of 1 m/s^2 can come back pointing
+the other way.  Both steps minimise the same sum of squares, so we solve it jointly::
+
+    min_{A, B, p}  sum_n || s_{n+1} - A s_n - B u_n - d(s_n; p) ||^2
+
+For fixed ``p`` the optimal A, B is eq. 21 (linear), so they can be eliminated (Golub-Pereyra
+variable projection): with regressors ``X = [S U]`` ``(M, 6)``, ``P_X`` the orthogonal projector
+onto their span and velocity targets ``Y = S'[:, 2:4] / dt`` (m/s^2), what is left is
+
+    min_p || (I - P_X) (Y - F(p)) ||_F^2,    F(p) = field(p, positions)  (M, 2)
+
+whose gradient is ``-2 J^T e`` with ``e`` the projected residual (``I - P_X`` is symmetric and
+idempotent) and ``J`` from :func:`companion.model.field_jacobian`.  The constant field is linear
+(an intercept), so its joint optimum is closed form.  Position rows carry no disturbance and do
+not depend on ``p``.  The objectives of all families are sums over the same projected residual,
+so selection by the smallest objective (Algorithm 1, line 7) is unchanged.  On noiseless data
+this recovers A, B and p exactly wherever the window identifies them; the paper's alternating
+form stays available (``identification.disturbance_fit: alternating``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable, Mapping
+
+import numpy as np
+from scipy.optimize import minimize
+
+from companion.disturbance import DisturbanceEstimate, FamilyFit, FdeOptions, canonical_params
+from companion.errors import ShapeError
+from companion.model import DisturbanceKind, field_accel, field_jacobian
+
+__all__ = [
+    "projection_basis",
+    "project_out",
+    "velocity_targets",
+    "joint_objective_and_gradient",
+    "joint_constant_fit",
+    "joint_fit",
+]
+
+
+def projection_basis(regressors: np.ndarray, *, rtol: float = 1e-10) -> np.ndarray:
+    """Orthonormal basis ``(M, r)`` of the column span of ``regressors (M, k)`` (r = rank)."""
+    x = np.asarray(regressors, dtype=float)
+    if x.ndim != 2:
+        raise ShapeError(f"regressors must be 2-D (M, k), got shape {x.shape}")
+    q, r = np.linalg.qr(x, mode="reduced")
+    diag = np.abs(np.diag(r))
+    keep = diag > rtol * max(float(diag.max(initial=0.0)), 1e-300)
+    return np.ascontiguousarray(q[:, keep])
+
+
+def project_out(basis: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``(I - Q Q^T) values`` for ``values (M, c)``: the part orthogonal to the basis."""
+    return values - basis @ (basis.T @ values)
+
+
+def velocity_targets(
+    state: np.ndarray, control: np.ndarray, next_state: np.ndarray, dt_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Regressors ``X = [S U] (M, 6)`` and velocity targets ``S'[:, 2:4] / dt (M, 2)``."""
+    s = np.asarray(state, dtype=float)
+    u = np.asarray(control, dtype=float)
+    s_next = np.asarray(next_state, dtype=float)
+    if s.ndim != 2 or s.shape[1] != 4 or u.shape != (s.shape[0], 2) or s_next.shape != s.shape:
+        raise ShapeError(
+            f"expected state (M, 4), control (M, 2), next_state (M, 4); got {s.shape}, "
+            f"{u.shape}, {s_next.shape}"
+        )
+    return np.hstack([s, u]), s_next[:, 2:4] / dt_s
+
+
+def joint_objective_and_gradient(
+    kind: DisturbanceKind,
+    params: np.ndarray,
+    position_m: np.ndarray,
+    projected_target: np.ndarray,
+    basis: np.ndarray,
+) -> tuple[float, np.ndarray]:
+    """Reduced objective ``||Ỹ - (I - P) F(p)||^2`` and its gradient ``(P,)``.
+
+    ``projected_target`` is ``(I - P) Y`` ``(M, 2)``, ``basis`` the ``Q`` of
+    :func:`projection_basis`.
+    """
+    f = field_accel(kind, params, position_m)
+    e = projected_target - project_out(basis, f)
+    jac = field_jacobian(kind, params, position_m)  # (M, 2, P)
+    grad = -2.0 * np.einsum("mcp,mc->p", jac, e)
+    return float(np.sum(e * e)), grad
+
+
+def joint_constant_fit(projected_target: np.ndarray, basis: np.ndarray) -> FamilyFit:
+    """Closed-form joint optimum of the constant field (an intercept on the velocity rows)."""
+    m = projected_target.shape[0]
+    ones = project_out(basis, np.ones((m, 1)))[:, 0]
+    norm = float(ones @ ones)
+    if norm <= 1e-12 * m:
+        # The intercept is in the regressors' span: the field is not identifiable here.
+        c = np.zeros(2)
+    else:
+        c = ones @ projected_target / norm
+    e = projected_target - np.outer(ones, c)
+    params = canonical_params(
+        DisturbanceKind.CONSTANT, (math.hypot(c[0], c[1]), math.atan2(c[1], c[0]))
+    )
+    return FamilyFit(DisturbanceKind.CONSTANT, params, float(np.sum(e * e)), 0, True)
+
+
+def _bounds(kind: DisturbanceKind, options: FdeOptions) -> list[tuple[float, float]]:
+    b = options.param_bound
+    if kind in (DisturbanceKind.HCURRENT, DisturbanceKind.VCURRENT):
+        return [(-b, b), (-b, b), (options.min_width_m, b)]
+    return [(-b, b)] * 3
+
+
+def _clip_start(kind: DisturbanceKind, params: Iterable[float], options: FdeOptions) -> np.ndarray:
+    p = np.array(list(params), dtype=float)
+    lo, hi = np.array(_bounds(kind, options)).T
+    return np.clip(p, lo, hi)
+
+
+def joint_fit(
+    state: np.ndarray,
+    control: np.ndarray,
+    next_state: np.ndarray,
+    dt_s: float,
+    *,
+    starts: Mapping[DisturbanceKind, Iterable[tuple[float, ...]]],
+    options: FdeOptions,
+    families: Iterable[DisturbanceKind] | None = None,
+) -> DisturbanceEstimate:
+    """Joint (A, B, p) least squares for each family; the smallest objective wins.
+
+    ``starts`` gives candidate parameter vectors per non-constant family (e.g. the alternating
+    FDE's fit and the previous joint estimate); the best candidate by objective starts one
+    L-BFGS-B run of at most ``options.max_iter`` iterations.  Only the last
+    ``options.max_samples`` samples are used.
+    """
+    t0 = time.perf_counter()
+    regressors, target = velocity_targets(state, control, next_state, dt_s)
+    regressors, target = regressors[-options.max_samples :], target[-options.max_samples :]
+    positions = np.asarray(state, dtype=float)[-options.max_samples :, :2]
+    m = target.shape[0]
+    if m < max(options.min_samples, regressors.shape[1] + 2):
+        return DisturbanceEstimate(
+            False, None, (), m, time.perf_counter() - t0, f"too few samples: {m}"
+        )
+    if not (np.all(np.isfinite(regressors)) and np.all(np.isfinite(target))):
+        return DisturbanceEstimate(
+            False, None, (), m, time.perf_counter() - t0, "non-finite samples"
+        )
+    basis = projection_basis(regressors)
+    y_tilde = project_out(basis, target)
+    fits: list[FamilyFit] = []
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        for kind in families if families is not None else options.families:
+            kind = DisturbanceKind(kind)
+            if kind is DisturbanceKind.CONSTANT:
+                fits.append(joint_constant_fit(y_tilde, basis))
+                continue
+            candidates = [_clip_start(kind, p, options) for p in starts.get(kind, ())]
+            candidates = [c for c in candidates if np.all(np.isfinite(c))]
+            if not candidates:
+                continue
+
+            def fun(p: np.ndarray, kind: DisturbanceKind = kind) -> tuple[float, np.ndarray]:
+                return joint_objective_and_gradient(kind, p, positions, y_tilde, basis)
+
+            values = [fun(c)[0] for c in candidates]
+            x0 = candidates[int(np.nanargmin(values))]
+            res = minimize(
+                fun,
+                x0,
+                jac=True,
+                method="L-BFGS-B",
+                bounds=_bounds(kind, options),
+                options={"maxiter": options.max_iter, "ftol": 1e-15, "gtol": 1e-10},
+            )
+            x, f_x = (res.x, float(res.fun)) if math.isfinite(res.fun) else (x0, min(values))
+            if math.isfinite(f_x):
+                fits.append(
+                    FamilyFit(kind, canonical_params(kind, x), f_x, int(res.nit), bool(res.success))
+                )
+    if not fits:
+        return DisturbanceEstimate(False, None, (), m, time.perf_counter() - t0, "no finite fit")
+    best = min(fits, key=lambda f: f.objective)
+    return DisturbanceEstimate(True, best, tuple(fits), m, time.perf_counter() - t0, "ok")

@@ -1,0 +1,531 @@
+"""The companion's main loop: handshake, one Pilot step per new observation, setpoints, failsafes.
+
+States (:class:`RunnerState`)::
+
+    WAITING --vehicle HEARTBEAT--> HANDSHAKE --4 acks--> ACTIVE <--> PAUSED
+       ^                               |                   |
+       +------ telemetry silent for link_loss_timeout_s ---+  (and handshake timeouts)
+
+* HANDSHAKE: SET_MESSAGE_INTERVAL(LOCAL_POSITION_NED, dt), REQUEST_MESSAGE(SYSTEM_TIME),
+  DO_SET_MODE(GUIDED), ARM, each resent every ``ack_timeout_s`` (``retries`` tries) until its
+  COMMAND_ACK says ACCEPTED; on timeout we say which step failed and start over.
+* ACTIVE: every LOCAL_POSITION_NED with a new ``time_boot_ms`` is one ``Pilot.step``; the
+  setpoint echoes that ``time_boot_ms`` (the lockstep frame counter).  A repeated observation
+  (the vehicle resending while it waits) gets the cached setpoint again, never a second step.
+  ODOMETRY and SIM_STATE never drive a step (SIM_STATE is truth; the companion never uses it).
+* PAUSED: someone else disarmed the vehicle or left GUIDED; we stop sending and do not fight
+  the operator; back to ACTIVE when it is armed in GUIDED again.  After a link loss or a vehicle
+  restart (``time_boot_ms`` going backwards) the whole handshake is redone.
+* Whenever control resumes after an interruption the Pilot is ``restart()``-ed so no sample of
+  its identification window links across the gap.
+
+The loop is ``poll(timeout_s)`` on an injectable clock and link, so tests drive it in-process.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol, cast
+
+import numpy as np
+
+from companion.errors import CompanionError, ConfigError, HandshakeTimeout
+from companion.link import (
+    MAV,
+    CommandAck,
+    CommandLong,
+    Heartbeat,
+    Inbound,
+    LocalPositionNed,
+    MavlinkLink,
+    Message,
+    SetpointLocalNed,
+    StatusText,
+    SystemTime,
+)
+
+__all__ = [
+    "SetpointMode",
+    "LinkSettings",
+    "Runner",
+    "RunnerState",
+    "exploration_rng",
+    "percentiles_us",
+    "TYPE_MASK_ACCEL",
+    "TYPE_MASK_VELOCITY",
+    "MODE_GUIDED",
+    "MODE_MANUAL",
+]
+
+#: SET_POSITION_TARGET_LOCAL_NED type masks: acceleration only / velocity only.
+TYPE_MASK_ACCEL = 0x0C3F
+TYPE_MASK_VELOCITY = 0x0DC7
+#: ArduSub custom modes.
+MODE_GUIDED = 4
+MODE_MANUAL = 19
+
+
+class SetpointMode(enum.StrEnum):
+    ACCEL = "accel"
+    VELOCITY = "velocity"  # v̂ + a·dt, for a real ArduSub (ignores acceleration-only targets)
+
+
+@dataclass(frozen=True)
+class LinkSettings:
+    """How the companion talks to its vehicle (times in seconds)."""
+
+    heartbeat_period_s: float = 1.0
+    link_loss_timeout_s: float = 1.0
+    ack_timeout_s: float = 0.5
+    retries: int = 5
+    time_budget_s: float = 0.05  # observation received -> setpoint sent
+    setpoint_mode: SetpointMode = SetpointMode.ACCEL
+    target_system: int = 1
+    target_component: int = 1
+    max_handshake_failures: int | None = None  # None: keep trying forever
+    report_period_s: float = 5.0  # how often "still waiting" is said
+
+    def __post_init__(self) -> None:
+        for name in ("heartbeat_period_s", "link_loss_timeout_s", "ack_timeout_s",
+                     "time_budget_s", "report_period_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ConfigError(f"{name}: expected a positive number of seconds, got {value!r}")
+        if self.retries < 1:
+            raise ConfigError(f"retries: expected an integer >= 1, got {self.retries}")
+        for name in ("target_system", "target_component"):
+            if not 1 <= getattr(self, name) <= 255:
+                raise ConfigError(f"{name}: expected 1..255, got {getattr(self, name)}")
+        if self.max_handshake_failures is not None and self.max_handshake_failures < 1:
+            raise ConfigError(
+                f"max_handshake_failures: expected >= 1 or None, got {self.max_handshake_failures}"
+            )
+
+
+class PilotLike(Protocol):
+    def step(self, observation: np.ndarray) -> tuple[np.ndarray, Any]: ...
+
+    def restart(self) -> None: ...
+
+
+class RunnerState(enum.Enum):
+    WAITING = "waiting for vehicle"
+    HANDSHAKE = "handshake"
+    ACTIVE = "active"
+    PAUSED = "paused"
+
+
+def exploration_rng(seed: int | None) -> np.random.Generator:
+    """The Pilot's exploration stream for ``seed``: the 4th child of ``SeedSequence(seed)``,
+    exactly ``simbridge.scenario.episode_streams(seed).exploration`` (the companion does not
+    import simbridge); None gives fresh OS entropy."""
+    if seed is None:
+        return np.random.default_rng()
+    if seed < 0:
+        raise ConfigError(f"seed: expected an integer >= 0, got {seed}")
+    return np.random.default_rng(np.random.SeedSequence(seed).spawn(4)[3])
+
+
+def percentiles_us(seconds: list[float]) -> dict[str, float | None]:
+    """p50/p99/max of durations in seconds, in microseconds (None when empty)."""
+    if not seconds:
+        return {"p50": None, "p99": None, "max": None}
+    arr = np.asarray(seconds, dtype=float) * 1e6
+    return {
+        "p50": float(np.percentile(arr, 50)),
+        "p99": float(np.percentile(arr, 99)),
+        "max": float(arr.max()),
+    }
+
+
+@dataclass
+class _HandshakeStep:
+    name: str
+    command: CommandLong
+    tries: int = 0
+    sent_s: float = -math.inf
+
+
+def _stderr(level: str, text: str) -> None:
+    print(f"companion: {text}" if level == "info" else f"companion: {level}: {text}",
+          file=sys.stderr, flush=True)
+
+
+class Runner:
+    """Drive ``pilot`` from the vehicle at the other end of ``link``; see the module docstring.
+
+    ``recorder`` (None: no logging) gets ``record_step(record, log_time_ns=, extra=)``,
+    ``log_event(level, text, log_time_ns=)`` and ``close()``.
+    """
+
+    def __init__(
+        self,
+        link: MavlinkLink,
+        pilot: PilotLike,
+        *,
+        dt_s: float,
+        settings: LinkSettings | None = None,
+        recorder: Any = None,
+        clock: Callable[[], float] = time.monotonic,
+        say: Callable[[str, str], None] = _stderr,
+    ) -> None:
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise ConfigError(f"dt_s: expected a positive number of seconds, got {dt_s}")
+        self.link = link
+        self.pilot = pilot
+        self.dt_s = dt_s
+        self.settings = settings or LinkSettings()
+        self.recorder = recorder
+        self.clock = clock
+        self._say = say
+        self.link.accept_system_ids = {self.settings.target_system}
+        self.state = RunnerState.WAITING
+        self.vehicle: Heartbeat | None = None
+        self._steps: list[_HandshakeStep] = []
+        self._stop = False
+        now = clock()
+        self._next_heartbeat_s = now
+        self._last_rx_s = -math.inf
+        self._last_report_s = now
+        self._epoch_us: int | None = None
+        self._last_t_ms: int | None = None
+        self._cached_setpoint: SetpointLocalNed | None = None
+        self._restart_pilot = False
+        # statistics
+        self.steps = 0
+        self.setpoints_sent = 0
+        self.setpoints_resent = 0
+        self.deadline_misses = 0
+        self.bad_observations = 0
+        self.handshakes = 0
+        self.handshake_failures = 0
+        self.link_losses = 0
+        self.vehicle_restarts = 0
+        self.latency_s: list[float] = []
+        self.pilot_step_s: list[float] = []
+        self.mpc_solve_s: list[float] = []
+        self.fallbacks: dict[str, int] = {}
+
+    # ------------------------------------------------------------------ public
+
+    def request_stop(self) -> None:
+        """Ask :meth:`run` to stop (safe from a signal handler)."""
+        self._stop = True
+
+    def run(self) -> None:
+        """Poll until :meth:`request_stop`; then disarm the vehicle and close."""
+        try:
+            while not self._stop:
+                self.poll(self._timeout_s())
+        finally:
+            self.shutdown()
+
+    def poll(self, timeout_s: float = 0.0) -> None:
+        """Receive what arrived within ``timeout_s``, react, and run the timers."""
+        inbound = self.link.recv(timeout_s)
+        newest: Inbound | None = None
+        for item in inbound:
+            if item.component_id != self.settings.target_component:
+                continue
+            self._last_rx_s = item.received_s
+            self.link.set_peer(item.address)
+            msg = item.message
+            if isinstance(msg, LocalPositionNed):
+                if newest is None or msg.time_boot_ms >= newest.message.time_boot_ms:  # type: ignore[union-attr]
+                    newest = item
+            else:
+                self._on_message(msg)
+        if newest is not None and self.state in (RunnerState.ACTIVE, RunnerState.PAUSED):
+            self._on_observation(newest)
+        self._timers(self.clock())
+
+    def shutdown(self) -> None:
+        """Disarm the vehicle if we may have armed it and it still answers; close everything."""
+        try:
+            if self.vehicle is not None and self.state is not RunnerState.WAITING:
+                self._disarm()
+        finally:
+            self._close_recorder()
+            self.link.close()
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "state": self.state.value,
+            "steps": self.steps,
+            "setpoints_sent": self.setpoints_sent,
+            "setpoints_resent": self.setpoints_resent,
+            "setpoint_mode": self.settings.setpoint_mode.value,
+            "time_budget_s": self.settings.time_budget_s,
+            "deadline_misses": self.deadline_misses,
+            "bad_observations": self.bad_observations,
+            "latency_us": percentiles_us(self.latency_s),
+            "pilot_step_us": percentiles_us(self.pilot_step_s),
+            "mpc_solve_us": percentiles_us(self.mpc_solve_s),
+            "fallbacks": sum(self.fallbacks.values()),
+            "fallback_reasons": dict(self.fallbacks),
+            "handshakes": self.handshakes,
+            "handshake_failures": self.handshake_failures,
+            "link_losses": self.link_losses,
+            "vehicle_restarts": self.vehicle_restarts,
+            "link": self.link.counters.as_dict(),
+        }
+
+    # ------------------------------------------------------------------ messages
+
+    def _on_message(self, msg: Message) -> None:
+        if isinstance(msg, Heartbeat):
+            self._on_heartbeat(msg)
+        elif isinstance(msg, CommandAck):
+            self._on_ack(msg)
+        elif isinstance(msg, SystemTime) and msg.time_unix_usec > 0:
+            epoch_us = int(msg.time_unix_usec) - int(msg.time_boot_ms) * 1000
+            jumped = self._epoch_us is not None and abs(epoch_us - self._epoch_us) > 1_000_000
+            self._epoch_us = epoch_us
+            if jumped and self.state in (RunnerState.ACTIVE, RunnerState.PAUSED):
+                self._vehicle_restarted("its SYSTEM_TIME epoch changed")
+        elif isinstance(msg, StatusText):
+            self.say("info", f"vehicle says: {msg.text}")
+
+    def _on_heartbeat(self, hb: Heartbeat) -> None:
+        if hb.autopilot == MAV.MAV_AUTOPILOT_INVALID or hb.type in (
+            MAV.MAV_TYPE_GCS,
+            MAV.MAV_TYPE_ONBOARD_CONTROLLER,
+        ):
+            return
+        self.vehicle = hb
+        guided = hb.armed and hb.custom_mode == MODE_GUIDED
+        if self.state is RunnerState.WAITING:
+            self.say(
+                "info",
+                f"vehicle {self.settings.target_system} is there (type {hb.type}, mode "
+                f"{hb.custom_mode}, {'armed' if hb.armed else 'disarmed'}): handshake",
+            )
+            self._begin_handshake()
+        elif self.state is RunnerState.ACTIVE and not guided:
+            what = "is disarmed" if not hb.armed else f"left GUIDED (mode {hb.custom_mode})"
+            self.say("warning", f"the vehicle {what}: setpoints stopped until it is armed in "
+                     "GUIDED again")
+            self.state = RunnerState.PAUSED
+        elif self.state is RunnerState.PAUSED and guided:
+            self.say("info", "the vehicle is armed in GUIDED again: control resumes")
+            self._activate()
+
+    def _on_ack(self, ack: CommandAck) -> None:
+        if self.state is not RunnerState.HANDSHAKE or not self._steps:
+            return
+        step = self._steps[0]
+        if ack.command != step.command.command:
+            return
+        if ack.result == MAV.MAV_RESULT_ACCEPTED:
+            self._steps.pop(0)
+            if self._steps:
+                self._send_step(self.clock())
+            else:
+                self.say("info", "handshake done: GUIDED and armed, control starts")
+                self._activate()
+        elif ack.result != MAV.MAV_RESULT_IN_PROGRESS:
+            self.say("warning", f"the vehicle refused {step.name} (MAV_RESULT {ack.result})")
+
+    def _vehicle_restarted(self, why: str) -> None:
+        self.vehicle_restarts += 1
+        self.say("warning", f"the vehicle restarted ({why}): redoing the handshake")
+        self._last_t_ms = None
+        self._begin_handshake()
+
+    def _on_observation(self, item: Inbound) -> None:
+        lpn = cast(LocalPositionNed, item.message)
+        t_ms = int(lpn.time_boot_ms)
+        if self._last_t_ms is not None and t_ms < self._last_t_ms:
+            self._vehicle_restarted(f"its time went back from {self._last_t_ms} to {t_ms} ms")
+            return
+        if self.state is not RunnerState.ACTIVE:
+            return
+        if t_ms == self._last_t_ms:
+            if self._cached_setpoint is not None:
+                self.link.send(self._cached_setpoint)
+                self.setpoints_resent += 1
+            return
+        obs = np.array([lpn.x_m, lpn.y_m, lpn.vx_m_s, lpn.vy_m_s], dtype=float)
+        if not np.all(np.isfinite(obs)):
+            self.bad_observations += 1
+            return
+        if self._restart_pilot:
+            self.pilot.restart()
+            self._restart_pilot = False
+        try:
+            command, record = self.pilot.step(obs)
+        except CompanionError as exc:
+            self.say("error", f"Pilot.step failed on the observation at {t_ms} ms: {exc}")
+            return
+        setpoint = self._setpoint(t_ms, np.asarray(command, dtype=float), record)
+        self.link.send(setpoint)
+        latency = self.clock() - item.received_s
+        self._last_t_ms = t_ms
+        self._cached_setpoint = setpoint
+        self.steps += 1
+        self.setpoints_sent += 1
+        self._account(record, latency)
+        self._record(record, t_ms, latency)
+
+    def _setpoint(self, t_ms: int, command: np.ndarray, record: Any) -> SetpointLocalNed:
+        s = self.settings
+        if s.setpoint_mode is SetpointMode.VELOCITY:
+            v = np.asarray(record.state_estimate, dtype=float)[2:4] + command * self.dt_s
+            return SetpointLocalNed(t_ms, s.target_system, s.target_component,
+                                    MAV.MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY,
+                                    velocity_m_s=(float(v[0]), float(v[1]), 0.0))
+        return SetpointLocalNed(t_ms, s.target_system, s.target_component,
+                                MAV.MAV_FRAME_LOCAL_NED, TYPE_MASK_ACCEL,
+                                accel_m_s2=(float(command[0]), float(command[1]), 0.0))
+
+    def _account(self, record: Any, latency_s: float) -> None:
+        self.latency_s.append(latency_s)
+        timing = getattr(record, "timing_s", None) or {}
+        if "total" in timing:
+            self.pilot_step_s.append(float(timing["total"]))
+        mpc = getattr(record, "mpc", None)
+        if mpc is not None:
+            self.mpc_solve_s.append(float(mpc.solve_time_s))
+            if mpc.fallback_reason:
+                self.fallbacks[mpc.fallback_reason] = self.fallbacks.get(mpc.fallback_reason, 0) + 1
+        if latency_s > self.settings.time_budget_s or bool(getattr(record, "deadline_missed", 0)):
+            self.deadline_misses += 1
+
+    # ------------------------------------------------------------------ handshake and timers
+
+    def _begin_handshake(self) -> None:
+        s = self.settings
+        ts, tc = s.target_system, s.target_component
+
+        def cmd(command: int, *params: float) -> CommandLong:
+            p = (tuple(float(x) for x in params) + (0.0,) * 7)[:7]
+            return CommandLong(command, p, ts, tc)  # type: ignore[arg-type]
+
+        self._steps = [
+            _HandshakeStep("the stream interval", cmd(MAV.MAV_CMD_SET_MESSAGE_INTERVAL,
+                           MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED, round(self.dt_s * 1e6))),
+            _HandshakeStep("the SYSTEM_TIME request", cmd(MAV.MAV_CMD_REQUEST_MESSAGE,
+                           MAV.MAVLINK_MSG_ID_SYSTEM_TIME)),
+            _HandshakeStep("GUIDED mode", cmd(MAV.MAV_CMD_DO_SET_MODE,
+                           MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_GUIDED)),
+            _HandshakeStep("arming", cmd(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)),
+        ]
+        self.state = RunnerState.HANDSHAKE
+        self.handshakes += 1
+        self._send_step(self.clock())
+
+    def _send_step(self, now: float) -> None:
+        step = self._steps[0]
+        c = step.command
+        self.link.send(CommandLong(c.command, c.params, c.target_system, c.target_component,
+                                   min(step.tries, 255)))
+        step.tries += 1
+        step.sent_s = now
+
+    def _activate(self) -> None:
+        if self.steps > 0:
+            self._restart_pilot = True
+        self._last_t_ms = None
+        self._cached_setpoint = None
+        self.state = RunnerState.ACTIVE
+
+    def _timers(self, now: float) -> None:
+        s = self.settings
+        if now >= self._next_heartbeat_s:
+            self.link.send(Heartbeat(MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID,
+                                     0, 0, MAV.MAV_STATE_ACTIVE))
+            self._next_heartbeat_s = now + s.heartbeat_period_s
+        if self.state is not RunnerState.WAITING and now - self._last_rx_s > s.link_loss_timeout_s:
+            self.link_losses += 1
+            self.say("warning", f"link lost: no telemetry from vehicle {s.target_system} for "
+                     f"{s.link_loss_timeout_s:.1f} s; setpoints stopped, waiting for it")
+            self.state = RunnerState.WAITING
+            self._steps = []
+            self._last_report_s = now
+            return
+        if self.state is RunnerState.HANDSHAKE and self._steps:
+            step = self._steps[0]
+            if now - step.sent_s >= s.ack_timeout_s:
+                if step.tries >= s.retries:
+                    self._handshake_failed(step, now)
+                else:
+                    self._send_step(now)
+        if self.state is RunnerState.WAITING and now - self._last_report_s >= s.report_period_s:
+            self.say("info", f"waiting for a heartbeat from vehicle {s.target_system}")
+            self._last_report_s = now
+
+    def _handshake_failed(self, step: _HandshakeStep, now: float) -> None:
+        s = self.settings
+        self.handshake_failures += 1
+        text = (f"handshake timeout: no ACCEPTED COMMAND_ACK for {step.name} after {step.tries} "
+                f"tries ({step.tries * s.ack_timeout_s:.1f} s)")
+        self.state = RunnerState.WAITING
+        self._steps = []
+        self._last_report_s = now
+        if s.max_handshake_failures is not None and self.handshake_failures >= s.max_handshake_failures:
+            raise HandshakeTimeout(f"{text}; giving up after {self.handshake_failures} attempts")
+        self.say("error", f"{text}; starting over at the next vehicle heartbeat")
+
+    def _timeout_s(self) -> float:
+        return max(0.0, min(0.05, self._next_heartbeat_s - self.clock()))
+
+    def _disarm(self) -> None:
+        s = self.settings
+        disarm = CommandLong(MAV.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,) * 7,
+                             s.target_system, s.target_component)
+        for attempt in range(2):
+            self.link.send(CommandLong(disarm.command, disarm.params, disarm.target_system,
+                                       disarm.target_component, attempt))
+            deadline = self.clock() + s.ack_timeout_s
+            while self.clock() < deadline:
+                for item in self.link.recv(min(0.05, max(0.0, deadline - self.clock()))):
+                    msg = item.message
+                    if isinstance(msg, CommandAck) and msg.command == disarm.command:
+                        self.say("info", "stopping: vehicle disarmed")
+                        return
+        self.say("warning", "stopping: the vehicle did not acknowledge the disarm command")
+
+    # ------------------------------------------------------------------ logging
+
+    def say(self, level: str, text: str) -> None:
+        self._say(level, text)
+        if self.recorder is not None:
+            try:
+                self.recorder.log_event(level, text, log_time_ns=self._log_time_ns(self._last_t_ms))
+            except Exception as exc:  # noqa: BLE001 - logging must never stop control
+                self._recorder_failed(exc)
+
+    def _log_time_ns(self, t_ms: int | None) -> int:
+        if self._epoch_us is None:
+            return time.time_ns()
+        return (self._epoch_us + (t_ms or 0) * 1000) * 1000
+
+    def _record(self, record: Any, t_ms: int, latency_s: float) -> None:
+        if self.recorder is None:
+            return
+        try:
+            self.recorder.record_step(
+                record,
+                log_time_ns=self._log_time_ns(t_ms),
+                extra={"time_boot_ms": t_ms, "latency_s": latency_s,
+                       "setpoint_mode": self.settings.setpoint_mode.value},
+            )
+        except Exception as exc:  # noqa: BLE001
+            self._recorder_failed(exc)
+
+    def _recorder_failed(self, exc: Exception) -> None:
+        self.recorder = None
+        self._say("error", f"recording stopped: {type(exc).__name__}: {exc}")
+
+    def _close_recorder(self) -> None:
+        if self.recorder is not None:
+            try:
+                self.recorder.close()
+            except Exception as exc:  # noqa: BLE001
+                self._say("error", f"closing the log failed: {exc}")
+            self.recorder = None

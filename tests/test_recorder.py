@@ -1,0 +1,436 @@
+"""The companion's MCAP recorder: schemas, content, threading/drops, crash safety."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from companion.config import ModelKind, PilotConfig, StateEstimatorKind
+from companion.identification import LeastSquaresResult
+from companion.inspect import read_log, summarize
+from companion.recorder import (
+    COMPANION_TOPICS,
+    McapRecorder,
+    RecorderError,
+    companion_log_path,
+    git_revision,
+)
+from companion.schemas import (
+    FOXGLOVE_SCHEMAS,
+    PROJECT_SCHEMAS,
+    schema,
+    strict_schema,
+    validator,
+)
+from simbridge.episode import run_episode
+from simbridge.scenario import episode_streams, load_scenario
+
+EPOCH_NS = 1_750_000_000_000_000_000
+DT_NS = 100_000_000
+HELPER = Path(__file__).with_name("recorder_kill_helper.py")
+
+
+def _episode(model=ModelKind.TFDE, estimator=StateEstimatorKind.KF, seed=3):
+    scenario = load_scenario("swirl").resolve(episode_streams(seed))
+    cfg = PilotConfig(model=model, state_estimator=estimator)
+    return run_episode(scenario, cfg, seed=seed, keep_records=True)
+
+
+@pytest.fixture(scope="module")
+def episode():
+    return _episode()
+
+
+def write_log(path, records, *, writer="process", events=(), extra_every=0, **kw):
+    rec = McapRecorder(path, metadata={"scenario": "swirl", "reach_radius_m": "1.0"},
+                       attachments={"companion.yaml": b"model: TFDE\n",
+                                    "scenario.yaml": b"disturbance: {type: swirl}\n"},
+                       writer=writer, **kw)
+    for i, r in enumerate(records):
+        extra = {"link_rx": i, "rtt_ms": 1.5, "mode": "GUIDED"} if extra_every and \
+            i % extra_every == 0 else None
+        rec.record_step(r, log_time_ns=EPOCH_NS + r.step * DT_NS, extra=extra)
+    for level, text, step in events:
+        rec.log_event(level, text, log_time_ns=EPOCH_NS + step * DT_NS)
+    rec.close()
+    return rec
+
+
+def read_raw(path):
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        messages = [(s, c, m, json.loads(m.data)) for s, c, m in reader.iter_messages()]
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+    return summary, messages, metadata, attachments
+
+
+@pytest.fixture(scope="module", params=["process", "thread"])
+def logged(request, episode, tmp_path_factory):
+    path = tmp_path_factory.mktemp(request.param) / "run.mcap"
+    rec = write_log(path, episode.records, writer=request.param,
+                    events=[("info", "handshake complete", 0), ("warning", "failsafe: late", 3)],
+                    extra_every=7)
+    return path, rec, read_raw(path)
+
+
+# ------------------------------------------------------------------------------ schemas
+
+
+def test_every_message_validates_against_its_strict_schema(logged):
+    _, _, (_, messages, _, _) = logged
+    assert messages
+    for schema_, channel, _, payload in messages:
+        assert schema_.encoding == "jsonschema" and channel.message_encoding == "json"
+        assert COMPANION_TOPICS[channel.topic] == schema_.name
+        validator(schema_.name).validate(payload)
+    topics = {c.topic for _, c, _, _ in messages}
+    assert topics == set(COMPANION_TOPICS), set(COMPANION_TOPICS) - topics
+
+
+def test_foxglove_topics_embed_the_vendored_schema_verbatim(logged):
+    _, _, (_, messages, _, _) = logged
+    seen = {}
+    for schema_, _, _, _ in messages:
+        seen[schema_.name] = json.loads(schema_.data)
+    for name in FOXGLOVE_SCHEMAS:
+        assert seen[name] == schema(name)
+        assert seen[name]["title"] == name
+
+
+def test_strict_schemas_reject_a_missing_field():
+    pose_msg = {"timestamp": {"sec": 1, "nsec": 0}, "frame_id": "ned",
+                "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                         "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}
+    validator("foxglove.PoseInFrame").validate(pose_msg)
+    del pose_msg["timestamp"]["nsec"]  # Foxglove's own schema does not require it
+    jsonschema.Draft202012Validator(schema("foxglove.PoseInFrame")).validate(pose_msg)
+    with pytest.raises(jsonschema.ValidationError, match="nsec"):
+        validator("foxglove.PoseInFrame").validate(pose_msg)
+    with pytest.raises(jsonschema.ValidationError):
+        validator("auv.Command.v1").validate({"step": 0, "phase": "mpc", "ax_m_s2": 0.0})
+
+
+def test_every_property_of_every_schema_is_required_in_strict_form():
+    def walk(node):
+        if isinstance(node, dict):
+            props = node.get("properties")
+            if isinstance(props, dict) and props:
+                assert set(node["required"]) == set(props)
+                assert node["additionalProperties"] is False
+            for v in node.values():
+                walk(v)
+        elif isinstance(node, list):
+            for v in node:
+                walk(v)
+
+    for name in (*FOXGLOVE_SCHEMAS, *PROJECT_SCHEMAS):
+        s = strict_schema(schema(name))
+        jsonschema.Draft202012Validator.check_schema(s)
+        walk(s)
+    for name, s in PROJECT_SCHEMAS.items():
+        assert "step" in s["properties"], name
+        assert re.fullmatch(r"auv\.[A-Za-z]+\.v\d+", name)
+
+
+# ------------------------------------------------------------------------------ content
+
+
+def test_times_are_the_callers_time_base(logged, episode):
+    _, _, (_, messages, _, _) = logged
+    for _, channel, msg, payload in messages:
+        assert msg.log_time == msg.publish_time
+        if "timestamp" in payload:
+            assert payload["timestamp"]["sec"] * 10**9 + payload["timestamp"]["nsec"] == \
+                msg.log_time
+        if "step" in payload:
+            assert msg.log_time == EPOCH_NS + payload["step"] * DT_NS, channel.topic
+
+
+def test_step_content_round_trips(logged, episode):
+    _, _, (_, messages, _, _) = logged
+    by_topic: dict[str, dict[int, dict]] = {}
+    for _, channel, _, payload in messages:
+        if "step" in payload:
+            by_topic.setdefault(channel.topic, {})[payload["step"]] = payload
+    for r in episode.records:
+        n = r.step
+        est = by_topic["/companion/estimate"][n]
+        assert [est["x_m"], est["y_m"], est["vx_m_s"], est["vy_m_s"]] == r.state_estimate.tolist()
+        assert est["covariance"] == r.covariance.ravel().tolist()  # row-major
+        obs = by_topic["/companion/observation"][n]
+        assert [obs["x_m"], obs["y_m"], obs["vx_m_s"], obs["vy_m_s"]] == r.observation.tolist()
+        model = by_topic["/companion/model"][n]
+        if r.a is None:
+            assert not model["has_model"] and model["a"] == []
+        else:
+            assert model["a"] == r.a.ravel().tolist() and model["b"] == r.b.ravel().tolist()
+        cmd = by_topic["/companion/command"][n]
+        assert [cmd["ax_m_s2"], cmd["ay_m_s2"]] == r.command.tolist()
+        mpc = by_topic["/companion/mpc"][n]
+        assert mpc["ran"] == (r.mpc is not None)
+        if r.mpc is not None:
+            assert mpc["solve_time_us"] == pytest.approx(r.mpc.solve_time_s * 1e6)
+            assert mpc["status"] == r.mpc.status.value
+            assert mpc["iterations"] == r.mpc.iterations
+            assert mpc["u0"] == r.mpc.u0.tolist()
+            np.testing.assert_allclose(np.reshape(mpc["plan_s"], (-1, 4)), r.mpc.plan_s,
+                                       atol=1e-6)
+            np.testing.assert_allclose(np.reshape(mpc["plan_u"], (-1, 2)), r.mpc.plan_u,
+                                       atol=1e-6)
+        timing = by_topic["/companion/timing"][n]
+        assert timing["total_us"] == pytest.approx(r.timing_s["total"] * 1e6)
+        dist = by_topic["/companion/disturbance"][n]
+        if r.disturbance is None:
+            assert dist["kind"] == "none"
+        else:
+            assert dist["kind"] == r.disturbance.kind.value
+            assert dist["params"] == list(r.disturbance.params)
+        if r.disturbance_update is not None:
+            fit = by_topic["/companion/disturbance_fit"][n]
+            assert [f["kind"] for f in fit["fits"]] == [f.kind.value for f in
+                                                        r.disturbance_update.fits]
+            assert [f["objective"] for f in fit["fits"]] == pytest.approx(
+                [f.objective for f in r.disturbance_update.fits])
+            if r.disturbance_update.selected is not None:
+                assert sum(f["selected"] for f in fit["fits"]) == 1
+        assert (n in by_topic.get("/companion/identification", {})) == \
+            (r.identification is not None)
+    assert len(by_topic["/companion/extra"]) == math.ceil(len(episode.records) / 7)
+    assert by_topic["/companion/extra"][7]["values"] == {"link_rx": 7, "rtt_ms": 1.5,
+                                                         "mode": "GUIDED"}
+
+
+def test_foxglove_scene_plan_and_events(logged, episode):
+    _, _, (_, messages, _, _) = logged
+    plans = [p for _, c, _, p in messages if c.topic == "/companion/plan"]
+    assert len(plans) == len(episode.records)
+    assert any(len(p["poses"]) == 21 for p in plans) and any(not p["poses"] for p in plans)
+    fields = [p for _, c, _, p in messages if c.topic == "/companion/field"]
+    assert fields and all(p["entities"][0]["id"] == "estimated_field" for p in fields)
+    assert any(p["entities"][0]["arrows"] for p in fields)
+    frames = {(p["parent_frame_id"], p["child_frame_id"])
+              for _, c, _, p in messages if c.topic == "/tf"}
+    assert frames == {("map", "ned"), ("ned", "auv")}
+    events = [p for _, c, _, p in messages if c.topic == "/events"]
+    assert [(e["level"], e["message"], e["name"]) for e in events] == [
+        (2, "handshake complete", "companion"), (3, "failsafe: late", "companion")]
+
+
+def test_metadata_attachments_and_summary(logged, episode):
+    path, rec, (summary, _, metadata, attachments) = logged
+    assert summary is not None and summary.chunk_indexes and summary.statistics.message_count
+    assert metadata["run"] == {"scenario": "swirl", "reach_radius_m": "1.0"}
+    versions = metadata["versions"]
+    for key in ("python", "numpy", "scipy", "piqp", "pymavlink", "mcap", "git_revision"):
+        assert versions[key], key
+    assert versions["git_revision"] == git_revision()
+    assert metadata["recorder"]["dropped"] == "0"
+    assert metadata["recorder"]["records"] == str(len(episode.records))
+    assert metadata["recorder"]["ended"] == "closed"
+    assert attachments == {"companion.yaml": b"model: TFDE\n",
+                           "scenario.yaml": b"disturbance: {type: swirl}\n"}
+    assert rec.stats["records"] == len(episode.records)
+    assert rec.stats["dropped"] == 0
+    assert rec.stats["bytes"] == path.stat().st_size
+
+
+def test_without_kf_and_with_non_finite_values(tmp_path):
+    result = _episode(model=ModelKind.T, estimator=StateEstimatorKind.NONE, seed=1)
+    records = list(result.records[:40])
+    ident = LeastSquaresResult(False, None, None, 3, float("inf"), "ill-conditioned")
+    records[5] = replace(records[5], identification=ident)
+    with_mpc = next(i for i, r in enumerate(records) if r.mpc is not None)
+    records[with_mpc] = replace(records[with_mpc],
+                                mpc=replace(records[with_mpc].mpc, max_slack=float("nan")))
+    path = tmp_path / "nokf.mcap"
+    write_log(path, records, writer="thread")
+    _, messages, _, _ = read_raw(path)
+    for s, _, _, payload in messages:
+        validator(s.name).validate(payload)
+    est = [p for _, c, _, p in messages if c.topic == "/companion/estimate"]
+    assert all(not p["has_covariance"] and p["covariance"] == [] for p in est)
+    ident_msgs = {p["step"]: p for _, c, _, p in messages if c.topic ==
+                  "/companion/identification"}
+    assert ident_msgs[records[5].step]["condition"] is None
+    mpc = {p["step"]: p for _, c, _, p in messages if c.topic == "/companion/mpc"}
+    assert mpc[records[with_mpc].step]["max_slack"] is None
+
+
+# ------------------------------------------------------------------------------ API details
+
+
+def test_companion_log_path(tmp_path):
+    folder = tmp_path / "logs" / "nested"
+    a = companion_log_path(folder)
+    assert folder.is_dir() and a.parent == folder
+    assert re.fullmatch(r"companion-\d{8}T\d{6}\.\d{3}Z\.mcap", a.name)
+    a.write_bytes(b"")
+    b = companion_log_path(folder)
+    assert b != a
+
+
+def test_bad_arguments_raise(tmp_path):
+    with pytest.raises(RecorderError, match="str -> str"):
+        McapRecorder(tmp_path / "a.mcap", metadata={"x": 1}, attachments={})
+    with pytest.raises(RecorderError, match="bytes"):
+        McapRecorder(tmp_path / "a.mcap", metadata={}, attachments={"a": "text"})
+    rec = McapRecorder(tmp_path / "b.mcap", metadata={}, attachments={}, writer="thread")
+    with pytest.raises(RecorderError, match="level"):
+        rec.log_event("loud", "x", log_time_ns=0)
+    rec.close()
+
+
+def test_close_is_idempotent_and_later_records_are_counted_drops(tmp_path, episode, caplog):
+    rec = McapRecorder(tmp_path / "c.mcap", metadata={}, attachments={})
+    rec.record_step(episode.records[0], log_time_ns=EPOCH_NS)
+    rec.close()
+    rec.close()
+    with caplog.at_level(logging.WARNING, logger="companion.recorder"):
+        rec.record_step(episode.records[1], log_time_ns=EPOCH_NS + DT_NS)
+    assert rec.stats["dropped"] == 1 and rec.stats["records"] == 1
+    assert "dropped step 1 (closed)" in caplog.text
+    assert summarize(read_log(tmp_path / "c.mcap"))["steps"] == 1
+
+
+def test_a_full_queue_drops_counts_logs_and_records_it(tmp_path, episode, caplog):
+    path = tmp_path / "drops.mcap"
+    rec = McapRecorder(path, metadata={}, attachments={}, queue_size=1)
+    with caplog.at_level(logging.WARNING, logger="companion.recorder"):
+        for k in range(600):  # far faster than the writer converts (~0.3 ms each)
+            r = episode.records[k % len(episode.records)]
+            rec.record_step(replace(r, step=k), log_time_ns=EPOCH_NS + k * DT_NS)
+    rec.close()
+    stats = rec.stats
+    assert stats["dropped"] > 0
+    assert stats["records"] + stats["dropped"] == 600
+    assert "queue full" in caplog.text
+    summary = summarize(read_log(path))
+    assert summary["dropped"] == stats["dropped"]
+    assert summary["steps"] == stats["records"]
+    assert any("dropped" in text for text in summary["events"]["notable"])
+
+
+def test_record_step_is_cheap(tmp_path, episode):
+    rec = McapRecorder(tmp_path / "cheap.mcap", metadata={}, attachments={})
+    times = []
+    for r in episode.records:
+        t0 = time.perf_counter()
+        rec.record_step(r, log_time_ns=EPOCH_NS + r.step * DT_NS)
+        times.append(time.perf_counter() - t0)
+        time.sleep(0.001)
+    rec.close()
+    assert np.median(times) < 100e-6, np.median(times)  # benchmark figure is ~10 us
+
+
+def test_flushes_about_once_a_second_while_running(tmp_path, episode):
+    path = tmp_path / "live.mcap"
+    rec = McapRecorder(path, metadata={}, attachments={}, flush_interval_s=0.2)
+    for r in episode.records[:30]:
+        rec.record_step(r, log_time_ns=EPOCH_NS + r.step * DT_NS)
+    time.sleep(0.8)
+    live = read_log(path)  # the writer is still running: no summary yet
+    assert not live.finished and live.recovered
+    assert summarize(live)["steps"] == 30
+    rec.close()
+    assert read_log(path).finished
+
+
+# ------------------------------------------------------------------------------ crash safety
+
+
+def _start_helper(out: Path, *extra: str) -> subprocess.Popen[str]:
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    return subprocess.Popen([sys.executable, str(HELPER), str(out), *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def _wait_for_step(proc: subprocess.Popen[str], step: int) -> int:
+    assert proc.stdout is not None
+    last = -1
+    for line in proc.stdout:
+        if line.startswith("recorded"):
+            last = int(line.split()[1])
+            if last >= step:
+                return last
+    raise AssertionError(f"helper ended early: {proc.stderr.read() if proc.stderr else ''}")
+
+
+@pytest.mark.e2e
+def test_sigkill_of_the_whole_process_group_loses_at_most_about_a_second(tmp_path):
+    """Writer child and producer both SIGKILLed (10 Hz, real time): the unfinished file keeps
+    every step up to at most the last second (10 steps + the one in flight)."""
+    out = tmp_path / "killed.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, str(HELPER), str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, env=dict(os.environ, OPENBLAS_NUM_THREADS="1"), start_new_session=True)
+    try:
+        last = _wait_for_step(proc, 25)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+    log = read_log(out)
+    s = summarize(log)
+    assert not log.finished and log.recovered
+    assert s["missing_steps"] == 0 and s["first_step"] == 0
+    lost = last + 1 - s["steps"]
+    assert 0 <= lost <= 11, (last, s["steps"])
+
+
+@pytest.mark.e2e
+def test_sigkill_of_the_producer_alone_leaves_a_finished_file(tmp_path):
+    """The writer child sees EOF on its input and finishes the file: nothing handed over is
+    lost."""
+    out = tmp_path / "parent-killed.mcap"
+    proc = _start_helper(out, "--truth", str(tmp_path / "truth.mcap"))
+    try:
+        last = _wait_for_step(proc, 15)
+    finally:
+        proc.kill()
+        proc.communicate()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and not read_log(out).finished:
+        time.sleep(0.1)
+    log = read_log(out)
+    assert log.finished
+    assert log.metadata["recorder"]["ended"].startswith("input closed")
+    assert last + 1 - summarize(log)["steps"] <= 1
+    truth = read_log(tmp_path / "truth.mcap")
+    assert truth.finished and len(truth.topic("/simbridge/truth")) >= last
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_sigint_and_sigterm_leave_a_finished_indexed_file(tmp_path, sig):
+    out = tmp_path / f"sig{int(sig)}.mcap"
+    proc = _start_helper(out)
+    try:
+        last = _wait_for_step(proc, 8)
+        proc.send_signal(sig)
+        stdout, _ = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    assert "closed" in stdout
+    with open(out, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.chunk_indexes
+    log = read_log(out)
+    assert log.finished and not log.recovered
+    s = summarize(log)
+    assert s["last_step"] >= last and s["missing_steps"] == 0
+    assert log.metadata["recorder"]["ended"] == "closed"
