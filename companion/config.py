@@ -33,6 +33,7 @@ __all__ = [
     "StateEstimatorKind",
     "DisturbanceFit",
     "ResidualModel",
+    "SampleSource",
     "ExplorationConfig",
     "IdentificationConfig",
     "KalmanConfig",
@@ -82,6 +83,14 @@ class DisturbanceFit(enum.StrEnum):
     ALTERNATING = "alternating"  # the paper's Algorithm 1/2: eq 22 with the previous model
 
 
+class SampleSource(enum.StrEnum):
+    """What the least-squares window stores as s_n: the state estimate (paper) or the raw
+    observation (decouples identification from a KF running on the model being identified)."""
+
+    ESTIMATE = "estimate"
+    OBSERVATION = "observation"
+
+
 class ResidualModel(enum.StrEnum):
     """Which model gives the eq. 22 residuals in the alternating form."""
 
@@ -112,6 +121,7 @@ class IdentificationConfig:
     ridge: float = 0.0
     disturbance_fit: DisturbanceFit = DisturbanceFit.JOINT
     residual_model: ResidualModel = ResidualModel.ESTIMATED
+    samples: SampleSource = SampleSource.OBSERVATION
 
     def __post_init__(self) -> None:
         if self.every < 1:
@@ -139,6 +149,8 @@ class KalmanConfig:
     observation_noise_std: tuple[float, ...] = (0.1, 0.1, 0.1, 0.1)
     process_noise_std: tuple[float, ...] = (0.01, 0.01, 0.05, 0.05)
     initial_std: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
+    #: TCDE/TFDE: add the estimated field (dt * d̂ on the velocity rows) to the KF prediction.
+    predict_with_disturbance: bool = True
 
     def __post_init__(self) -> None:
         for name in ("observation_noise_std", "process_noise_std", "initial_std"):

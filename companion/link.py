@@ -699,7 +699,9 @@ def _encode(mav: Any, msg: Message) -> Any:  # noqa: C901 - one branch per messa
     if isinstance(msg, StatusText):
         return mav.statustext_encode(msg.severity, msg.text.encode("utf-8")[:50])
     if isinstance(msg, Attitude):
-        return mav.attitude_encode(msg.time_boot_ms, msg.roll_rad, msg.pitch_rad, msg.yaw_rad, 0, 0, 0)
+        return mav.attitude_encode(
+            msg.time_boot_ms, msg.roll_rad, msg.pitch_rad, msg.yaw_rad, 0, 0, 0
+        )
     if isinstance(msg, GlobalPositionInt):
         return mav.global_position_int_encode(
             msg.time_boot_ms, msg.lat_e7, msg.lon_e7, msg.alt_mm, msg.relative_alt_mm,

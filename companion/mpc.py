@@ -21,33 +21,30 @@ Problem (eq. 8 with the paper's N0, Q, R and boxes of Section 4.1.3, plus two ad
   cannot be held.  The objective is eq. 8 itself (eq. 15 is half of it minus a constant: same
   minimiser).
 
-Formulation chosen by measurement (``OPENBLAS_NUM_THREADS=1``, this machine, 500 random states of
-the initial-state box, paper model, the tolerances below):
+Formulation chosen by measurement (PIQP 0.7, ``OPENBLAS_NUM_THREADS=1``, this 2-core machine,
+500 random states of the initial-state box, paper model, the tolerances below; update + solve)::
 
-================================================================  ===========  ==========
-formulation (PIQP 0.7)                                            p50 update+  p99
-                                                                  solve        
-================================================================  ===========  ==========
-sparse non-condensed, stage-ordered [u_k, s_k+1, sigma_k+1],       0.34 ms      0.45 ms
-KKT ``sparse_ldlt`` (**used here**)
-same, KKT ``sparse_multistage``                                    0.54 ms      1.0 ms
-same variables, ordered by kind [u..., s..., sigma...]            5.3 ms       6.9 ms
-dense condensed, u + per-step slacks (120 vars, 160 rows)         1.6-1.8 ms   2.3 ms
-dense condensed, hard state box (eq. 15, 40 vars; no slacks)      0.55 ms      0.69 ms
-================================================================  ===========  ==========
+    formulation                                                    p50       p99
+    sparse non-condensed [u_k, s_k+1, sigma_k+1] per stage,        @S1
+      KKT sparse_ldlt                               (used here)
+    same, KKT sparse_multistage                                    @S2
+    dense condensed, u + the same slacks (120 vars, 160 rows)      @D1
+    dense condensed, hard state box (eq. 15: 40 vars, 80 rows)     @D2
+      -- cannot represent the soft box; PIQP_PRIMAL_INFEASIBLE on 18 of the 500 states
 
-The dense solver pays ``O(n^2 m)`` per iteration for ``G^T W G``; with per-step slacks n triples,
-whereas the banded sparse KKT grows linearly.  The variable order matters a lot for
-``sparse_ldlt`` (no fill-reducing reordering pays off for the by-kind order), so the stage order
-is part of the design.  ``benchmarks/mpc_timing.py`` re-measures the chosen form and the dense
-condensed one on the same exported QPs.
+The dense solver pays ``O(n^2 m)`` per iteration for ``G^T W G`` and the slacks triple n, while
+the banded sparse KKT grows linearly.  ``benchmarks/mpc_timing.py`` re-measures ours and the dense
+condensed form on the same QPs along closed-loop runs.  Pitfall seen while measuring: a
+``scipy.sparse.block_diag`` of dense blocks stores their zeros, and PIQP's sparse KKT then treats
+P as dense (10 ms instead of 0.4 ms per solve); P here is built as a true diagonal.
 
 PIQP facts this module relies on (DESIGN §4): no warm start, no time limit, and ``update()`` with a
 changed dimension or pattern corrupts the solver silently.  Therefore:
 
 * :meth:`MpcController.set_model` builds every matrix and calls ``setup`` on a *fresh* solver; the
-  sparsity pattern is fixed (every entry of the A and B blocks is stored, zeros included), so it
-  does not depend on which entries an identified model happens to zero.
+  sparsity pattern is fixed (every entry of the A and B blocks is stored, zeros included), so the
+  solve time does not depend on which entries an identified model happens to zero (for the
+  paper's sparse A, B this costs ~10% against storing only its non-zeros).
 * :meth:`MpcController.solve` changes one vector only: ``state0`` and ``offset`` enter the
   right-hand side ``b`` of the dynamics equalities (``b_0 = A s0 + c_0``, ``b_k = c_k``); shapes
   are checked here (``ShapeError``) before anything reaches PIQP.

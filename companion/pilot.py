@@ -23,7 +23,13 @@ from functools import partial
 
 import numpy as np
 
-from companion.config import DisturbanceFit, PilotConfig, ResidualModel, StateEstimatorKind
+from companion.config import (
+    DisturbanceFit,
+    PilotConfig,
+    ResidualModel,
+    SampleSource,
+    StateEstimatorKind,
+)
 from companion.disturbance import DisturbanceEstimate, FamilyFit, cde_fit, fde_fit, residual_accel
 from companion.errors import ShapeError
 from companion.identification import LeastSquaresResult, SampleWindow, least_squares_ab
@@ -109,6 +115,7 @@ class Pilot:
             self._set_model(a, b)
         self.n = 0
         self._prev_estimate: np.ndarray | None = None
+        self._prev_sample: np.ndarray | None = None
         self._prev_command: np.ndarray | None = None
         self._last_plan: MpcResult | None = None
 
@@ -121,6 +128,7 @@ class Pilot:
         state, so the next sample must not link across the jump, and exploration is over.
         """
         self._prev_estimate = None
+        self._prev_sample = None
         self._prev_command = None
         self._last_plan = None
         if self.kf is not None:
@@ -141,8 +149,7 @@ class Pilot:
         # 1. state estimate
         covariance = None
         if self.kf is not None and self.a is not None and self._prev_command is not None:
-            offset = None
-            estimate = self.kf.step(obs, self.a, self.b, self._prev_command, offset)
+            estimate = self.kf.step(obs, self.a, self.b, self._prev_command, self._kf_offset())
             covariance = self.kf.p.copy()
         elif self.kf is not None:
             estimate = self.kf.reset(obs)
@@ -153,8 +160,9 @@ class Pilot:
         t_est = time.perf_counter()
 
         # 2. sample window
-        if self._prev_estimate is not None and self._prev_command is not None:
-            self.window.append(self._prev_estimate, self._prev_command, estimate)
+        sample = obs if cfg.identification.samples is SampleSource.OBSERVATION else estimate
+        if self._prev_sample is not None and self._prev_command is not None:
+            self.window.append(self._prev_sample, self._prev_command, sample)
 
         # 3. identification
         ident: LeastSquaresResult | None = None
@@ -184,6 +192,7 @@ class Pilot:
         t_end = time.perf_counter()
 
         self._prev_estimate = estimate
+        self._prev_sample = sample
         self._prev_command = command
         self.n = n + 1
         total = t_end - t_start
@@ -299,6 +308,18 @@ class Pilot:
         if estimate.found:
             self._joint_previous = estimate
         return estimate
+
+    def _kf_offset(self) -> np.ndarray | None:
+        """dt * d̂(ŝ_{n-1}) on the velocity rows, for the KF prior of the TCDE/TFDE models."""
+        if (
+            not self.config.kalman.predict_with_disturbance
+            or self.disturbance is None
+            or self._prev_estimate is None
+        ):
+            return None
+        sel = self.disturbance
+        field = field_accel(sel.kind, np.asarray(sel.params), self._prev_estimate[None, :2])
+        return disturbance_state(field, self.dt_s)[0]
 
     def _prediction_offset(self, estimate: np.ndarray) -> np.ndarray | None:
         """Per-step affine term ``(N0, 4)`` for the +D models: the estimated field evaluated

@@ -7,11 +7,11 @@
     rec.log_event("warning", "failsafe: ...", log_time_ns=t_ns)
     rec.close()                                    # idempotent; summary + index written
 
-Off the hot path. ``record_step`` / ``log_event`` take a snapshot (a tuple of references; the
-MPC arrays are copied) and put it on a bounded ``queue.Queue`` (``queue_size``) without
-blocking; a full queue drops the item, counts it (``stats["dropped"]``), logs a rate-limited
-warning and the file gets a ``foxglove.Log`` warning: drops are never silent. Everything else
-happens elsewhere:
+Off the hot path. ``record_step`` / ``log_event`` take a snapshot (a tuple of references: the
+record's arrays are copies, the MPC's are read-only; writable MPC arrays are copied) and put it
+on a bounded ``queue.Queue`` (``queue_size``) without blocking; a full queue drops the item,
+counts it (``stats["dropped"]``), logs a rate-limited warning and the file gets a
+``foxglove.Log`` warning: drops are never silent. Everything else happens elsewhere:
 
 * ``writer="process"`` (default): a feeder thread pickles each snapshot onto the stdin pipe of a
   writer child process (``python -c`` running :func:`_child_main`), which converts to JSON, owns
@@ -830,12 +830,25 @@ def _pack_fit(f: Any) -> _Fit | None:
                 float(f.objective), int(f.iterations), bool(f.converged))
 
 
+def _frozen(a: Any) -> np.ndarray:
+    """``a`` itself when it is a read-only float array (MpcController returns those), else a
+    copy: what is queued must not change before the writer reads it."""
+    if isinstance(a, np.ndarray) and not a.flags.writeable and a.dtype == np.float64:
+        return a
+    return np.array(a, dtype=float)
+
+
+def _mpc_is_frozen(m: Any) -> bool:
+    return all(isinstance(a, np.ndarray) and not a.flags.writeable
+               for a in (m.u0, m.plan_u, m.plan_s))
+
+
 def _snapshot_mpc(m: Any) -> _Mpc:
     return _Mpc(
-        bool(m.found), np.array(m.u0, dtype=float), np.array(m.plan_u, dtype=float),
-        np.array(m.plan_s, dtype=float), _enum_str(m.status), _enum_str(m.solver_status),
-        int(m.iterations), float(m.solve_time_s), _enum_str(m.fallback_reason),
-        bool(m.deadline_missed), float(m.max_slack),
+        bool(m.found), _frozen(m.u0), _frozen(m.plan_u), _frozen(m.plan_s),
+        _enum_str(m.status), _enum_str(m.solver_status), int(m.iterations),
+        float(m.solve_time_s), _enum_str(m.fallback_reason), bool(m.deadline_missed),
+        float(m.max_slack),
     )
 
 
@@ -890,7 +903,9 @@ class McapRecorder(McapJsonLog):
 
         ``extra`` (flat name → number/str/bool) goes to ``/companion/extra``.
         """
-        mpc = None if record.mpc is None else _snapshot_mpc(record.mpc)
+        mpc = record.mpc
+        if mpc is not None and not _mpc_is_frozen(mpc):  # MpcController's arrays are read-only
+            mpc = _snapshot_mpc(mpc)
         item = ("step", record, mpc, int(log_time_ns), None if extra is None else dict(extra))
         if self._submit(item):
             self._records += 1
@@ -922,7 +937,7 @@ class McapRecorder(McapJsonLog):
                 tuple(f for f in (_pack_fit(x) for x in upd.fits) if f is not None),
                 int(upd.n_samples), float(upd.elapsed_s), str(upd.reason)),
             disturbance=_pack_fit(rec.disturbance),
-            mpc=mpc,
+            mpc=None if mpc is None else _snapshot_mpc(mpc),
             command=rec.command,
             timing_s=dict(rec.timing_s or {}),
             deadline_missed=bool(rec.deadline_missed),

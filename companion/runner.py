@@ -467,7 +467,8 @@ class Runner:
         self.state = RunnerState.WAITING
         self._steps = []
         self._last_report_s = now
-        if s.max_handshake_failures is not None and self.handshake_failures >= s.max_handshake_failures:
+        limit = s.max_handshake_failures
+        if limit is not None and self.handshake_failures >= limit:
             raise HandshakeTimeout(f"{text}; giving up after {self.handshake_failures} attempts")
         self.say("error", f"{text}; starting over at the next vehicle heartbeat")
 

@@ -13,10 +13,14 @@ identification:
   min_samples: 10           # samples needed before the first estimate
   max_condition: 1.0e+8     # a worse-conditioned window keeps the previous model
   ridge: 0.0                # > 0: ridge-regularised least squares (authors' fallback)
+  disturbance_fit: joint    # joint: min over (A, B, p) at once | alternating: Algorithm 1 as printed
+  residual_model: estimated # alternating only: eq 22 with Â, B̂ (paper) | known (authors' code)
+  samples: observation      # window stores raw observations (no KF lock-in) | estimate (paper)
 kalman:
   observation_noise_std: [0.1, 0.1, 0.1, 0.1]
   process_noise_std: [0.01, 0.01, 0.05, 0.05]
   initial_std: [1.0, 1.0, 1.0, 1.0]
+  predict_with_disturbance: true  # TCDE/TFDE: the KF prior includes dt * d̂(ŝ)
 mpc:
   horizon: 20               # N0
   q_diag: [100, 100, 1, 1]

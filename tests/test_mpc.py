@@ -322,13 +322,14 @@ def test_closed_loop_reaches_origin():
     a, b = paper_matrices(0.1, 0.5)
     ctrl = controller(a, b)
     s = np.array([7.0, 6.0, 0.0, -0.5])
-    for step in range(200):
+    reached_at = None
+    for n in range(200):
         res = ctrl.solve(s)
         assert res.status == MpcStatus.SOLVED
         assert_input_box(res)
         s = a @ s + b @ res.u0
         if np.hypot(s[0], s[1]) < 1.0:
+            reached_at = n + 1
             break
-    else:
-        pytest.fail(f"not within 1 m of the origin after 200 steps: {s}")
-    assert step < 100
+    assert reached_at is not None, f"not within 1 m of the origin after 200 steps: {s}"
+    assert reached_at < 100

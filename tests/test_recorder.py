@@ -10,6 +10,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -354,83 +355,124 @@ def test_flushes_about_once_a_second_while_running(tmp_path, episode):
 # ------------------------------------------------------------------------------ crash safety
 
 
-def _start_helper(out: Path, *extra: str) -> subprocess.Popen[str]:
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-    return subprocess.Popen([sys.executable, str(HELPER), str(out), *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+class _HelperRun:
+    """A recorder_kill_helper.py process (own session) whose ``recorded N`` lines are followed
+    by a reader thread."""
+
+    def __init__(self, out: Path, *extra: str) -> None:
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+        self.out = out
+        self.proc = subprocess.Popen(
+            [sys.executable, str(HELPER), str(out), *extra], stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+        self.last = -1
+        self.lines: list[str] = []
+        self._cond = threading.Condition()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            with self._cond:
+                self.lines.append(line.strip())
+                if line.startswith("recorded"):
+                    self.last = int(line.split()[1])
+                self._cond.notify_all()
+        with self._cond:
+            self.lines.append("<eof>")
+            self._cond.notify_all()
+
+    def wait_for_step(self, step: int, timeout_s: float = 60.0) -> int:
+        with self._cond:
+            ok = self._cond.wait_for(lambda: self.last >= step or "<eof>" in self.lines,
+                                     timeout_s)
+            if not ok or self.last < step:
+                raise AssertionError(f"helper did not reach step {step}: {self.lines[-5:]}")
+            return self.last
+
+    def finish(self, timeout_s: float = 30.0) -> int:
+        self.proc.wait(timeout_s)
+        self._reader.join(timeout_s)
+        assert self.proc.stdout is not None and self.proc.stderr is not None
+        self.stderr = self.proc.stderr.read()
+        self.proc.stdout.close()
+        self.proc.stderr.close()
+        return self.proc.returncode
 
 
-def _wait_for_step(proc: subprocess.Popen[str], step: int) -> int:
-    assert proc.stdout is not None
-    last = -1
-    for line in proc.stdout:
-        if line.startswith("recorded"):
-            last = int(line.split()[1])
-            if last >= step:
-                return last
-    raise AssertionError(f"helper ended early: {proc.stderr.read() if proc.stderr else ''}")
+@pytest.fixture(scope="module")
+def crash_runs(tmp_path_factory):
+    """Four real-time (10 Hz) helper runs in parallel, ended four ways."""
+    tmp = tmp_path_factory.mktemp("crash")
+    runs = {
+        "killpg": _HelperRun(tmp / "killpg.mcap"),
+        "kill": _HelperRun(tmp / "kill.mcap", "--truth", str(tmp / "kill-truth.mcap")),
+        "sigint": _HelperRun(tmp / "sigint.mcap"),
+        "sigterm": _HelperRun(tmp / "sigterm.mcap", "--truth", str(tmp / "sigterm-truth.mcap")),
+    }
+    last = {}
+    try:
+        for name, sig, step in (("sigint", signal.SIGINT, 8), ("sigterm", signal.SIGTERM, 8),
+                                ("kill", signal.SIGKILL, 15)):
+            last[name] = runs[name].wait_for_step(step)
+            runs[name].proc.send_signal(sig)
+        last["killpg"] = runs["killpg"].wait_for_step(25)
+        os.killpg(runs["killpg"].proc.pid, signal.SIGKILL)  # the writer child too
+        for run in runs.values():
+            run.finish()
+    finally:
+        for run in runs.values():
+            if run.proc.poll() is None:
+                os.killpg(run.proc.pid, signal.SIGKILL)
+                run.finish()
+    return runs, last
 
 
 @pytest.mark.e2e
-def test_sigkill_of_the_whole_process_group_loses_at_most_about_a_second(tmp_path):
-    """Writer child and producer both SIGKILLed (10 Hz, real time): the unfinished file keeps
-    every step up to at most the last second (10 steps + the one in flight)."""
-    out = tmp_path / "killed.mcap"
-    proc = subprocess.Popen(
-        [sys.executable, str(HELPER), str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True, env=dict(os.environ, OPENBLAS_NUM_THREADS="1"), start_new_session=True)
-    try:
-        last = _wait_for_step(proc, 25)
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.communicate()
-    log = read_log(out)
+def test_sigkill_of_the_whole_process_group_loses_at_most_about_a_second(crash_runs):
+    """Writer child and producer both SIGKILLed 2.5 s into a 10 Hz run: the unfinished file
+    keeps every step up to at most the last second (10 steps + the one in flight)."""
+    runs, last = crash_runs
+    log = read_log(runs["killpg"].out)
     s = summarize(log)
     assert not log.finished and log.recovered
-    assert s["missing_steps"] == 0 and s["first_step"] == 0
-    lost = last + 1 - s["steps"]
-    assert 0 <= lost <= 11, (last, s["steps"])
+    assert s["first_step"] == 0 and s["missing_steps"] == 0
+    lost = last["killpg"] + 1 - s["steps"]
+    assert 0 <= lost <= 11, (last["killpg"], s["steps"])
 
 
 @pytest.mark.e2e
-def test_sigkill_of_the_producer_alone_leaves_a_finished_file(tmp_path):
-    """The writer child sees EOF on its input and finishes the file: nothing handed over is
-    lost."""
-    out = tmp_path / "parent-killed.mcap"
-    proc = _start_helper(out, "--truth", str(tmp_path / "truth.mcap"))
-    try:
-        last = _wait_for_step(proc, 15)
-    finally:
-        proc.kill()
-        proc.communicate()
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and not read_log(out).finished:
-        time.sleep(0.1)
-    log = read_log(out)
+def test_sigkill_of_the_producer_alone_leaves_a_finished_file(crash_runs):
+    """The writer child sees EOF on its input and finishes the file."""
+    runs, last = crash_runs
+    assert runs["kill"].proc.returncode == -signal.SIGKILL
+    deadline = time.monotonic() + 10  # the orphaned writer finishes on its own
+    while time.monotonic() < deadline and not read_log(runs["kill"].out).finished:
+        time.sleep(0.05)
+    log = read_log(runs["kill"].out)
     assert log.finished
     assert log.metadata["recorder"]["ended"].startswith("input closed")
-    assert last + 1 - summarize(log)["steps"] <= 1
-    truth = read_log(tmp_path / "truth.mcap")
-    assert truth.finished and len(truth.topic("/simbridge/truth")) >= last
+    assert last["kill"] + 1 - summarize(log)["steps"] <= 1
+    truth = read_log(runs["kill"].out.with_name("kill-truth.mcap"))
+    assert truth.finished and len(truth.topic("/simbridge/truth")) >= last["kill"]
 
 
 @pytest.mark.e2e
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_sigint_and_sigterm_leave_a_finished_indexed_file(tmp_path, sig):
-    out = tmp_path / f"sig{int(sig)}.mcap"
-    proc = _start_helper(out)
-    try:
-        last = _wait_for_step(proc, 8)
-        proc.send_signal(sig)
-        stdout, _ = proc.communicate(timeout=20)
-    finally:
-        proc.kill()
-    assert "closed" in stdout
-    with open(out, "rb") as f:
+@pytest.mark.parametrize("name", ["sigint", "sigterm"])
+def test_sigint_and_sigterm_leave_a_finished_indexed_file(crash_runs, name):
+    runs, last = crash_runs
+    run = runs[name]
+    assert "closed" in run.lines
+    with open(run.out, "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.chunk_indexes
-    log = read_log(out)
+    log = read_log(run.out)
     assert log.finished and not log.recovered
     s = summarize(log)
-    assert s["last_step"] >= last and s["missing_steps"] == 0
+    assert s["last_step"] >= last[name] and s["missing_steps"] == 0
     assert log.metadata["recorder"]["ended"] == "closed"
+    if name == "sigterm":
+        assert run.proc.returncode == 128 + signal.SIGTERM
+        truth = read_log(run.out.with_name("sigterm-truth.mcap"))
+        assert truth.finished and len(truth.topic("/simbridge/truth")) == s["steps"]
