@@ -114,17 +114,34 @@ def joint_constant_fit(projected_target: np.ndarray, basis: np.ndarray) -> Famil
     return FamilyFit(DisturbanceKind.CONSTANT, params, float(np.sum(e * e)), 0, True)
 
 
-def _bounds(kind: DisturbanceKind, options: FdeOptions) -> list[tuple[float, float]]:
+def _theta_bounds(kind: DisturbanceKind, options: FdeOptions) -> list[tuple[float, float]]:
+    """Bounds of the non-linear parameters (centre, width) of a non-constant family."""
     b = options.param_bound
     if kind in (DisturbanceKind.HCURRENT, DisturbanceKind.VCURRENT):
-        return [(-b, b), (-b, b), (options.min_width_m, b)]
-    return [(-b, b)] * 3
+        return [(-b, b), (options.min_width_m, b)]
+    return [(-b, b), (-b, b)]
 
 
-def _clip_start(kind: DisturbanceKind, params: Iterable[float], options: FdeOptions) -> np.ndarray:
-    p = np.array(list(params), dtype=float)
-    lo, hi = np.array(_bounds(kind, options)).T
-    return np.clip(p, lo, hi)
+class _ReducedProblem:
+    """``k`` eliminated: for centre/width ``theta`` the optimal ``k`` is closed form (the field
+    is ``k * G(theta)``), and by the envelope theorem the gradient in ``theta`` is the partial
+    gradient of :func:`joint_objective_and_gradient` at that ``k``."""
+
+    def __init__(self, kind, positions, y_tilde, basis, k_bound) -> None:
+        self.kind, self.positions, self.y, self.basis, self.k_bound = (
+            kind, positions, y_tilde, basis, k_bound
+        )  # fmt: skip
+        self.k = 0.0
+
+    def __call__(self, theta: np.ndarray) -> tuple[float, np.ndarray]:
+        unit = np.concatenate([[1.0], theta])
+        g_t = project_out(self.basis, field_accel(self.kind, unit, self.positions))
+        gg = float(np.sum(g_t * g_t))
+        k = float(np.sum(g_t * self.y)) / gg if gg > 1e-300 else 0.0
+        self.k = k = float(np.clip(k, -self.k_bound, self.k_bound))
+        e = self.y - k * g_t
+        jac = field_jacobian(self.kind, unit, self.positions)[:, :, 1:]
+        return float(np.sum(e * e)), -2.0 * k * np.einsum("mcp,mc->p", jac, e)
 
 
 def joint_fit(
@@ -166,29 +183,28 @@ def joint_fit(
             if kind is DisturbanceKind.CONSTANT:
                 fits.append(joint_constant_fit(y_tilde, basis))
                 continue
-            candidates = [_clip_start(kind, p, options) for p in starts.get(kind, ())]
-            candidates = [c for c in candidates if np.all(np.isfinite(c))]
-            if not candidates:
+            bounds = _theta_bounds(kind, options)
+            lo, hi = np.array(bounds).T
+            thetas = [np.clip(np.asarray(p, dtype=float)[1:], lo, hi) for p in starts.get(kind, ())]
+            thetas = [th for th in thetas if np.all(np.isfinite(th))]
+            if not thetas:
                 continue
-
-            def fun(p: np.ndarray, kind: DisturbanceKind = kind) -> tuple[float, np.ndarray]:
-                return joint_objective_and_gradient(kind, p, positions, y_tilde, basis)
-
-            values = [fun(c)[0] for c in candidates]
-            x0 = candidates[int(np.nanargmin(values))]
+            problem = _ReducedProblem(kind, positions, y_tilde, basis, options.param_bound)
+            values = [problem(th)[0] for th in thetas]
+            x0 = thetas[int(np.nanargmin(values))]
             res = minimize(
-                fun,
+                problem,
                 x0,
                 jac=True,
                 method="L-BFGS-B",
-                bounds=_bounds(kind, options),
+                bounds=bounds,
                 options={"maxiter": options.max_iter, "ftol": 1e-15, "gtol": 1e-10},
             )
-            x, f_x = (res.x, float(res.fun)) if math.isfinite(res.fun) else (x0, min(values))
+            theta = res.x if math.isfinite(res.fun) else x0
+            f_x, _ = problem(theta)  # also sets problem.k for this theta
             if math.isfinite(f_x):
-                fits.append(
-                    FamilyFit(kind, canonical_params(kind, x), f_x, int(res.nit), bool(res.success))
-                )
+                params = canonical_params(kind, (problem.k, *theta))
+                fits.append(FamilyFit(kind, params, f_x, int(res.nit), bool(res.success)))
     if not fits:
         return DisturbanceEstimate(False, None, (), m, time.perf_counter() - t0, "no finite fit")
     best = min(fits, key=lambda f: f.objective)

@@ -1,0 +1,178 @@
+"""``simbridge bench``: solver and Pilot timings, side by side on the same states, in one run.
+
+1. MPC step: closed-loop episodes of the known-model Pilot (model K) in the shipped scenarios
+   give the visited states; each state is solved by our controller (PIQP ``update + solve``,
+   ``MpcResult.solve_time_s``) and its exported QP (the very same soft-box QP) by scipy SLSQP,
+   the paper's tool, and by DAQP, an exact active-set solver, as the reference.  SLSQP is slow,
+   so it sees every k-th state; the speedup is the ratio of medians over that same subsample.
+2. Pilot.step for K and TFDE (partial observation, KF) over the shipped scenarios.
+3. The disturbance updates: the whole re-estimation step of TFDE (FDE fits, joint fit, least
+   squares) and of TCDE, from the same episodes.
+
+Figures are medians and p99s of wall time on this machine; nothing here asserts a threshold.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from importlib import metadata
+from typing import Any
+
+import numpy as np
+
+__all__ = ["register", "run_bench"]
+
+
+def _pct(values_s: list[float], scale: float) -> dict[str, float]:
+    arr = np.asarray(values_s, dtype=float) * scale
+    return {
+        "p50": round(float(np.percentile(arr, 50)), 3),
+        "p99": round(float(np.percentile(arr, 99)), 3),
+        "n": int(arr.size),
+    }
+
+
+def _versions() -> dict[str, str]:
+    out = {}
+    for name in ("numpy", "scipy", "piqp", "daqp", "pymavlink", "mcap"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def _machine() -> dict[str, Any]:
+    return {
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "processor": platform.machine(),
+        "cpus": os.cpu_count(),
+        "openblas_num_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
+    }
+
+
+def _episodes(model: str, *, seeds: range, noise: float, estimator: str, keep: bool = True):
+    from companion.config import ModelKind, PilotConfig, StateEstimatorKind
+    from simbridge.episode import run_episode
+    from simbridge.scenario import episode_streams, load_scenario, scenario_names
+
+    cfg = PilotConfig(model=ModelKind(model), state_estimator=StateEstimatorKind(estimator))
+    for name in scenario_names():
+        spec = load_scenario(name)
+        for seed in seeds:
+            scenario = spec.resolve(episode_streams(seed), noise_std=noise)
+            yield run_episode(scenario, cfg, seed=seed, keep_records=keep)
+
+
+def _mpc_comparison(seeds: range, slsqp_every: int) -> dict[str, Any]:
+    from companion.model import paper_matrices
+    from companion.mpc import MpcController, MpcSettings
+    from simbridge.qp_baselines import BaselineError, solve_daqp, solve_slsqp
+
+    states = [
+        rec.state_estimate
+        for ep in _episodes("K", seeds=seeds, noise=0.0, estimator="none")
+        for rec in ep.records
+        if rec.mpc is not None
+    ]
+    ctrl = MpcController(MpcSettings())
+    ctrl.set_model(*paper_matrices())
+    ours, daqp_s, slsqp_s, ours_sub = [], [], [], []
+    max_du0_daqp = 0.0
+    slsqp_failures = 0
+    for i, s0 in enumerate(states):
+        res = ctrl.solve(s0)
+        ours.append(res.solve_time_s)
+        qp = ctrl.export_qp()
+        t0 = time.perf_counter()
+        z = solve_daqp(qp)
+        daqp_s.append(time.perf_counter() - t0)
+        if res.found:
+            max_du0_daqp = max(max_du0_daqp, float(np.abs(qp.u0(z) - res.u0).max()))
+        if i % slsqp_every == 0:
+            t0 = time.perf_counter()
+            try:
+                solve_slsqp(qp)
+            except BaselineError:
+                slsqp_failures += 1
+            slsqp_s.append(time.perf_counter() - t0)
+            ours_sub.append(res.solve_time_s)
+    speedup = float(np.median(slsqp_s) / np.median(ours_sub))
+    return {
+        "states": len(states),
+        "mpc_step_us": _pct(ours, 1e6),
+        "reference_solver": "daqp",
+        "reference_step_us": _pct(daqp_s, 1e6),
+        "reference_max_abs_u0_diff": max_du0_daqp,
+        "slsqp_step_us": _pct(slsqp_s, 1e6),
+        "slsqp_failures": slsqp_failures,
+        "speedup_vs_slsqp": round(speedup, 1),
+    }
+
+
+def run_bench(*, seeds: int = 4, slsqp_every: int = 10) -> dict[str, Any]:
+    """All figures of ``simbridge bench`` as one JSON-able dict."""
+    t_start = time.perf_counter()
+    seed_range = range(seeds)
+    out: dict[str, Any] = {"machine": _machine(), "versions": _versions()}
+    out.update(_mpc_comparison(seed_range, slsqp_every))
+    pilot: dict[str, Any] = {}
+    updates: dict[str, list[float]] = {"TFDE": [], "TCDE": []}
+    for model in ("K", "TFDE", "TCDE"):
+        step_s: list[float] = []
+        for ep in _episodes(model, seeds=seed_range, noise=0.1, estimator="kf"):
+            step_s.extend(rec.timing_s["total"] for rec in ep.records)
+            if model in updates:
+                updates[model].extend(
+                    rec.timing_s["identify"] for rec in ep.records if rec.disturbance_update
+                )
+        if model != "TCDE":
+            pilot[model] = _pct(step_s, 1e6)
+    out["pilot_step_us"] = pilot
+    out["fde_update_ms"] = _pct(updates["TFDE"], 1e3)
+    out["cde_update_ms"] = _pct(updates["TCDE"], 1e3)
+    out["wall_s"] = round(time.perf_counter() - t_start, 1)
+    return out
+
+
+def format_bench(r: dict[str, Any]) -> str:
+    def row(name: str, d: dict[str, float], unit: str) -> str:
+        return f"  {name:<34s} p50 {d['p50']:>9.1f} {unit}   p99 {d['p99']:>9.1f} {unit}   (n={d['n']})"
+
+    lines = [
+        f"simbridge bench — {r['machine']['platform']}, {r['machine']['cpus']} cpus, "
+        f"OPENBLAS_NUM_THREADS={r['machine']['openblas_num_threads']}",
+        f"MPC step on {r['states']} closed-loop states (same QP for every solver):",
+        row("PIQP (ours, update + solve)", r["mpc_step_us"], "µs"),
+        row("scipy SLSQP (paper's tool)", r["slsqp_step_us"], "µs"),
+        row("DAQP (reference)", r["reference_step_us"], "µs"),
+        f"  speedup vs SLSQP (ratio of medians)  {r['speedup_vs_slsqp']}x;"
+        f"  max |u0 - u0_daqp| {r['reference_max_abs_u0_diff']:.2e}",
+        "Pilot.step (partial observation, KF):",
+        row("K", r["pilot_step_us"]["K"], "µs"),
+        row("TFDE", r["pilot_step_us"]["TFDE"], "µs"),
+        "Disturbance re-estimation step:",
+        row("TFDE (FDE + joint fit + LS)", r["fde_update_ms"], "ms"),
+        row("TCDE (CDE + LS)", r["cde_update_ms"], "ms"),
+        f"versions: {', '.join(f'{k} {v}' for k, v in r['versions'].items())}; wall {r['wall_s']} s",
+    ]
+    return "\n".join(lines)
+
+
+def _bench(args: argparse.Namespace) -> int:
+    result = run_bench(seeds=args.seeds, slsqp_every=args.slsqp_every)
+    print(json.dumps(result) if args.json else format_bench(result))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction, handlers: dict) -> None:
+    p = sub.add_parser("bench", help="time the MPC (vs SLSQP and DAQP), Pilot.step and FDE")
+    p.add_argument("--seeds", type=int, default=4, help="episodes per shipped scenario")
+    p.add_argument("--slsqp-every", type=int, default=10, help="SLSQP solves every k-th state")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    handlers["bench"] = _bench
