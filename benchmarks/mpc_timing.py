@@ -9,9 +9,12 @@ controller (PIQP, sparse stage-ordered form) and its exported condensed QP (``ex
 * DAQP (every state), also the accuracy reference for ``u_0``;
 * PIQP ``DenseSolver`` on the same condensed QP (every state; set up once, ``c`` / ``h_u``
   updated), the formulation the module did not choose;
-* scipy SLSQP, the paper's tool (every ``--slsqp-every``-th state: it is ~300x slower), on the
-  same soft QP and on the paper's hard QP of eq. 15 (``hard_state_box=True``: u only, smaller;
-  skipped where infeasible), plus DAQP on that hard QP.
+* scipy SLSQP, the paper's tool (every ``--slsqp-every``-th state: it is slow), on the same soft
+  QP and on the paper's hard QP of eq. 15 (``hard_state_box=True``: u only, smaller; skipped where
+  infeasible) in four set-ups: as in ``solve_slsqp`` (scaled objective, ftol 1e-7), scipy's
+  defaults unscaled (probably the paper's use), ftol 1e-10, and with the Cholesky change of
+  variables (``precondition=True``, a best case that makes SLSQP a QP solver); plus DAQP on the
+  hard QP.
 
 "ours" is ``MpcResult.solve_time_s`` (PIQP update + solve); "ours, call" the wall time of the whole
 ``solve()`` call (vector assembly, checks, result).  Speedups are ratios of medians over the same
@@ -46,6 +49,8 @@ from simbridge.qp_baselines import (  # noqa: E402
 )
 
 DT_S = 0.1
+#: A tighter SLSQP stopping tolerance, to see what accuracy costs it on the hard QP.
+TIGHT_FTOL = 1e-10
 
 
 def closed_loop(
@@ -112,7 +117,21 @@ def pct(xs: list[float], q: float) -> float:
 
 
 def row(name: str, xs: list[float], extra: str = "") -> None:
+    if not xs:
+        print(f"  {name:<40s} {0:>6d} {'-':>10s} {'-':>10s}  {extra}")
+        return
     print(f"  {name:<40s} {len(xs):>6d} {pct(xs, 50):>10.0f} {pct(xs, 99):>10.0f}  {extra}")
+
+
+def acc(errs: list[float], failed: int, ref: str) -> str:
+    """Accuracy of u_0 against ``ref``: median, max, count above 1e-3, failures."""
+    if not errs:
+        return f"failed {failed}"
+    e = np.asarray(errs)
+    return (
+        f"|u0 - {ref}| p50 {np.median(e):.1e} max {e.max():.1e}, "
+        f">1e-3: {int(np.sum(e > 1e-3))}, failed {failed}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -143,7 +162,6 @@ def main(argv: list[str] | None = None) -> int:
         t, z = timed(solve_daqp, qp)
         daqp_s.append(t)
         err_ours.append(float(np.max(np.abs(qp.u0(z) - u0))))
-    err_ours_arr = np.asarray(err_ours)
 
     dense_s, dense_u0 = dense_piqp_times(qps, st)
     dense_err = [
@@ -153,6 +171,9 @@ def main(argv: list[str] | None = None) -> int:
     sub = list(range(0, n, max(1, args.slsqp_every)))
     slsqp_s, slsqp_err, slsqp_fail = [], [], 0
     hard_slsqp_s, hard_daqp_s, hard_err, hard_fail, hard_infeasible = [], [], [], 0, 0
+    pre_s, pre_err, pre_fail = [], [], 0
+    tight_s, tight_err, tight_fail = [], [], 0
+    naive_s, naive_err, naive_fail = [], [], 0
     for i in sub:
         qp = qps[i]
         try:
@@ -174,6 +195,24 @@ def main(argv: list[str] | None = None) -> int:
             hard_err.append(float(np.max(np.abs(qh.u0(z) - qh.u0(zh)))))
         except BaselineError:
             hard_fail += 1
+        try:  # scipy's defaults, unscaled objective: probably how the paper used it
+            t, z = timed(solve_slsqp, qh, ftol=1e-6, objective_scale=1.0)
+            naive_s.append(t)
+            naive_err.append(float(np.max(np.abs(qh.u0(z) - qh.u0(zh)))))
+        except BaselineError:
+            naive_fail += 1
+        try:
+            t, z = timed(solve_slsqp, qh, ftol=TIGHT_FTOL)
+            tight_s.append(t)
+            tight_err.append(float(np.max(np.abs(qh.u0(z) - qh.u0(zh)))))
+        except BaselineError:
+            tight_fail += 1
+        try:
+            t, z = timed(solve_slsqp, qh, precondition=True)
+            pre_s.append(t)
+            pre_err.append(float(np.max(np.abs(qh.u0(z) - qh.u0(zh)))))
+        except BaselineError:
+            pre_fail += 1
 
     ours_sub = [solve_s[i] for i in sub]
     print(
@@ -181,21 +220,17 @@ def main(argv: list[str] | None = None) -> int:
         f"(MPC fallbacks: {fallbacks}); SLSQP on every {args.slsqp_every}-th ({len(sub)} states)"
     )
     print(f"  {'solver':<40s} {'n':>6s} {'p50 us':>10s} {'p99 us':>10s}  accuracy / notes")
-    row("ours: PIQP sparse, update+solve", solve_s,
-        f"|u0 - DAQP| max {err_ours_arr.max():.1e}, p99 {np.percentile(err_ours_arr, 99):.1e}")
+    row("ours: PIQP sparse, update+solve", solve_s, acc(err_ours, 0, "DAQP"))
     row("ours: whole solve() call", call_s)
     row("ours, SLSQP subsample", ours_sub)
     row("DAQP, same soft QP", daqp_s)
-    row("PIQP dense condensed, same soft QP", dense_s,
-        f"|u0 - ours| max {max(dense_err):.1e}, unsolved {len(dense_u0) - len(dense_err)}")
-    row("SLSQP, same soft QP", slsqp_s,
-        f"|u0 - ours| p50 {np.median(slsqp_err):.1e} max {max(slsqp_err):.1e}, "
-        f">1e-3: {sum(e > 1e-3 for e in slsqp_err)}, failed {slsqp_fail}")
-    if hard_slsqp_s:
-        row("DAQP, paper's hard QP (eq. 15)", hard_daqp_s, f"infeasible: {hard_infeasible}")
-        row("SLSQP, paper's hard QP (eq. 15)", hard_slsqp_s,
-            f"|u0 - DAQP| p50 {np.median(hard_err):.1e} max {max(hard_err):.1e}, "
-            f">1e-3: {sum(e > 1e-3 for e in hard_err)}, failed {hard_fail}")  # fmt: skip
+    row("PIQP dense condensed, same soft QP", dense_s, acc(dense_err, n - len(dense_err), "ours"))
+    row("SLSQP, same soft QP", slsqp_s, acc(slsqp_err, slsqp_fail, "ours"))
+    row("DAQP, paper's hard QP (eq. 15)", hard_daqp_s, f"infeasible: {hard_infeasible}")
+    row("SLSQP, paper's hard QP (eq. 15)", hard_slsqp_s, acc(hard_err, hard_fail, "DAQP"))
+    row("SLSQP, hard QP, scipy defaults, unscaled", naive_s, acc(naive_err, naive_fail, "DAQP"))
+    row(f"SLSQP, hard QP, ftol {TIGHT_FTOL:g}", tight_s, acc(tight_err, tight_fail, "DAQP"))
+    row("SLSQP, hard QP, Cholesky-preconditioned", pre_s, acc(pre_err, pre_fail, "DAQP"))
 
     med_ours = float(np.median(ours_sub))
     speed_soft = float(np.median(slsqp_s)) / med_ours
@@ -203,12 +238,24 @@ def main(argv: list[str] | None = None) -> int:
     if hard_slsqp_s:
         speed_hard = float(np.median(hard_slsqp_s)) / med_ours
         print(f"speedup vs SLSQP on the paper's smaller hard QP: {speed_hard:.0f}x")
+    if naive_s:
+        speed_naive = float(np.median(naive_s)) / med_ours
+        print(f"speedup vs SLSQP on the hard QP with scipy defaults: {speed_naive:.0f}x")
+    if tight_s:
+        speed_tight = float(np.median(tight_s)) / med_ours
+        print(f"speedup vs SLSQP on the hard QP at ftol {TIGHT_FTOL:g}: {speed_tight:.0f}x")
+    if pre_s:
+        speed_pre = float(np.median(pre_s)) / med_ours
+        print(f"speedup vs preconditioned SLSQP on the hard QP (best case): {speed_pre:.0f}x")
     print(f"speedup vs DAQP, same soft QP: {np.median(daqp_s) / np.median(solve_s):.1f}x")
     p50 = pct(solve_s, 50)
     ok_time = p50 <= 500.0
     ok_speed = speed_soft >= 30.0
     print(f"\ntarget median <= 500 us: {'PASS' if ok_time else 'FAIL'} ({p50:.0f} us)")
     print(f"target >= 30x SLSQP (same QP): {'PASS' if ok_speed else 'FAIL'} ({speed_soft:.0f}x)")
+    if hard_slsqp_s:
+        verdict = "PASS" if speed_hard >= 30.0 else "FAIL"
+        print(f"target >= 30x SLSQP (paper's hard QP, eq. 15): {verdict} ({speed_hard:.0f}x)")
     return 0 if ok_time and ok_speed else 1
 
 

@@ -21,22 +21,23 @@ Problem (eq. 8 with the paper's N0, Q, R and boxes of Section 4.1.3, plus two ad
   cannot be held.  The objective is eq. 8 itself (eq. 15 is half of it minus a constant: same
   minimiser).
 
-Formulation chosen by measurement (PIQP 0.7, ``OPENBLAS_NUM_THREADS=1``, this 2-core machine,
-500 random states of the initial-state box, paper model, the tolerances below; update + solve)::
+Formulation chosen by measurement (PIQP 0.7, ``OPENBLAS_NUM_THREADS=1``, this 2-core machine
+shared with other jobs, 500 random states of the initial-state box, paper model, the tolerances
+below; median of update + solve)::
 
-    formulation                                                    p50       p99
-    sparse non-condensed [u_k, s_k+1, sigma_k+1] per stage,        @S1
-      KKT sparse_ldlt                               (used here)
-    same, KKT sparse_multistage                                    @S2
-    dense condensed, u + the same slacks (120 vars, 160 rows)      @D1
-    dense condensed, hard state box (eq. 15: 40 vars, 80 rows)     @D2
-      -- cannot represent the soft box; PIQP_PRIMAL_INFEASIBLE on 18 of the 500 states
+    sparse non-condensed, stage-wise [u_k, s_k+1, sigma_k+1], KKT sparse_ldlt  0.46 ms  (used)
+    same, KKT sparse_multistage                                                0.63 ms
+    dense condensed, u + the same slacks (120 variables, 160 rows)             1.90 ms
+    dense condensed, hard state box (eq. 15: 40 variables, 80 rows)            0.34 ms
+      (cannot hold the soft box: PIQP_PRIMAL_INFEASIBLE on 18 of the 500 states)
 
-The dense solver pays ``O(n^2 m)`` per iteration for ``G^T W G`` and the slacks triple n, while
-the banded sparse KKT grows linearly.  ``benchmarks/mpc_timing.py`` re-measures ours and the dense
-condensed form on the same QPs along closed-loop runs.  Pitfall seen while measuring: a
-``scipy.sparse.block_diag`` of dense blocks stores their zeros, and PIQP's sparse KKT then treats
-P as dense (10 ms instead of 0.4 ms per solve); P here is built as a true diagonal.
+Along closed-loop runs (``benchmarks/mpc_timing.py``, 2000 states) the chosen form takes
+0.35-0.37 ms median (0.43-0.46 ms for the whole ``solve()`` call); the dense form of the same QP
+1.6-1.8 ms.  The dense solver pays ``O(n^2 m)`` per iteration for ``G^T W G`` and the slacks
+triple n, while the banded sparse KKT grows linearly (the variable order barely matters: 0.44 ms
+ordered by kind).  Pitfall seen while measuring: a ``scipy.sparse.block_diag`` of dense blocks
+stores their zeros, and PIQP's sparse KKT then treats P as dense (10 ms instead of 0.4 ms per
+solve); P here is built as a true diagonal.
 
 PIQP facts this module relies on (DESIGN §4): no warm start, no time limit, and ``update()`` with a
 changed dimension or pattern corrupts the solver silently.  Therefore:
@@ -316,8 +317,8 @@ class MpcController:
     """Receding-horizon controller: :meth:`set_model` once per model, :meth:`solve` every step."""
 
     def __init__(self, settings: MpcSettings | None = None) -> None:
-        self.settings = settings if settings is not None else MpcSettings()
-        st = self.settings
+        self._settings = settings if settings is not None else MpcSettings()
+        st = self._settings
         n = st.horizon
         self._n_var = n * _STAGE
         self._n_eq = n * N_STATE
@@ -343,6 +344,11 @@ class MpcController:
         self._b_vec = np.zeros(self._n_eq)
 
     # ------------------------------------------------------------------ model
+    @property
+    def settings(self) -> MpcSettings:
+        """The (frozen) settings; fixed for the controller's life (they size the QP)."""
+        return self._settings
+
     @property
     def has_model(self) -> bool:
         return self._solver is not None

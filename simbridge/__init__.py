@@ -1,1 +1,1 @@
-"""simbridge: software-in-the-loop simulator of the disturbed AUV (MAVLink vehicle, episodes, sweeps)."""
+"""simbridge: SITL simulator of the disturbed AUV (MAVLink vehicle, episodes, sweeps)."""

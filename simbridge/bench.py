@@ -82,7 +82,7 @@ def _mpc_comparison(seeds: range, slsqp_every: int) -> dict[str, Any]:
     ]
     ctrl = MpcController(MpcSettings())
     ctrl.set_model(*paper_matrices())
-    ours, daqp_s, slsqp_s, ours_sub = [], [], [], []
+    ours, daqp_s, slsqp_s, ours_sub, slsqp15_s = [], [], [], [], []
     max_du0_daqp = 0.0
     slsqp_failures = 0
     for i, s0 in enumerate(states):
@@ -102,6 +102,13 @@ def _mpc_comparison(seeds: range, slsqp_every: int) -> dict[str, Any]:
                 slsqp_failures += 1
             slsqp_s.append(time.perf_counter() - t0)
             ours_sub.append(res.solve_time_s)
+            # The paper's own, smaller problem: eq. 15 over u only, hard state box.
+            t0 = time.perf_counter()
+            try:
+                solve_slsqp(ctrl.export_qp(hard_state_box=True))
+                slsqp15_s.append(time.perf_counter() - t0)
+            except BaselineError:
+                pass
     speedup = float(np.median(slsqp_s) / np.median(ours_sub))
     return {
         "states": len(states),
@@ -112,6 +119,8 @@ def _mpc_comparison(seeds: range, slsqp_every: int) -> dict[str, Any]:
         "slsqp_step_us": _pct(slsqp_s, 1e6),
         "slsqp_failures": slsqp_failures,
         "speedup_vs_slsqp": round(speedup, 1),
+        "slsqp_eq15_step_us": _pct(slsqp15_s, 1e6),
+        "speedup_vs_slsqp_eq15": round(float(np.median(slsqp15_s) / np.median(ours_sub)), 1),
     }
 
 
@@ -142,7 +151,8 @@ def run_bench(*, seeds: int = 4, slsqp_every: int = 10) -> dict[str, Any]:
 
 def format_bench(r: dict[str, Any]) -> str:
     def row(name: str, d: dict[str, float], unit: str) -> str:
-        return f"  {name:<34s} p50 {d['p50']:>9.1f} {unit}   p99 {d['p99']:>9.1f} {unit}   (n={d['n']})"
+        p50, p99 = f"{d['p50']:>9.1f} {unit}", f"{d['p99']:>9.1f} {unit}"
+        return f"  {name:<40s} p50 {p50}   p99 {p99}   (n={d['n']})"
 
     lines = [
         f"simbridge bench — {r['machine']['platform']}, {r['machine']['cpus']} cpus, "
@@ -150,8 +160,10 @@ def format_bench(r: dict[str, Any]) -> str:
         f"MPC step on {r['states']} closed-loop states (same QP for every solver):",
         row("PIQP (ours, update + solve)", r["mpc_step_us"], "µs"),
         row("scipy SLSQP (paper's tool)", r["slsqp_step_us"], "µs"),
+        row("scipy SLSQP on eq 15 (hard box, u only)", r["slsqp_eq15_step_us"], "µs"),
         row("DAQP (reference)", r["reference_step_us"], "µs"),
-        f"  speedup vs SLSQP (ratio of medians)  {r['speedup_vs_slsqp']}x;"
+        f"  speedup vs SLSQP (ratio of medians)  {r['speedup_vs_slsqp']}x same QP, "
+        f"{r['speedup_vs_slsqp_eq15']}x vs eq 15;"
         f"  max |u0 - u0_daqp| {r['reference_max_abs_u0_diff']:.2e}",
         "Pilot.step (partial observation, KF):",
         row("K", r["pilot_step_us"]["K"], "µs"),
@@ -159,7 +171,8 @@ def format_bench(r: dict[str, Any]) -> str:
         "Disturbance re-estimation step:",
         row("TFDE (FDE + joint fit + LS)", r["fde_update_ms"], "ms"),
         row("TCDE (CDE + LS)", r["cde_update_ms"], "ms"),
-        f"versions: {', '.join(f'{k} {v}' for k, v in r['versions'].items())}; wall {r['wall_s']} s",
+        "versions: " + ", ".join(f"{k} {v}" for k, v in r["versions"].items()),
+        f"wall {r['wall_s']} s",
     ]
     return "\n".join(lines)
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from scipy.linalg import solve_triangular
 from scipy.optimize import minimize
 
 from companion.mpc import DenseQP
@@ -100,29 +101,57 @@ def solve_slsqp(
     ftol: float = 1e-7,
     maxiter: int = 500,
     objective_scale: float | None = None,
+    precondition: bool = False,
 ) -> np.ndarray:
     """Solve ``qp`` with scipy's SLSQP (analytic gradient and constraint Jacobian).
 
     SLSQP's stopping test is absolute on the objective and its line search is sensitive to the
     objective's scale, so the objective is multiplied by ``objective_scale`` (default
     ``1 / max(1, max diag P)``, ~0.04 for the paper's weights).  Measured on 20 MPC QPs of the
-    initial-state box: unscaled, 12 of 20 soft QPs fail ("positive directional derivative in
-    line search") at ``ftol = 1e-6``; scaled, ``ftol = 1e-7`` solves all with ``u_0`` within
-    ~1e-7 of DAQP (1e-10 on the hard QP of eq. 15).  Tighter ``ftol`` brings the failures back.
+    initial-state box: unscaled, 12 of 20 soft QPs fail ("positive directional derivative for
+    linesearch") at ``ftol = 1e-6``; scaled, ``ftol = 1e-7`` solves them.  SLSQP builds its
+    Hessian by BFGS from the identity and stops on a small objective change, so on these
+    ill-conditioned QPs (Hessian eigenvalues 0.2..150) it often stops early: ``u_0`` errors of
+    1e-3..0.5 on a sizeable share of closed-loop states, with "success" (the benchmark reports it).
+    The scaling is a trade-off: near the origin (small objectives) the scaled problem stops
+    earlier (closed-loop median ``u_0`` error on the hard QP 2e-3, against 3e-4 unscaled with
+    scipy's default ``ftol``, which however fails more often far from it).
+
+    ``precondition=True`` substitutes ``z = L^-T y`` with ``P = L L^T`` so the Hessian is the
+    identity BFGS starts from (the bounds become general rows): on the hard QP of eq. 15 it
+    converges in 2-3 iterations to ~1e-8.  That is SLSQP turned into a QP solver rather than the
+    paper's use of it; it is offered for a best-case comparison.  On the soft QP it mostly fails
+    with status 8.
     """
     p = np.asarray(qp.P, dtype=float)
     c = np.asarray(qp.c, dtype=float)
     g = np.asarray(qp.G, dtype=float)
-    scale = (
-        1.0 / max(1.0, float(np.max(np.abs(np.diag(p))))) if objective_scale is None
-        else float(objective_scale)
-    )  # fmt: skip
-    ps, cs = scale * p, scale * c
     up = np.isfinite(qp.h_u)
     lo = np.isfinite(qp.h_l)
     # One stacked inequality "fun(z) >= 0": h_u - Gz >= 0 and Gz - h_l >= 0 (finite rows only).
     a_ineq = np.vstack([-g[up], g[lo]])
     b_ineq = np.concatenate([np.asarray(qp.h_u)[up], -np.asarray(qp.h_l)[lo]])
+    start = np.zeros(qp.n) if x0 is None else np.asarray(x0, dtype=float).copy()
+    start = np.clip(start, qp.x_l, qp.x_u)
+    if precondition:
+        chol = np.linalg.cholesky(p)  # P = L L^T
+        m = solve_triangular(chol, np.eye(qp.n), lower=True).T  # L^-T
+        xu, xl = np.isfinite(qp.x_u), np.isfinite(qp.x_l)
+        a_ineq = np.vstack([a_ineq @ m, -m[xu], m[xl]])
+        b_ineq = np.concatenate([b_ineq, np.asarray(qp.x_u)[xu], -np.asarray(qp.x_l)[xl]])
+        p, c = np.eye(qp.n), m.T @ c
+        start = chol.T @ start
+        bounds = None
+    else:
+        bounds = [
+            (lo_i if np.isfinite(lo_i) else None, hi_i if np.isfinite(hi_i) else None)
+            for lo_i, hi_i in zip(qp.x_l, qp.x_u, strict=True)
+        ]
+    scale = (
+        1.0 / max(1.0, float(np.max(np.abs(np.diag(p))))) if objective_scale is None
+        else float(objective_scale)
+    )  # fmt: skip
+    ps, cs = scale * p, scale * c
 
     def fun(z: np.ndarray) -> tuple[float, np.ndarray]:
         pz = ps @ z
@@ -135,12 +164,6 @@ def solve_slsqp(
             "jac": lambda z: a_ineq,
         }
     ]
-    bounds = [
-        (lo_i if np.isfinite(lo_i) else None, hi_i if np.isfinite(hi_i) else None)
-        for lo_i, hi_i in zip(qp.x_l, qp.x_u, strict=True)
-    ]
-    start = np.zeros(qp.n) if x0 is None else np.asarray(x0, dtype=float).copy()
-    start = np.clip(start, qp.x_l, qp.x_u)
     res = minimize(
         fun,
         start,
@@ -152,4 +175,5 @@ def solve_slsqp(
     )
     if not res.success:
         raise BaselineError(f"SLSQP failed: {res.message} (status {res.status})")
-    return np.asarray(res.x, dtype=float)
+    x = np.asarray(res.x, dtype=float)
+    return m @ x if precondition else x

@@ -72,7 +72,8 @@ def test_joint_fit_recovers_field_and_model_exactly(kind):
 
 
 def test_joint_constant_is_exact_where_alternation_is_biased():
-    a, b, s, u, s_next = _trajectory(DisturbanceKind.CONSTANT, CASES[DisturbanceKind.CONSTANT], m=40)
+    truth = CASES[DisturbanceKind.CONSTANT]
+    a, b, s, u, s_next = _trajectory(DisturbanceKind.CONSTANT, truth, m=40)
     est = joint_fit(s, u, s_next, 0.1, starts={}, options=FdeOptions(),
                     families=(DisturbanceKind.CONSTANT,))
     np.testing.assert_allclose(est.selected.params, CASES[DisturbanceKind.CONSTANT], atol=1e-9)
