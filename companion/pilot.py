@@ -110,6 +110,7 @@ class Pilot:
         self.disturbance: FamilyFit | None = None
         self._fde_previous: DisturbanceEstimate | None = None
         self._joint_previous: DisturbanceEstimate | None = None
+        self._fit_times: dict[str, float] = {"disturbance_fit": 0.0}
         if not config.model.estimates_transition:
             a, b = paper_matrices(config.dt_s, config.known_friction_per_s)
             self._set_model(a, b)
@@ -168,6 +169,7 @@ class Pilot:
         ident: LeastSquaresResult | None = None
         dist_update: DisturbanceEstimate | None = None
         ic = cfg.identification
+        self._fit_times = {"disturbance_fit": 0.0}
         if (
             cfg.model.estimates_transition
             and n > 0
@@ -214,6 +216,7 @@ class Pilot:
                 "estimate": t_est - t_start,
                 "identify": t_id - t_est,
                 "control": t_end - t_id,
+                **self._fit_times,
                 "total": total,
             },
             deadline_missed=total > cfg.mpc.time_budget_s,
@@ -246,7 +249,9 @@ class Pilot:
         if estimator is not None:
             a_ref, b_ref = self._residual_model(fit_ls)
             if a_ref is not None and b_ref is not None:
+                t_fit = time.perf_counter()
                 dist_update = self._fit_disturbance(estimator, s, u, s_next, a_ref, b_ref)
+                self._fit_times["disturbance_fit"] = time.perf_counter() - t_fit
             if dist_update is not None and dist_update.found and dist_update.selected is not None:
                 sel = dist_update.selected
                 self.disturbance = sel

@@ -6,8 +6,8 @@
    the paper's tool, and by DAQP, an exact active-set solver, as the reference.  SLSQP is slow,
    so it sees every k-th state; the speedup is the ratio of medians over that same subsample.
 2. Pilot.step for K and TFDE (partial observation, KF) over the shipped scenarios.
-3. The disturbance updates: the whole re-estimation step of TFDE (FDE fits, joint fit, least
-   squares) and of TCDE, from the same episodes.
+3. The disturbance updates of TFDE (alternating FDE fits that seed the joint fit, plus the joint
+   fit) and TCDE, and the whole re-estimation step (with least squares), from those episodes.
 
 Figures are medians and p99s of wall time on this machine; nothing here asserts a threshold.
 """
@@ -131,13 +131,16 @@ def run_bench(*, seeds: int = 4, slsqp_every: int = 10) -> dict[str, Any]:
     out: dict[str, Any] = {"machine": _machine(), "versions": _versions()}
     out.update(_mpc_comparison(seed_range, slsqp_every))
     pilot: dict[str, Any] = {}
-    updates: dict[str, list[float]] = {"TFDE": [], "TCDE": []}
+    updates: dict[str, list[float]] = {"TFDE": [], "TCDE": [], "TFDE_step": [], "TCDE_step": []}
     for model in ("K", "TFDE", "TCDE"):
         step_s: list[float] = []
         for ep in _episodes(model, seeds=seed_range, noise=0.1, estimator="kf"):
             step_s.extend(rec.timing_s["total"] for rec in ep.records)
             if model in updates:
                 updates[model].extend(
+                    rec.timing_s["disturbance_fit"] for rec in ep.records if rec.disturbance_update
+                )
+                updates[model + "_step"].extend(
                     rec.timing_s["identify"] for rec in ep.records if rec.disturbance_update
                 )
         if model != "TCDE":
@@ -145,6 +148,10 @@ def run_bench(*, seeds: int = 4, slsqp_every: int = 10) -> dict[str, Any]:
     out["pilot_step_us"] = pilot
     out["fde_update_ms"] = _pct(updates["TFDE"], 1e3)
     out["cde_update_ms"] = _pct(updates["TCDE"], 1e3)
+    out["reestimation_step_ms"] = {
+        "TFDE": _pct(updates["TFDE_step"], 1e3),
+        "TCDE": _pct(updates["TCDE_step"], 1e3),
+    }
     out["wall_s"] = round(time.perf_counter() - t_start, 1)
     return out
 
@@ -168,9 +175,11 @@ def format_bench(r: dict[str, Any]) -> str:
         "Pilot.step (partial observation, KF):",
         row("K", r["pilot_step_us"]["K"], "µs"),
         row("TFDE", r["pilot_step_us"]["TFDE"], "µs"),
-        "Disturbance re-estimation step:",
-        row("TFDE (FDE + joint fit + LS)", r["fde_update_ms"], "ms"),
-        row("TCDE (CDE + LS)", r["cde_update_ms"], "ms"),
+        "Disturbance update (field fits only) and whole re-estimation step (+ least squares):",
+        row("FDE update (alternating FDE + joint fit)", r["fde_update_ms"], "ms"),
+        row("CDE update (joint constant field)", r["cde_update_ms"], "ms"),
+        row("TFDE re-estimation step", r["reestimation_step_ms"]["TFDE"], "ms"),
+        row("TCDE re-estimation step", r["reestimation_step_ms"]["TCDE"], "ms"),
         "versions: " + ", ".join(f"{k} {v}" for k, v in r["versions"].items()),
         f"wall {r['wall_s']} s",
     ]
