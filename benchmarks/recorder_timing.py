@@ -8,7 +8,8 @@ without a recorder, in two pacings:
 * ``realtime``: 10 Hz wall clock (sleep to the next tick), as the companion flies;
 * ``free``: back to back, as fast as possible (lockstep SITL), the writer thread competing.
 
-Reported per pacing: ``record_step`` call time p50/p99/max (the hot-path cost); the Pilot step
+Reported per pacing: ``record_step`` call time p50/p99/max (the hot-path cost; wall clock, and
+the calling thread's CPU time, which a loaded machine's preemptions do not inflate); the Pilot step
 time with and without the recorder (the writer thread holds the GIL while it converts: this is
 where it could hurt the loop); the writer's conversion CPU per step (JSON building, measured
 separately in the main thread); file bytes per step; drops.
@@ -53,6 +54,7 @@ def run_loop(steps: int, *, rate_hz: float | None, recorder: McapRecorder | None
     config = load_pilot_config(None)
     pilot_s: list[float] = []
     record_s: list[float] = []
+    record_cpu_s: list[float] = []
     seed = 0
     n_global = 0
     t_next = time.monotonic()
@@ -68,9 +70,11 @@ def run_loop(steps: int, *, rate_hz: float | None, recorder: McapRecorder | None
             u, rec = pilot.step(vehicle.observe())
             vehicle.step(u)
             t1 = time.perf_counter()
+            c1 = time.thread_time()
             if recorder is not None:
                 recorder.record_step(rec, log_time_ns=EPOCH_NS + n_global * DT_NS)
             t2 = time.perf_counter()
+            record_cpu_s.append(time.thread_time() - c1)
             pilot_s.append(t1 - t0)
             record_s.append(t2 - t1)
             n_global += 1
@@ -80,13 +84,14 @@ def run_loop(steps: int, *, rate_hz: float | None, recorder: McapRecorder | None
             if not 1.0 <= vehicle.distance_m < 20.0:
                 break
         seed += 1
-    return {"pilot_s": pilot_s, "record_s": record_s, "episodes": seed}
+    return {"pilot_s": pilot_s, "record_s": record_s, "record_cpu_s": record_cpu_s,
+            "episodes": seed}
 
 
 def conversion_cost(path: Path, steps: int) -> dict[str, float]:
     """Writer-side CPU per step (packing, ``CompanionConverter.convert`` and JSON encoding),
     timed in the main thread."""
-    from companion.recorder import CompanionConverter, _snapshot_mpc, dumps
+    from companion.recorder import CompanionConverter, dumps
 
     rec = McapRecorder(path, metadata={}, attachments={}, writer="thread")
     converter = CompanionConverter()
@@ -99,8 +104,7 @@ def conversion_cost(path: Path, steps: int) -> dict[str, float]:
     for n in range(steps):
         u, record = pilot.step(vehicle.observe())
         vehicle.step(u)
-        item = ("step", record, None if record.mpc is None else _snapshot_mpc(record.mpc),
-                EPOCH_NS + n * DT_NS, None)
+        item = ("step", record, record.mpc, EPOCH_NS + n * DT_NS, None)
         t0 = time.perf_counter()
         for _topic, _t, payload in converter.convert(rec._pack(item), 0):
             dumps(payload)
@@ -128,6 +132,7 @@ def bench(pacing: str, steps: int, folder: Path, writer: str, base: dict | None 
         "steps": steps,
         "episodes": with_rec["episodes"],
         "record_step_us": pct(with_rec["record_s"]),
+        "record_step_cpu_us": pct(with_rec["record_cpu_s"]),
         "pilot_step_us_without_recorder": pct(base["pilot_s"]),
         "pilot_step_us_with_recorder": pct(with_rec["pilot_s"]),
         "loop_cost_us_with_recorder": pct(
@@ -168,7 +173,7 @@ def main() -> int:
             continue
         print(f"{key}: {r['steps']} steps, {r['episodes']} episodes, dropped {r['dropped']}, "
               f"{r['bytes_per_step']:.0f} bytes/step")
-        for name in ("record_step_us", "pilot_step_us_without_recorder",
+        for name in ("record_step_us", "record_step_cpu_us", "pilot_step_us_without_recorder",
                      "pilot_step_us_with_recorder", "loop_cost_us_with_recorder"):
             v = r[name]
             print(f"  {name:34s} p50 {v['p50']:8.1f}  p99 {v['p99']:8.1f}  max {v['max']:8.1f}")

@@ -29,33 +29,65 @@ def build_parser() -> argparse.ArgumentParser:
         "(Barreno et al. 2023).  'companion inspect LOG' summarises a log.",
     )
     where = p.add_mutually_exclusive_group()
-    where.add_argument("--udp", metavar="HOST:PORT", default=None,
-                       help="bind HOST:PORT and serve the vehicle that sends there "
-                       "(default 127.0.0.1:14550)")
-    where.add_argument("--serial", metavar="DEVICE", default=None,
-                       help="talk to real hardware on a serial device")
+    where.add_argument(
+        "--udp",
+        metavar="HOST:PORT",
+        default=None,
+        help="bind HOST:PORT and serve the vehicle that sends there (default 127.0.0.1:14550)",
+    )
+    where.add_argument(
+        "--serial", metavar="DEVICE", default=None, help="talk to real hardware on a serial device"
+    )
     p.add_argument("--baud", type=int, default=115200, help="serial baud rate (default 115200)")
     p.add_argument("--config", default=None, help="companion YAML (default: built-in defaults)")
     p.add_argument("--log-dir", default="logs", help="where the MCAP log goes (default logs/)")
     p.add_argument("--no-log", action="store_true", help="do not write an MCAP log")
-    p.add_argument("--signing-key", metavar="FILE", default=None,
-                   help="MAVLink 2 signing: 64 hex characters, or a passphrase (SHA-256)")
-    p.add_argument("--setpoint", choices=["accel", "velocity"], default="accel",
-                   help="acceleration setpoints (0x0C3F) or velocity v̂+a·dt (0x0DC7, for ArduSub)")
-    p.add_argument("--seed", type=int, default=None,
-                   help="exploration seed: the Pilot draws what 'simbridge episode --seed N' draws")
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        default=None,
+        help="MAVLink 2 signing: 64 hex characters, or a passphrase (SHA-256)",
+    )
+    p.add_argument(
+        "--setpoint",
+        choices=["accel", "velocity"],
+        default="accel",
+        help="acceleration setpoints (0x0C3F) or velocity v̂+a·dt (0x0DC7, for ArduSub)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="exploration seed: the Pilot draws what 'simbridge episode --seed N' draws",
+    )
     p.add_argument("--target-system", type=int, default=1, help="vehicle system id (default 1)")
-    p.add_argument("--time-budget", type=float, default=None,
-                   help="observation-to-setpoint budget in s (default: the config's mpc budget)")
+    p.add_argument(
+        "--time-budget",
+        type=float,
+        default=None,
+        help="observation-to-setpoint budget in s (default: the config's mpc budget)",
+    )
     p.add_argument("--heartbeat-period", type=float, default=1.0, help="s between heartbeats")
-    p.add_argument("--link-timeout", type=float, default=1.0,
-                   help="telemetry silence (s) that counts as a lost link (default 1.0)")
+    p.add_argument(
+        "--link-timeout",
+        type=float,
+        default=1.0,
+        help="telemetry silence (s) that counts as a lost link (default 1.0)",
+    )
     p.add_argument("--ack-timeout", type=float, default=0.5, help="s to wait for each ack")
     p.add_argument("--retries", type=int, default=5, help="tries per handshake step")
-    p.add_argument("--max-handshake-failures", type=int, default=None,
-                   help="exit with status 3 after this many failed handshakes (default: never)")
-    p.add_argument("--summary-json", metavar="FILE", default=None,
-                   help="write the run's counters and timings here on exit")
+    p.add_argument(
+        "--max-handshake-failures",
+        type=int,
+        default=None,
+        help="exit with status 3 after this many failed handshakes (default: never)",
+    )
+    p.add_argument(
+        "--summary-json",
+        metavar="FILE",
+        default=None,
+        help="write the run's counters and timings here on exit",
+    )
     return p
 
 
@@ -72,15 +104,17 @@ def _inspect(argv: list[str]) -> int:
     return int(module.main(argv) or 0)
 
 
-def _recorder(args: argparse.Namespace, *, metadata: dict[str, str],
-              attachments: dict[str, bytes]) -> tuple[Any, Path | None]:
+def _recorder(
+    args: argparse.Namespace, *, metadata: dict[str, str], attachments: dict[str, bytes]
+) -> tuple[Any, Path | None]:
     if args.no_log:
         return None, None
     try:
         from companion.recorder import McapRecorder
     except ImportError as exc:
-        print(f"companion: warning: no MCAP recorder ({exc}); running without a log",
-              file=sys.stderr)
+        print(
+            f"companion: warning: no MCAP recorder ({exc}); running without a log", file=sys.stderr
+        )
         return None, None
     folder = Path(args.log_dir)
     folder.mkdir(parents=True, exist_ok=True)
@@ -106,8 +140,9 @@ def _run(args: argparse.Namespace) -> int:
         link_loss_timeout_s=args.link_timeout,
         ack_timeout_s=args.ack_timeout,
         retries=args.retries,
-        time_budget_s=(args.time_budget if args.time_budget is not None
-                       else config.mpc.time_budget_s),
+        time_budget_s=(
+            args.time_budget if args.time_budget is not None else config.mpc.time_budget_s
+        ),
         setpoint_mode=SetpointMode(args.setpoint),
         target_system=args.target_system,
         max_handshake_failures=args.max_handshake_failures,
@@ -120,8 +155,7 @@ def _run(args: argparse.Namespace) -> int:
         endpoint = parse_endpoint(args.udp or "127.0.0.1:14550", default_kind="udpin")
         transport = open_transport([endpoint])
         where = str(endpoint)
-    link = MavlinkLink(transport, system_id=1, component_id=191, signing_key=key,
-                       signing_link_id=1)
+    link = MavlinkLink(transport, system_id=1, component_id=191, signing_key=key, signing_link_id=1)
     pilot = Pilot(config, rng=exploration_rng(args.seed))
     metadata = {
         "role": "companion",
@@ -138,8 +172,11 @@ def _run(args: argparse.Namespace) -> int:
     runner = Runner(link, pilot, dt_s=config.dt_s, settings=settings, recorder=recorder)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: runner.request_stop())
-    runner.say("info", f"listening on {where} (model {config.model.value}, "
-               f"{settings.setpoint_mode.value} setpoints, signing {metadata['signing']})")
+    runner.say(
+        "info",
+        f"listening on {where} (model {config.model.value}, "
+        f"{settings.setpoint_mode.value} setpoints, signing {metadata['signing']})",
+    )
     code = 0
     try:
         runner.run()

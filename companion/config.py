@@ -118,6 +118,7 @@ class IdentificationConfig:
     window: int = 1000
     min_samples: int = 10
     max_condition: float = 1e8
+    max_standard_error: float | None = None  # e.g. 0.2: refuse a model this uncertain
     ridge: float = 0.0
     disturbance_fit: DisturbanceFit = DisturbanceFit.JOINT
     residual_model: ResidualModel = ResidualModel.ESTIMATED
@@ -138,6 +139,8 @@ class IdentificationConfig:
             )
         if not self.max_condition > 1:
             raise ConfigError(f"max_condition: expected > 1, got {self.max_condition}")
+        if self.max_standard_error is not None and not self.max_standard_error > 0:
+            raise ConfigError(f"max_standard_error: expected > 0, got {self.max_standard_error}")
         if self.ridge < 0:
             raise ConfigError(f"ridge: expected >= 0, got {self.ridge}")
 

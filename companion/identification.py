@@ -33,6 +33,9 @@ class LeastSquaresResult:
     n_samples: int
     condition: float
     reason: str
+    #: Largest standard error of an entry of [Â B̂] (residual std times sqrt((X^T X)^-1)_jj):
+    #: how well the window pins the model down, in the entries' own units.
+    max_standard_error: float = float("inf")
 
 
 def least_squares_ab(
@@ -44,11 +47,14 @@ def least_squares_ab(
     zero_threshold: float = 0.01,
     max_condition: float = 1e8,
     ridge: float = 0.0,
+    max_standard_error: float = float("inf"),
 ) -> LeastSquaresResult:
     """Least-squares Â, B̂ (eq. 19; eq. 21 when ``disturbance_state`` is given).
 
     ``ridge`` > 0 adds ``ridge * I`` to the normal matrix (the authors' fallback); the
-    conditioning check uses the normal matrix actually solved.
+    conditioning check uses the normal matrix actually solved.  A fit whose largest standard
+    error exceeds ``max_standard_error`` is refused: with observation noise a short window gives
+    a well-conditioned but badly biased model, and conditioning alone does not see it.
     """
     s = np.asarray(state, dtype=float)
     u = np.asarray(control, dtype=float)
@@ -87,10 +93,23 @@ def least_squares_ab(
             f"ill-conditioned (cond {condition:.3g} >= {max_condition:.3g})",
         )
     theta = np.linalg.solve(normal, regressors.T @ target)  # (6, 4): column i = [a_i; b_i]
+    dof = m - n_reg
+    if dof > 0:
+        rss = np.sum((target - regressors @ theta) ** 2, axis=0)  # (4,) per state row
+        inv_diag = np.diag(np.linalg.inv(normal))  # (6,)
+        max_se = float(np.sqrt(np.max(rss) / dof * np.max(inv_diag)))
+    else:
+        max_se = float("inf")
+    if not max_se <= max_standard_error:
+        return LeastSquaresResult(
+            False, None, None, m, condition,
+            f"uncertain (max standard error {max_se:.3g} > {max_standard_error:.3g})",
+            max_se,
+        )  # fmt: skip
     theta[np.abs(theta) < zero_threshold] = 0.0
     a_hat = np.ascontiguousarray(theta[:N_STATE].T)
     b_hat = np.ascontiguousarray(theta[N_STATE:].T)
-    return LeastSquaresResult(True, a_hat, b_hat, m, condition, "ok")
+    return LeastSquaresResult(True, a_hat, b_hat, m, condition, "ok", max_se)
 
 
 class SampleWindow:

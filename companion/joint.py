@@ -208,4 +208,24 @@ def joint_fit(
     if not fits:
         return DisturbanceEstimate(False, None, (), m, time.perf_counter() - t0, "no finite fit")
     best = min(fits, key=lambda f: f.objective)
+    null = FamilyFit(DisturbanceKind.NONE, (), float(np.sum(y_tilde * y_tilde)), 0, True)
+    if not _significant(best, null, n_values=2 * m, dof_used=2 * basis.shape[1]):
+        elapsed = time.perf_counter() - t0
+        return DisturbanceEstimate(True, null, (*fits, null), m, elapsed, "no significant field")
     return DisturbanceEstimate(True, best, tuple(fits), m, time.perf_counter() - t0, "ok")
+
+
+def _significant(best: FamilyFit, null: FamilyFit, *, n_values: int, dof_used: int) -> bool:
+    """Does the best field explain significantly more than no field at all?  AIC-style test:
+    the drop of the sum of squares, in units of the residual variance, must exceed
+    ``2 * n_params`` (BIC's ``n_params * log(n_values)`` refused real swirls under the paper's
+    observation noise).  On noiseless data any real field passes (the residual is ~0);
+    under noise it refuses a field the window cannot separate from the regressors, e.g. the huge
+    constant that a nearly collinear intercept would take."""
+    n_params = len(best.params)
+    drop = null.objective - best.objective
+    if not null.objective > 1e-20 * n_values:
+        return False  # nothing to explain
+    dof = max(1, n_values - dof_used - n_params)
+    variance = max(best.objective / dof, 1e-30 * null.objective)
+    return drop / variance > 2.0 * n_params

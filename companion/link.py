@@ -161,7 +161,8 @@ class UdpClientTransport:
         if not self.destinations:
             raise LinkError("udpout: at least one destination is needed")
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("0.0.0.0", 0))
+        loopback = all(h == "localhost" or h.startswith("127.") for h, _ in self.destinations)
+        self.sock.bind(("127.0.0.1" if loopback else "0.0.0.0", 0))  # not on the LAN if not needed
         self.sock.setblocking(False)
         self.address = self.sock.getsockname()
 
@@ -479,6 +480,9 @@ class SystemTime:
 
 @dataclass(frozen=True, slots=True)
 class SysStatus:
+    sensors_present: int = 0  # MAV_SYS_STATUS_* bits
+    sensors_enabled: int = 0
+    sensors_health: int = 0
     load_permille: int = 0
     voltage_battery_mv: int = 16000
     battery_remaining_pct: int = -1
@@ -634,7 +638,14 @@ def _decode(m: Any) -> Message:
         return StatusText(m.severity, text)
     if mid == MAV.MAVLINK_MSG_ID_SYS_STATUS:
         return SysStatus(
-            m.load, m.voltage_battery, m.battery_remaining, m.drop_rate_comm, m.errors_comm
+            m.onboard_control_sensors_present,
+            m.onboard_control_sensors_enabled,
+            m.onboard_control_sensors_health,
+            m.load,
+            m.voltage_battery,
+            m.battery_remaining,
+            m.drop_rate_comm,
+            m.errors_comm,
         )
     if mid == MAV.MAVLINK_MSG_ID_ATTITUDE:
         return Attitude(m.time_boot_ms, m.roll, m.pitch, m.yaw)
@@ -647,73 +658,67 @@ def _decode(m: Any) -> Message:
     return Other(m.get_type(), mid)
 
 
+# fmt: off
 def _encode(mav: Any, msg: Message) -> Any:  # noqa: C901 - one branch per message type
+    """Our dataclass -> the dialect's message object (positional order of the XML)."""
+    zero3 = (0.0, 0.0, 0.0)
     if isinstance(msg, Heartbeat):
-        return mav.heartbeat_encode(
-            msg.type, msg.autopilot, msg.base_mode, msg.custom_mode, msg.system_status
-        )
+        return mav.heartbeat_encode(msg.type, msg.autopilot, msg.base_mode, msg.custom_mode,
+                                    msg.system_status)
     if isinstance(msg, LocalPositionNed):
-        return mav.local_position_ned_encode(
-            msg.time_boot_ms, msg.x_m, msg.y_m, msg.z_m, msg.vx_m_s, msg.vy_m_s, msg.vz_m_s
-        )
+        return mav.local_position_ned_encode(msg.time_boot_ms, msg.x_m, msg.y_m, msg.z_m,
+                                             msg.vx_m_s, msg.vy_m_s, msg.vz_m_s)
     if isinstance(msg, SetpointLocalNed):
         return mav.set_position_target_local_ned_encode(
             msg.time_boot_ms, msg.target_system, msg.target_component, msg.frame, msg.type_mask,
-            *msg.position_m, *msg.velocity_m_s, *msg.accel_m_s2, 0.0, 0.0,
-        )
+            *msg.position_m, *msg.velocity_m_s, *msg.accel_m_s2, 0.0, 0.0)
     if isinstance(msg, PositionTargetLocalNed):
         return mav.position_target_local_ned_encode(
             msg.time_boot_ms, msg.frame, msg.type_mask,
-            *msg.position_m, *msg.velocity_m_s, *msg.accel_m_s2, 0.0, 0.0,
-        )
+            *msg.position_m, *msg.velocity_m_s, *msg.accel_m_s2, 0.0, 0.0)
     if isinstance(msg, CommandLong):
-        return mav.command_long_encode(
-            msg.target_system, msg.target_component, msg.command, msg.confirmation, *msg.params
-        )
+        return mav.command_long_encode(msg.target_system, msg.target_component, msg.command,
+                                       msg.confirmation, *msg.params)
     if isinstance(msg, CommandAck):
-        return mav.command_ack_encode(
-            msg.command, msg.result, 0, 0, msg.target_system, msg.target_component
-        )
+        return mav.command_ack_encode(msg.command, msg.result, 0, 0, msg.target_system,
+                                      msg.target_component)
     if isinstance(msg, Odometry):
         return mav.odometry_encode(
-            msg.time_usec, MAV.MAV_FRAME_LOCAL_NED, MAV.MAV_FRAME_LOCAL_NED,
-            *msg.position_m, [1.0, 0.0, 0.0, 0.0], *msg.velocity_m_s, 0.0, 0.0, 0.0,
-            list(msg.pose_covariance), list(msg.velocity_covariance), 0,
-            MAV.MAV_ESTIMATOR_TYPE_NAIVE, 100,
-        )
+            msg.time_usec, MAV.MAV_FRAME_LOCAL_NED, MAV.MAV_FRAME_LOCAL_NED, *msg.position_m,
+            [1.0, 0.0, 0.0, 0.0], *msg.velocity_m_s, *zero3, list(msg.pose_covariance),
+            list(msg.velocity_covariance), 0, MAV.MAV_ESTIMATOR_TYPE_NAIVE, 100)
     if isinstance(msg, SimState):
         lat, lon = local_to_global_deg(msg.x_m, msg.y_m)
         return mav.sim_state_encode(
-            1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, msg.xacc_m_s2, msg.yacc_m_s2, 0.0, 0.0, 0.0, 0.0,
-            lat, lon, 0.0, 0.0, 0.0, msg.vx_m_s, msg.vy_m_s, 0.0,
-            int(round(lat * 1e7)), int(round(lon * 1e7)),
-        )
+            1.0, 0.0, 0.0, 0.0,                       # q1..q4: level, heading north
+            0.0, 0.0, 0.0,                            # roll, pitch, yaw
+            msg.xacc_m_s2, msg.yacc_m_s2, 0.0, *zero3,  # accelerations, gyros
+            lat, lon, 0.0, 0.0, 0.0,                  # position, alt, std devs
+            msg.vx_m_s, msg.vy_m_s, 0.0,              # vn, ve, vd
+            int(round(lat * 1e7)), int(round(lon * 1e7)))
     if isinstance(msg, SystemTime):
         return mav.system_time_encode(msg.time_unix_usec, msg.time_boot_ms)
     if isinstance(msg, SysStatus):
-        sensors = 0
         return mav.sys_status_encode(
-            sensors, sensors, sensors, msg.load_permille, msg.voltage_battery_mv, -1,
-            msg.battery_remaining_pct, msg.drop_rate_comm, min(msg.errors_comm, 65535), 0, 0, 0, 0,
-        )
+            msg.sensors_present, msg.sensors_enabled, msg.sensors_health, msg.load_permille,
+            msg.voltage_battery_mv, -1, msg.battery_remaining_pct, msg.drop_rate_comm,
+            min(msg.errors_comm, 65535), 0, 0, 0, 0)
     if isinstance(msg, StatusText):
         return mav.statustext_encode(msg.severity, msg.text.encode("utf-8")[:50])
     if isinstance(msg, Attitude):
-        return mav.attitude_encode(
-            msg.time_boot_ms, msg.roll_rad, msg.pitch_rad, msg.yaw_rad, 0, 0, 0
-        )
+        return mav.attitude_encode(msg.time_boot_ms, msg.roll_rad, msg.pitch_rad, msg.yaw_rad,
+                                   *zero3)
     if isinstance(msg, GlobalPositionInt):
         return mav.global_position_int_encode(
             msg.time_boot_ms, msg.lat_e7, msg.lon_e7, msg.alt_mm, msg.relative_alt_mm,
-            msg.vx_cm_s, msg.vy_cm_s, 0, msg.heading_cdeg,
-        )
+            msg.vx_cm_s, msg.vy_cm_s, 0, msg.heading_cdeg)
     if isinstance(msg, SetMode):
         return mav.set_mode_encode(msg.target_system, msg.base_mode, msg.custom_mode)
     if isinstance(msg, AutopilotVersion):
-        return mav.autopilot_version_encode(
-            msg.capabilities, msg.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0
-        )
+        return mav.autopilot_version_encode(msg.capabilities, msg.flight_sw_version, 0, 0, 0,
+                                            [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
     raise LinkError(f"cannot send {type(msg).__name__}: not a message we encode")
+# fmt: on
 
 
 # --------------------------------------------------------------------------- the link

@@ -243,6 +243,9 @@ class Pilot:
             zero_threshold=ic.zero_threshold,
             max_condition=ic.max_condition,
             ridge=ic.ridge,
+            max_standard_error=(
+                float("inf") if ic.max_standard_error is None else ic.max_standard_error
+            ),
         )
         dist_update: DisturbanceEstimate | None = None
         d_state = None
@@ -254,9 +257,12 @@ class Pilot:
                 self._fit_times["disturbance_fit"] = time.perf_counter() - t_fit
             if dist_update is not None and dist_update.found and dist_update.selected is not None:
                 sel = dist_update.selected
-                self.disturbance = sel
-                field = field_accel(sel.kind, np.asarray(sel.params), s[:, :2])
-                d_state = disturbance_state(field, self.dt_s)
+                if sel.kind is DisturbanceKind.NONE:
+                    self.disturbance = None  # no significant field: eq. 19 this time
+                else:
+                    self.disturbance = sel
+                    field = field_accel(sel.kind, np.asarray(sel.params), s[:, :2])
+                    d_state = disturbance_state(field, self.dt_s)
         result = fit_ls(disturbance_state=d_state)
         if result.found and result.a is not None and result.b is not None:
             self._set_model(result.a, result.b)

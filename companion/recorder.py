@@ -15,11 +15,12 @@ counts it (``stats["dropped"]``), logs a rate-limited warning and the file gets 
 
 * ``writer="process"`` (default): a feeder thread pickles each snapshot onto the stdin pipe of a
   writer child process (``python -c`` running :func:`_child_main`), which converts to JSON, owns
-  the ``mcap.Writer`` and its zstd chunk compression. The loop's process keeps the GIL: measured
-  (``benchmarks/recorder_timing.py``) a writer *thread* converting in the same process delays the
-  Pilot by milliseconds at the 99th percentile. The child ignores SIGINT/SIGTERM (the parent
-  decides when to stop) and finishes the file on ``close()`` or when its stdin reaches EOF
-  because the parent died — even a SIGKILLed companion leaves a finished file.
+  the ``mcap.Writer`` and its zstd chunk compression, at nice 10: the JSON building (~0.25 ms a
+  step) runs on another core and never holds this process's GIL (a writer *thread* must share
+  it with the loop; ``benchmarks/recorder_timing.py`` compares both). The child ignores
+  SIGINT/SIGTERM (the parent decides when to stop) and finishes the file on ``close()`` or when
+  its stdin reaches EOF because the parent died: even a SIGKILLed companion leaves a finished
+  file.
 * ``writer="thread"``: the same engine in a thread of this process (no child; for tests and for
   platforms without ``subprocess``).
 
@@ -477,6 +478,10 @@ def _child_main() -> None:
     """Entry of the writer child: config frame, then item frames until "stop" or EOF."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)  # the parent decides when the log ends
+    try:  # the control loop comes first; a writer that falls behind fills its queue (drops
+        os.nice(10)  # are counted and logged), it never delays a step
+    except OSError:
+        pass
     logging.basicConfig(level=logging.WARNING, format="mcap writer: %(levelname)s %(message)s")
     reader = _FrameReader(sys.stdin.fileno())
     status = sys.stdout
@@ -574,7 +579,10 @@ class McapJsonLog:
         self._engine: _Engine | None = None
         self._child: subprocess.Popen[bytes] | None = None
         if writer == "thread":
-            self._engine = _Engine(cfg)
+            try:
+                self._engine = _Engine(cfg)
+            except OSError as exc:
+                raise RecorderError(f"{self.path}: cannot write the log: {exc}") from exc
             target = self._run_thread
         else:
             self._child = self._start_child(cfg)
@@ -723,6 +731,11 @@ class McapJsonLog:
         if line != "ready":
             child.kill()
             child.wait()
+            for pipe in (child.stdin, child.stdout):
+                try:
+                    pipe.close()
+                except OSError:
+                    pass
             raise RecorderError(f"{self.path}: the MCAP writer process did not start "
                                 f"({line or 'no answer'})")
         child.stdout.close()

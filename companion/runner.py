@@ -91,8 +91,13 @@ class LinkSettings:
     report_period_s: float = 5.0  # how often "still waiting" is said
 
     def __post_init__(self) -> None:
-        for name in ("heartbeat_period_s", "link_loss_timeout_s", "ack_timeout_s",
-                     "time_budget_s", "report_period_s"):
+        for name in (
+            "heartbeat_period_s",
+            "link_loss_timeout_s",
+            "ack_timeout_s",
+            "time_budget_s",
+            "report_period_s",
+        ):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ConfigError(f"{name}: expected a positive number of seconds, got {value!r}")
@@ -152,8 +157,11 @@ class _HandshakeStep:
 
 
 def _stderr(level: str, text: str) -> None:
-    print(f"companion: {text}" if level == "info" else f"companion: {level}: {text}",
-          file=sys.stderr, flush=True)
+    print(
+        f"companion: {text}" if level == "info" else f"companion: {level}: {text}",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 class Runner:
@@ -247,11 +255,20 @@ class Runner:
     def shutdown(self) -> None:
         """Disarm the vehicle if we may have armed it and it still answers; close everything."""
         try:
-            if self.vehicle is not None and self.state is not RunnerState.WAITING:
+            if self._may_be_armed():
                 self._disarm()
         finally:
             self._close_recorder()
             self.link.close()
+
+    def _may_be_armed(self) -> bool:
+        """Armed by us (ACTIVE), armed per its last heartbeat, or our arm command is out."""
+        if self.vehicle is None or self.state is RunnerState.WAITING:
+            return False
+        arming = self.state is RunnerState.HANDSHAKE and (
+            not self._steps or self._steps[0].command.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM
+        )
+        return self.state is RunnerState.ACTIVE or self.vehicle.armed or arming
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -308,8 +325,10 @@ class Runner:
             self._begin_handshake()
         elif self.state is RunnerState.ACTIVE and not guided:
             what = "is disarmed" if not hb.armed else f"left GUIDED (mode {hb.custom_mode})"
-            self.say("warning", f"the vehicle {what}: setpoints stopped until it is armed in "
-                     "GUIDED again")
+            self.say(
+                "warning",
+                f"the vehicle {what}: setpoints stopped until it is armed in GUIDED again",
+            )
             self.state = RunnerState.PAUSED
         elif self.state is RunnerState.PAUSED and guided:
             self.say("info", "the vehicle is armed in GUIDED again: control resumes")
@@ -376,12 +395,22 @@ class Runner:
         s = self.settings
         if s.setpoint_mode is SetpointMode.VELOCITY:
             v = np.asarray(record.state_estimate, dtype=float)[2:4] + command * self.dt_s
-            return SetpointLocalNed(t_ms, s.target_system, s.target_component,
-                                    MAV.MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY,
-                                    velocity_m_s=(float(v[0]), float(v[1]), 0.0))
-        return SetpointLocalNed(t_ms, s.target_system, s.target_component,
-                                MAV.MAV_FRAME_LOCAL_NED, TYPE_MASK_ACCEL,
-                                accel_m_s2=(float(command[0]), float(command[1]), 0.0))
+            return SetpointLocalNed(
+                t_ms,
+                s.target_system,
+                s.target_component,
+                MAV.MAV_FRAME_LOCAL_NED,
+                TYPE_MASK_VELOCITY,
+                velocity_m_s=(float(v[0]), float(v[1]), 0.0),
+            )
+        return SetpointLocalNed(
+            t_ms,
+            s.target_system,
+            s.target_component,
+            MAV.MAV_FRAME_LOCAL_NED,
+            TYPE_MASK_ACCEL,
+            accel_m_s2=(float(command[0]), float(command[1]), 0.0),
+        )
 
     def _account(self, record: Any, latency_s: float) -> None:
         self.latency_s.append(latency_s)
@@ -407,12 +436,22 @@ class Runner:
             return CommandLong(command, p, ts, tc)  # type: ignore[arg-type]
 
         self._steps = [
-            _HandshakeStep("the stream interval", cmd(MAV.MAV_CMD_SET_MESSAGE_INTERVAL,
-                           MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED, round(self.dt_s * 1e6))),
-            _HandshakeStep("the SYSTEM_TIME request", cmd(MAV.MAV_CMD_REQUEST_MESSAGE,
-                           MAV.MAVLINK_MSG_ID_SYSTEM_TIME)),
-            _HandshakeStep("GUIDED mode", cmd(MAV.MAV_CMD_DO_SET_MODE,
-                           MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_GUIDED)),
+            _HandshakeStep(
+                "the stream interval",
+                cmd(
+                    MAV.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                    round(self.dt_s * 1e6),
+                ),
+            ),
+            _HandshakeStep(
+                "the SYSTEM_TIME request",
+                cmd(MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_SYSTEM_TIME),
+            ),
+            _HandshakeStep(
+                "GUIDED mode",
+                cmd(MAV.MAV_CMD_DO_SET_MODE, MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_GUIDED),
+            ),
             _HandshakeStep("arming", cmd(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)),
         ]
         self.state = RunnerState.HANDSHAKE
@@ -422,8 +461,11 @@ class Runner:
     def _send_step(self, now: float) -> None:
         step = self._steps[0]
         c = step.command
-        self.link.send(CommandLong(c.command, c.params, c.target_system, c.target_component,
-                                   min(step.tries, 255)))
+        self.link.send(
+            CommandLong(
+                c.command, c.params, c.target_system, c.target_component, min(step.tries, 255)
+            )
+        )
         step.tries += 1
         step.sent_s = now
 
@@ -437,13 +479,23 @@ class Runner:
     def _timers(self, now: float) -> None:
         s = self.settings
         if now >= self._next_heartbeat_s:
-            self.link.send(Heartbeat(MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID,
-                                     0, 0, MAV.MAV_STATE_ACTIVE))
+            self.link.send(
+                Heartbeat(
+                    MAV.MAV_TYPE_ONBOARD_CONTROLLER,
+                    MAV.MAV_AUTOPILOT_INVALID,
+                    0,
+                    0,
+                    MAV.MAV_STATE_ACTIVE,
+                )
+            )
             self._next_heartbeat_s = now + s.heartbeat_period_s
         if self.state is not RunnerState.WAITING and now - self._last_rx_s > s.link_loss_timeout_s:
             self.link_losses += 1
-            self.say("warning", f"link lost: no telemetry from vehicle {s.target_system} for "
-                     f"{s.link_loss_timeout_s:.1f} s; setpoints stopped, waiting for it")
+            self.say(
+                "warning",
+                f"link lost: no telemetry from vehicle {s.target_system} for "
+                f"{s.link_loss_timeout_s:.1f} s; setpoints stopped, waiting for it",
+            )
             self.state = RunnerState.WAITING
             self._steps = []
             self._last_report_s = now
@@ -462,8 +514,10 @@ class Runner:
     def _handshake_failed(self, step: _HandshakeStep, now: float) -> None:
         s = self.settings
         self.handshake_failures += 1
-        text = (f"handshake timeout: no ACCEPTED COMMAND_ACK for {step.name} after {step.tries} "
-                f"tries ({step.tries * s.ack_timeout_s:.1f} s)")
+        text = (
+            f"handshake timeout: no ACCEPTED COMMAND_ACK for {step.name} after {step.tries} "
+            f"tries ({step.tries * s.ack_timeout_s:.1f} s)"
+        )
         self.state = RunnerState.WAITING
         self._steps = []
         self._last_report_s = now
@@ -477,11 +531,19 @@ class Runner:
 
     def _disarm(self) -> None:
         s = self.settings
-        disarm = CommandLong(MAV.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,) * 7,
-                             s.target_system, s.target_component)
+        disarm = CommandLong(
+            MAV.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,) * 7, s.target_system, s.target_component
+        )
         for attempt in range(2):
-            self.link.send(CommandLong(disarm.command, disarm.params, disarm.target_system,
-                                       disarm.target_component, attempt))
+            self.link.send(
+                CommandLong(
+                    disarm.command,
+                    disarm.params,
+                    disarm.target_system,
+                    disarm.target_component,
+                    attempt,
+                )
+            )
             deadline = self.clock() + s.ack_timeout_s
             while self.clock() < deadline:
                 for item in self.link.recv(min(0.05, max(0.0, deadline - self.clock()))):
@@ -513,8 +575,11 @@ class Runner:
             self.recorder.record_step(
                 record,
                 log_time_ns=self._log_time_ns(t_ms),
-                extra={"time_boot_ms": t_ms, "latency_s": latency_s,
-                       "setpoint_mode": self.settings.setpoint_mode.value},
+                extra={
+                    "time_boot_ms": t_ms,
+                    "latency_s": latency_s,
+                    "setpoint_mode": self.settings.setpoint_mode.value,
+                },
             )
         except Exception as exc:  # noqa: BLE001
             self._recorder_failed(exc)

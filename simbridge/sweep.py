@@ -53,7 +53,7 @@ from typing import Any, TextIO
 
 from companion.config import ModelKind, PilotConfig, StateEstimatorKind, load_mapping, read_yaml
 from companion.errors import CompanionError
-from simbridge.errors import ExperimentError, ScenarioError, SimbridgeError
+from simbridge.errors import ExperimentError, ScenarioError
 from simbridge.scenario import Distributions, ScenarioSpec, parse_scenario
 
 __all__ = [
@@ -155,10 +155,14 @@ class Experiment:
     mapping: dict[str, Any]
 
     def with_episodes(self, episodes: int) -> Experiment:
-        if isinstance(episodes, bool) or not isinstance(episodes, int) or not (
-            1 <= episodes < _SEED_STRIDE
+        if (
+            isinstance(episodes, bool)
+            or not isinstance(episodes, int)
+            or not (1 <= episodes < _SEED_STRIDE)
         ):
-            raise ExperimentError(f"--episodes: expected an integer in [1, {_SEED_STRIDE}), got {episodes!r}")
+            raise ExperimentError(
+                f"--episodes: expected an integer in [1, {_SEED_STRIDE}), got {episodes!r}"
+            )
         mapping = dict(self.mapping, episodes=episodes)
         return dataclasses.replace(self, episodes=episodes, mapping=mapping)
 
@@ -171,8 +175,15 @@ class Experiment:
         shape (``episodes``, ``disturbances``, ``observations``, ``models``) and the labels.
         A resumed sweep must match it, so ``--resume`` may also *extend* a finished sweep with
         more initial states, disturbances, observation settings or models."""
-        shape = ("episodes", "disturbances", "observations", "models", "name", "description",
-                 "figure_index")
+        shape = (
+            "episodes",
+            "disturbances",
+            "observations",
+            "models",
+            "name",
+            "description",
+            "figure_index",
+        )
         keep = {k: v for k, v in self.resolved().items() if k not in shape}
         text = json.dumps(keep, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -201,8 +212,13 @@ class Experiment:
 
     def pilot_changes(self) -> dict[str, Any]:
         """The pilot settings that differ from the companion defaults, dotted keys."""
-        base = _flatten(_jsonable(dataclasses.asdict(PilotConfig(model=self.pilot.model,
-                                                                  state_estimator=self.pilot.state_estimator))))
+        base = _flatten(
+            _jsonable(
+                dataclasses.asdict(
+                    PilotConfig(model=self.pilot.model, state_estimator=self.pilot.state_estimator)
+                )
+            )
+        )
         mine = _flatten(_jsonable(dataclasses.asdict(self.pilot)))
         return {k: v for k, v in mine.items() if base.get(k) != v}
 
@@ -272,7 +288,9 @@ def _read_with_extends(path: Path, *, seen: tuple[Path, ...]) -> dict[str, Any]:
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ExperimentError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
+        raise ExperimentError(
+            f"{path}: expected a mapping at the top level, got {type(data).__name__}"
+        )
     parent = data.pop("extends", None)
     if parent is None:
         return data
@@ -288,8 +306,11 @@ def _read_with_extends(path: Path, *, seen: tuple[Path, ...]) -> dict[str, Any]:
 
 
 def _int(value: Any, where: str, minimum: int, maximum: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum or (
-        maximum is not None and value > maximum
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int)
+        or value < minimum
+        or (maximum is not None and value > maximum)
     ):
         rng = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
         raise ExperimentError(f"{where}: expected an integer {rng}, got {value!r}")
@@ -661,7 +682,7 @@ def read_rows(path: Path) -> list[dict[str, Any]]:
     if header != COLUMN_NAMES:
         raise ExperimentError(
             f"{path}: the header does not match this version's columns (first difference: "
-            f"{next((a for a, b in zip(header, COLUMN_NAMES) if a != b), 'length')})"
+            f"{next((a for a, b in zip(header, COLUMN_NAMES, strict=False) if a != b), 'length')})"
         )
     rows = []
     for i, cells in enumerate(lines[1:], start=2):
@@ -673,7 +694,7 @@ def read_rows(path: Path) -> list[dict[str, Any]]:
             rows.append(
                 {
                     name: _parse_cell(text, kind, f"{path}:{i}: {name}")
-                    for (name, kind), text in zip(COLUMNS, cells)
+                    for (name, kind), text in zip(COLUMNS, cells, strict=True)
                 }
             )
         except ExperimentError:
@@ -690,9 +711,28 @@ def row_key(row: dict[str, Any]) -> tuple[str, int, str, str, str]:
 # --------------------------------------------------------------------------- execution
 
 
-def _limit_threads() -> None:
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+_blas_limited = False
+
+
+def _set_thread_env() -> None:
+    for var in _THREAD_VARS:
         os.environ[var] = "1"
+
+
+def _limit_threads() -> None:
+    """One BLAS/OpenMP thread in this process: the environment variables (for processes started
+    from here, read when numpy loads) and, when ``threadpoolctl`` is installed, the already
+    loaded BLAS too.  Episodes are 4x4 algebra: threads only contend (and can change rounding)."""
+    global _blas_limited
+    _set_thread_env()
+    if not _blas_limited:
+        try:
+            from threadpoolctl import threadpool_limits
+        except ImportError:
+            return
+        threadpool_limits(limits=1)
+        _blas_limited = True
 
 
 def run_task(task: EpisodeTask) -> dict[str, Any]:
@@ -700,6 +740,7 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
     from simbridge.episode import run_episode
     from simbridge.scenario import episode_streams
 
+    _limit_threads()
     scenario = task.spec.resolve(episode_streams(task.seed), noise_std=task.noise_std)
     result = run_episode(scenario, task.pilot, seed=task.seed, burn_in_steps=task.burn_in_steps)
     return row_from_summary(task, result.summary())
@@ -728,7 +769,7 @@ def _run_local(
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-    _limit_threads()  # inherited by the spawned workers before they import numpy
+    _set_thread_env()  # inherited by the spawned workers before they import numpy
     ctx = mp.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init) as pool:
         pending = set()
@@ -829,8 +870,10 @@ class Progress:
         rate = self.done / elapsed if elapsed > 0 else 0.0
         eta = (self.total - self.done) / rate if rate > 0 else math.inf
         pct = 100.0 * self.done / self.total if self.total else 100.0
-        return (f"{self.done}/{self.total} episodes ({pct:.1f}%), {rate:.1f} ep/s, "
-                f"elapsed {_hms(elapsed)}, ETA {_hms(eta)}")
+        return (
+            f"{self.done}/{self.total} episodes ({pct:.1f}%), {rate:.1f} ep/s, "
+            f"elapsed {_hms(elapsed)}, ETA {_hms(eta)}"
+        )
 
     def update(self, n: int = 1) -> None:
         self.done += n
@@ -868,6 +911,28 @@ class SweepResult:
     out_dir: Path
 
 
+#: Source files whose content determines an episode's row (hashed into sweep.json).
+_CODE_FILES = (
+    "simbridge/episode.py",
+    "simbridge/physics.py",
+    "simbridge/scenario.py",
+    "simbridge/sweep.py",
+)
+
+
+def code_fingerprint() -> str:
+    """Hash of the companion package and the simulation modules: a resumed sweep must run the
+    same code as the rows it keeps."""
+    root = Path(__file__).resolve().parent.parent
+    files = sorted((root / "companion").glob("*.py")) + [root / f for f in _CODE_FILES]
+    h = hashlib.sha256()
+    for f in files:
+        if f.is_file():
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def _state_path(out_dir: Path) -> Path:
     return out_dir / "sweep.json"
 
@@ -893,6 +958,7 @@ def run_sweep(
     csv_path = out / "episodes.csv"
     state_path = _state_path(out)
     fingerprint = experiment.fingerprint()
+    code = code_fingerprint()
     previous_runs: list[dict[str, Any]] = []
     existing: list[dict[str, Any]] = []
     if csv_path.exists():
@@ -906,6 +972,11 @@ def run_sweep(
                 raise ExperimentError(
                     f"{out}: holds a sweep of different settings (fingerprint "
                     f"{state.get('fingerprint')} != {fingerprint}); choose another --out"
+                )
+            if state.get("code") not in (None, code):
+                raise ExperimentError(
+                    f"{out}: its episodes were run by other code (companion/simbridge sources "
+                    f"changed: {state.get('code')} != {code}); choose another --out"
                 )
             previous_runs = list(state.get("runs", []))
         existing = read_rows(csv_path)
@@ -921,7 +992,8 @@ def run_sweep(
     backend = f"dask {scheduler}" if scheduler else f"local x{workers}"
     if log:
         log(
-            f"sweep {experiment.name}: {len(tasks)} episodes ({experiment.episodes} initial states x "
+            f"sweep {experiment.name}: {len(tasks)} episodes ({experiment.episodes} initial "
+            f"states x "
             f"{len(experiment.disturbances)} disturbances x {len(experiment.observations)} "
             f"observation settings x {len(experiment.models)} models), {len(tasks) - len(todo)} "
             f"already done, {len(todo)} to run on {backend}"
@@ -929,7 +1001,7 @@ def run_sweep(
     progress = progress or Progress(len(todo))
     new_rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()
-    _write_state(state_path, experiment, fingerprint, previous_runs, None)
+    _write_state(state_path, experiment, fingerprint, code, previous_runs, None)
     with csv_path.open("a", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh, lineterminator="\n")
 
@@ -951,19 +1023,25 @@ def run_sweep(
                 "backend": backend,
                 "complete": len(new_rows) == len(todo),
             }
-            _write_state(state_path, experiment, fingerprint, previous_runs, run_info)
+            _write_state(state_path, experiment, fingerprint, code, previous_runs, run_info)
     rows = sorted(keep + new_rows, key=grid_order(experiment))
     write_rows(csv_path, rows + sorted(extra, key=grid_order(experiment)))
     total_wall = sum(r["wall_s"] for r in previous_runs) + wall
-    result = SweepResult(experiment, rows, len(new_rows), len(tasks) - len(todo), wall,
-                         total_wall, out)
+    result = SweepResult(
+        experiment, rows, len(new_rows), len(tasks) - len(todo), wall, total_wall, out
+    )
     if report:
         from simbridge import report as report_mod
 
         trajectories = trajectory_results(experiment) if figures else None
         report_mod.write_report(
-            experiment, rows, out, wall_s=total_wall, runs=[*previous_runs, run_info],
-            trajectories=trajectories, figures=figures,
+            experiment,
+            rows,
+            out,
+            wall_s=total_wall,
+            runs=[*previous_runs, run_info],
+            trajectories=trajectories,
+            figures=figures,
         )
     return result
 
@@ -972,11 +1050,17 @@ def _write_state(
     path: Path,
     experiment: Experiment,
     fingerprint: str,
+    code: str,
     previous: list[dict[str, Any]],
     current: dict[str, Any] | None,
 ) -> None:
     runs = [*previous, current] if current is not None else previous
-    state = {"fingerprint": fingerprint, "experiment": experiment.resolved(), "runs": runs}
+    state = {
+        "fingerprint": fingerprint,
+        "code": code,
+        "experiment": experiment.resolved(),
+        "runs": runs,
+    }
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(state, indent=1, default=str), encoding="utf-8")
     os.replace(tmp, path)
@@ -989,8 +1073,11 @@ def trajectory_results(
     initial state, re-run deterministically with the same seed as the grid (paper Figure 2:
     partial observation with a KF when the grid has it)."""
     setting = next(
-        (o for o in experiment.observations
-         if (o.observation, o.state_estimator) == ("partial", StateEstimatorKind.KF)),
+        (
+            o
+            for o in experiment.observations
+            if (o.observation, o.state_estimator) == ("partial", StateEstimatorKind.KF)
+        ),
         experiment.observations[-1],
     )
     available = [m for m in models if ModelKind(m) in experiment.models]
@@ -1003,10 +1090,17 @@ def trajectory_results(
         out[dist] = {"setting": setting.label, "index": experiment.figure_index, "models": {}}
         for m in available:
             task = EpisodeTask(
-                experiment=experiment.name, disturbance=dist, index=experiment.figure_index,
-                obs=setting.obs, state=setting.state, model=m, seed=seed,
-                noise_std=spec.noise_std or 0.0, burn_in_steps=experiment.burn_in_steps,
-                spec=spec, pilot=experiment.pilot_for(ModelKind(m), setting),
+                experiment=experiment.name,
+                disturbance=dist,
+                index=experiment.figure_index,
+                obs=setting.obs,
+                state=setting.state,
+                model=m,
+                seed=seed,
+                noise_std=spec.noise_std or 0.0,
+                burn_in_steps=experiment.burn_in_steps,
+                spec=spec,
+                pilot=experiment.pilot_for(ModelKind(m), setting),
             )
             out[dist]["models"][m] = run_task_result(task)
     return out

@@ -36,15 +36,27 @@ def register(
     )
     p.add_argument("experiment", help="experiment file, e.g. config/experiments/paper.yaml")
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--episodes", type=_positive_int, default=None,
-                   help="initial states per disturbance (default: the file's, 100 in paper.yaml)")
-    p.add_argument("--workers", type=_positive_int, default=None,
-                   help=f"local worker processes (default: number of cores, {os.cpu_count()})")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run on a Dask distributed cluster, e.g. tcp://HOST:8786 "
-                        "(needs the 'dask' extra)")
-    p.add_argument("--resume", action="store_true",
-                   help="skip the episodes already in DIR/episodes.csv")
+    p.add_argument(
+        "--episodes",
+        type=_positive_int,
+        default=None,
+        help="initial states per disturbance (default: the file's, 100 in paper.yaml)",
+    )
+    p.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        help=f"local worker processes (default: number of cores, {os.cpu_count()})",
+    )
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run on a Dask distributed cluster, e.g. tcp://HOST:8786 (needs the 'dask' extra)",
+    )
+    p.add_argument(
+        "--resume", action="store_true", help="skip the episodes already in DIR/episodes.csv"
+    )
     p.add_argument("--no-figures", action="store_true", help="skip figures/*.png")
     handlers["sweep"] = sweep_main
 
@@ -78,6 +90,8 @@ def sweep_main(args: argparse.Namespace) -> int:
         f"in {result.wall_s:.1f} s wall ({per:.3f} s per episode overall; all runs "
         f"{result.total_wall_s:.1f} s)"
     )
-    print(f"wrote {result.out_dir}/episodes.csv, summary.json, tables.md"
-          + ("" if args.no_figures else ", figures/"))
+    print(
+        f"wrote {result.out_dir}/episodes.csv, summary.json, tables.md"
+        + ("" if args.no_figures else ", figures/")
+    )
     return 0

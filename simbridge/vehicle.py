@@ -108,9 +108,16 @@ class VehicleSettings:
     max_velocity_setpoint_m_s: float = 10.0
 
     def __post_init__(self) -> None:
-        for name in ("setpoint_timeout_s", "heartbeat_timeout_s", "heartbeat_period_s",
-                     "telemetry_period_s", "resend_period_s", "actuator_limit_m_s2",
-                     "max_accel_setpoint_m_s2", "max_velocity_setpoint_m_s"):
+        for name in (
+            "setpoint_timeout_s",
+            "heartbeat_timeout_s",
+            "heartbeat_period_s",
+            "telemetry_period_s",
+            "resend_period_s",
+            "actuator_limit_m_s2",
+            "max_accel_setpoint_m_s2",
+            "max_velocity_setpoint_m_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise SimbridgeError(f"{name}: expected a positive number, got {value!r}")
@@ -366,15 +373,21 @@ class Vehicle:
         c = cmd.command
         if c == MAV.MAV_CMD_DO_SET_MODE:
             base, custom = _as_int(p[0]), _as_int(p[1])
-            result = (self._set_mode(base, custom, now) if base is not None and custom is not None
-                      else MAV.MAV_RESULT_DENIED)
+            result = (
+                self._set_mode(base, custom, now)
+                if base is not None and custom is not None
+                else MAV.MAV_RESULT_DENIED
+            )
         elif c == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
             result = self._arm_disarm(p[0], now)
         elif c == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(_as_int(p[0]), p[1])
         elif c == MAV.MAV_CMD_REQUEST_MESSAGE:
-            self._ack(item, c, MAV.MAV_RESULT_ACCEPTED if self._can_send(_as_int(p[0]))
-                      else MAV.MAV_RESULT_DENIED)
+            self._ack(
+                item,
+                c,
+                MAV.MAV_RESULT_ACCEPTED if self._can_send(_as_int(p[0])) else MAV.MAV_RESULT_DENIED,
+            )
             self._send_requested(_as_int(p[0]))
             return
         elif c == MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
@@ -447,12 +460,22 @@ class Vehicle:
             self.setpoints_ignored += 1
             return
         if self.settings.lockstep and sp.time_boot_ms > self.t_ms:
-            self._reject_once("time_boot_ms", f"setpoint for a future state ({sp.time_boot_ms} ms"
-                              f" > {self.t_ms} ms)")
+            self._reject_once(
+                "time_boot_ms",
+                f"setpoint for a future state ({sp.time_boot_ms} ms > {self.t_ms} ms)",
+            )
             self.link.counters.rejected_setpoint += 1
             return
-        self._out.append(PositionTargetLocalNed(sp.time_boot_ms, sp.frame, sp.type_mask,
-                                                sp.position_m, sp.velocity_m_s, sp.accel_m_s2))
+        self._out.append(
+            PositionTargetLocalNed(
+                sp.time_boot_ms,
+                sp.frame,
+                sp.type_mask,
+                sp.position_m,
+                sp.velocity_m_s,
+                sp.accel_m_s2,
+            )
+        )
         self._last_setpoint_s = now
         if self.failsafe:
             self.failsafe = False
@@ -478,8 +501,10 @@ class Vehicle:
         elif mask == _TYPE_MASK_VELOCITY:
             values, limit, velocity = sp.velocity_m_s, s.max_velocity_setpoint_m_s, True
         else:
-            return self._reject_once("mask", f"setpoint type_mask 0x{sp.type_mask:04X} "
-                                     "(0x0C3F acceleration or 0x0DC7 velocity)")
+            return self._reject_once(
+                "mask",
+                f"setpoint type_mask 0x{sp.type_mask:04X} (0x0C3F acceleration or 0x0DC7 velocity)",
+            )
         if not all(math.isfinite(v) for v in values):
             return self._reject_once("finite", f"non-finite setpoint {values}")
         if max(abs(values[0]), abs(values[1])) > limit:
@@ -504,9 +529,11 @@ class Vehicle:
         if msg_id == MAV.MAVLINK_MSG_ID_HEARTBEAT:
             self._out.append(self._heartbeat())
         elif msg_id == MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            caps = (MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                    | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                    | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+            caps = (
+                MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            )
             self._out.append(AutopilotVersion(caps))
         elif msg_id in _STEP_STREAMS:
             self._out.extend(self._step_messages(only=msg_id))
@@ -519,7 +546,8 @@ class Vehicle:
         self.started = True
         self._started_s = now
         self._next_step_s = math.inf if self.settings.lockstep else now + self.dt_s
-        self.event("info", f"episode starts ({'lockstep' if self.settings.lockstep else 'real time'})")
+        mode = "lockstep" if self.settings.lockstep else "real time"
+        self.event("info", f"episode starts ({mode})")
         self._out.extend(self._step_messages())
         self._new_observation = True
         self._next_resend_s = now + self.settings.resend_period_s
@@ -553,8 +581,11 @@ class Vehicle:
     def _end(self, now: float) -> None:
         st = self.stepper
         self._ended_s = now
-        what = {"reached": "reached the target", "failed": "FAILED (too far)",
-                "step_cap": "hit the step cap"}[st.end_reason or "step_cap"]
+        what = {
+            "reached": "reached the target",
+            "failed": "FAILED (too far)",
+            "step_cap": "hit the step cap",
+        }[st.end_reason or "step_cap"]
         self.event("info", f"episode over: {what} after {st.n} steps, cost {st.cost:.0f}")
         if self.armed:
             self._disarm(now, "disarmed: episode over")
@@ -575,16 +606,19 @@ class Vehicle:
                 self.failsafe = True
                 self.failsafe_counts["setpoint"] += 1
                 self._latest = None
-                self.event("critical", f"Failsafe: no setpoint for {s.setpoint_timeout_s:.1f} s,"
-                           " zero thrust")
+                self.event(
+                    "critical",
+                    f"Failsafe: no setpoint for {s.setpoint_timeout_s:.1f} s, zero thrust",
+                )
                 self._next_heartbeat_s = now
         if self.armed and now - max(self._last_companion_hb_s, self._armed_since_s) > (
             s.heartbeat_timeout_s
         ):
             self.failsafe_counts["heartbeat"] += 1
             self.failsafe = True
-            self._disarm(now, f"Failsafe: no companion heartbeat for {s.heartbeat_timeout_s:.1f} s,"
-                         " disarmed")
+            self._disarm(
+                now, f"Failsafe: no companion heartbeat for {s.heartbeat_timeout_s:.1f} s, disarmed"
+            )
         if self.started and not s.lockstep and not self.stepper.done and now >= self._next_step_s:
             self._tick(now)
         if now >= self._next_heartbeat_s:
@@ -612,8 +646,12 @@ class Vehicle:
 
     def _timeout_s(self) -> float:
         now = self.clock()
-        nxt = min(self._next_heartbeat_s, self._next_step_s, self._next_resend_s,
-                  *(t for mid, t in self._wall_next_s.items() if self._wall_period_s[mid]))
+        nxt = min(
+            self._next_heartbeat_s,
+            self._next_step_s,
+            self._next_resend_s,
+            *(t for mid, t in self._wall_next_s.items() if self._wall_period_s[mid]),
+        )
         return min(0.05, max(0.0, nxt - now))
 
     # ------------------------------------------------------------------ outbound
@@ -629,8 +667,11 @@ class Vehicle:
 
     def event(self, level: str, text: str) -> None:
         """A STATUSTEXT for the ground station and a line on stdout."""
-        severity = {"critical": MAV.MAV_SEVERITY_CRITICAL, "warning": MAV.MAV_SEVERITY_WARNING,
-                    "error": MAV.MAV_SEVERITY_ERROR}.get(level, MAV.MAV_SEVERITY_INFO)
+        severity = {
+            "critical": MAV.MAV_SEVERITY_CRITICAL,
+            "warning": MAV.MAV_SEVERITY_WARNING,
+            "error": MAV.MAV_SEVERITY_ERROR,
+        }.get(level, MAV.MAV_SEVERITY_INFO)
         self._out.append(StatusText(severity, text[:50]))
         self._say(level, f"[t={self.t_ms / 1000:.1f} s] {text}")
 
@@ -640,14 +681,22 @@ class Vehicle:
         return MAV.MAV_STATE_ACTIVE if self.armed else MAV.MAV_STATE_STANDBY
 
     def _heartbeat(self) -> Heartbeat:
-        base = (MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED
-                | MAV.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
+        base = (
+            MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED
+            | MAV.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        )
         if self.mode == MODE_GUIDED:
             base |= MAV.MAV_MODE_FLAG_GUIDED_ENABLED
         if self.armed:
             base |= MAV.MAV_MODE_FLAG_SAFETY_ARMED
-        return Heartbeat(MAV.MAV_TYPE_SUBMARINE, MAV.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode,
-                         self._system_status())
+        return Heartbeat(
+            MAV.MAV_TYPE_SUBMARINE,
+            MAV.MAV_AUTOPILOT_ARDUPILOTMEGA,
+            base,
+            self.mode,
+            self._system_status(),
+        )
 
     def _step_messages(self, only: int | None = None) -> list[Message]:
         """The per-step telemetry of the current state n (the same draw of o_n every time)."""
@@ -668,8 +717,9 @@ class Vehicle:
                 out.append(LocalPositionNed(t_ms, obs[0], obs[1], 0.0, obs[2], obs[3], 0.0))
             elif mid == MAV.MAVLINK_MSG_ID_ODOMETRY:
                 cov = (var, 0.0, 0.0, 0.0, 0.0, 0.0, var) + (0.0,) * 14
-                out.append(Odometry(t_ms * 1000, (obs[0], obs[1], 0.0), (obs[2], obs[3], 0.0),
-                                    cov, cov))
+                out.append(
+                    Odometry(t_ms * 1000, (obs[0], obs[1], 0.0), (obs[2], obs[3], 0.0), cov, cov)
+                )
             else:
                 acc = st.commands[-1] if st.commands else np.zeros(2)
                 out.append(SimState(s[0], s[1], s[2], s[3], acc[0], acc[1]))
@@ -682,21 +732,52 @@ class Vehicle:
             return SystemTime(self.epoch_unix_us + t_ms * 1000, t_ms)
         if mid == MAV.MAVLINK_MSG_ID_SYS_STATUS:
             c = self.link.counters
-            return SysStatus(errors_comm=c.bad_data + c.rejected_signature)
+            sensors = (
+                MAV.MAV_SYS_STATUS_AHRS
+                | MAV.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+                | MAV.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+            )
+            health = sensors | MAV.MAV_SYS_STATUS_GEOFENCE  # no fence, nothing breached
+            if self.failsafe:
+                health &= ~MAV.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+            return SysStatus(
+                sensors, sensors, health, errors_comm=c.bad_data + c.rejected_signature
+            )
         if mid == MAV.MAVLINK_MSG_ID_ATTITUDE:
             return Attitude(t_ms, 0.0, 0.0, math.atan2(obs[3], obs[2]))
         lat, lon = local_to_global_deg(obs[0], obs[1])
         heading = round(math.degrees(math.atan2(obs[3], obs[2])) % 360 * 100) % 36000
-        return GlobalPositionInt(t_ms, round(lat * 1e7), round(lon * 1e7), 0, 0,
-                                 round(obs[2] * 100), round(obs[3] * 100), heading)
+        return GlobalPositionInt(
+            t_ms,
+            round(lat * 1e7),
+            round(lon * 1e7),
+            0,
+            0,
+            round(obs[2] * 100),
+            round(obs[3] * 100),
+            heading,
+        )
 
-    def _record(self, n: int, t_ms: int, state: np.ndarray, field: np.ndarray,
-                command: np.ndarray, noise: np.ndarray) -> None:
+    def _record(
+        self,
+        n: int,
+        t_ms: int,
+        state: np.ndarray,
+        field: np.ndarray,
+        command: np.ndarray,
+        noise: np.ndarray,
+    ) -> None:
         if self.recorder is None:
             return
         try:
-            self.recorder.record(n, log_time_ns=(self.epoch_unix_us + t_ms * 1000) * 1000,
-                                 state=state, field_accel=field, command=command, noise=noise)
+            self.recorder.record(
+                n,
+                log_time_ns=(self.epoch_unix_us + t_ms * 1000) * 1000,
+                state=state,
+                field_accel=field,
+                command=command,
+                noise=noise,
+            )
         except Exception as exc:  # noqa: BLE001 - logging never stops the simulation
             self.recorder = None
             self._say("error", f"truth logging stopped: {type(exc).__name__}: {exc}")

@@ -34,39 +34,73 @@ Handler = Callable[[argparse.Namespace], int]
 def _add_run(sub: Any) -> None:
     p = sub.add_parser("run", help="be the MAVLink vehicle (ArduSub-like) for a companion")
     p.add_argument("--scenario", default="swirl", help="scenario name or YAML file")
-    p.add_argument("--out", action="append", default=None, metavar="udpout:HOST:PORT",
-                   help="where to send (repeatable; default udpout:127.0.0.1:14550); commands "
-                   "are accepted from any of them")
-    p.add_argument("--lockstep", action="store_true",
-                   help="integrate step n only after the setpoint echoing state n (deterministic)")
+    p.add_argument(
+        "--out",
+        action="append",
+        default=None,
+        metavar="udpout:HOST:PORT",
+        help="where to send (repeatable; default udpout:127.0.0.1:14550); commands "
+        "are accepted from any of them",
+    )
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="integrate step n only after the setpoint echoing state n (deterministic)",
+    )
     p.add_argument("--seed", type=int, default=0, help="episode seed (scenario, noise)")
-    p.add_argument("--observation", choices=["total", "partial"], default=None,
-                   help="total: no noise; partial: the file's noise_std (0.1 if unset)")
-    p.add_argument("--signing-key", metavar="FILE", default=None,
-                   help="MAVLink 2 signing: 64 hex characters, or a passphrase (SHA-256)")
+    p.add_argument(
+        "--observation",
+        choices=["total", "partial"],
+        default=None,
+        help="total: no noise; partial: the file's noise_std (0.1 if unset)",
+    )
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        default=None,
+        help="MAVLink 2 signing: 64 hex characters, or a passphrase (SHA-256)",
+    )
     p.add_argument("--log-dir", default="logs", help="where the truth MCAP goes (default logs/)")
     p.add_argument("--no-log", action="store_true", help="do not write a truth log")
     p.add_argument("--summary-json", metavar="FILE", default=None, help="write the summary here")
-    p.add_argument("--setpoint-timeout", type=float, default=1.0,
-                   help="s without a valid setpoint before zero thrust (default 1.0)")
-    p.add_argument("--heartbeat-timeout", type=float, default=5.0,
-                   help="s without a companion heartbeat before disarming (default 5.0)")
-    p.add_argument("--gcs-sysid", type=int, default=255,
-                   help="ground station system id accepted besides our own (default 255)")
-    p.add_argument("--linger", type=float, default=0.3,
-                   help="s to keep answering after the episode ends (default 0.3)")
+    p.add_argument(
+        "--setpoint-timeout",
+        type=float,
+        default=1.0,
+        help="s without a valid setpoint before zero thrust (default 1.0)",
+    )
+    p.add_argument(
+        "--heartbeat-timeout",
+        type=float,
+        default=5.0,
+        help="s without a companion heartbeat before disarming (default 5.0)",
+    )
+    p.add_argument(
+        "--gcs-sysid",
+        type=int,
+        default=255,
+        help="ground station system id accepted besides our own (default 255)",
+    )
+    p.add_argument(
+        "--linger",
+        type=float,
+        default=0.3,
+        help="s to keep answering after the episode ends (default 0.3)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
-def _truth_recorder(args: argparse.Namespace, *, metadata: dict[str, str],
-                    attachments: dict[str, bytes]) -> tuple[Any, Path | None]:
+def _truth_recorder(
+    args: argparse.Namespace, *, metadata: dict[str, str], attachments: dict[str, bytes]
+) -> tuple[Any, Path | None]:
     if args.no_log:
         return None, None
     try:
         from simbridge.truthlog import TruthRecorder
     except ImportError as exc:
-        print(f"simbridge: warning: no truth recorder ({exc}); running without a log",
-              file=sys.stderr)
+        print(
+            f"simbridge: warning: no truth recorder ({exc}); running without a log", file=sys.stderr
+        )
         return None, None
     folder = Path(args.log_dir)
     folder.mkdir(parents=True, exist_ok=True)
@@ -100,8 +134,13 @@ def _run(args: argparse.Namespace) -> int:
     if any(e.kind != "udpout" for e in endpoints):
         raise SimbridgeError("--out: only udpout:HOST:PORT endpoints are supported")
     key = load_signing_key(args.signing_key) if args.signing_key else None
-    link = MavlinkLink(open_transport(endpoints), system_id=settings.system_id,
-                       component_id=settings.component_id, signing_key=key, signing_link_id=0)
+    link = MavlinkLink(
+        open_transport(endpoints),
+        system_id=settings.system_id,
+        component_id=settings.component_id,
+        signing_key=key,
+        signing_link_id=0,
+    )
     epoch_us = int(time.time() * 1000) * 1000
     metadata = {
         "role": "simbridge",
@@ -114,16 +153,26 @@ def _run(args: argparse.Namespace) -> int:
     }
     attachments = {"scenario.yaml": yaml.safe_dump(scenario.as_dict()).encode("utf-8")}
     recorder, log_path = _truth_recorder(args, metadata=metadata, attachments=attachments)
-    vehicle = Vehicle(link, EpisodeStepper(scenario, noise_rng=streams.noise), settings=settings,
-                      recorder=recorder, epoch_unix_us=epoch_us)
+    vehicle = Vehicle(
+        link,
+        EpisodeStepper(scenario, noise_rng=streams.noise),
+        settings=settings,
+        recorder=recorder,
+        epoch_unix_us=epoch_us,
+    )
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, _frame: vehicle.request_stop(signal.Signals(signum).name))
-    print(f"simbridge: vehicle {scenario.name} seed {args.seed} "
-          f"({metadata['mode']}, signing {metadata['signing']}) -> {metadata['outputs']}",
-          flush=True)
+    print(
+        f"simbridge: vehicle {scenario.name} seed {args.seed} "
+        f"({metadata['mode']}, signing {metadata['signing']}) -> {metadata['outputs']}",
+        flush=True,
+    )
     summary = vehicle.run()
-    summary |= {"seed": args.seed, "noise_std": scenario.noise_std,
-                "log_file": str(log_path) if log_path else None}
+    summary |= {
+        "seed": args.seed,
+        "noise_std": scenario.noise_std,
+        "log_file": str(log_path) if log_path else None,
+    }
     if args.summary_json:
         Path(args.summary_json).write_text(json.dumps(summary), encoding="utf-8")
     if args.json:
@@ -134,21 +183,28 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def format_run(s: dict[str, Any]) -> str:
-    outcome = ("reached the target" if s["reached"] else
-               "FAILED" if s["failed"] else f"stopped ({s['end_reason']})")
+    outcome = (
+        "reached the target"
+        if s["reached"]
+        else "FAILED"
+        if s["failed"]
+        else f"stopped ({s['end_reason']})"
+    )
     link = s["link"]
     rate = f", {s['steps_per_s']:.0f} steps/s" if s.get("steps_per_s") else ""
-    return "\n".join([
-        f"run {s['scenario']} ({s['mode']}): {outcome} after {s['steps']} steps, "
-        f"cost {s['cost']:.1f}",
-        f"  setpoints applied {s['setpoints_applied']}, late {s['late_setpoints']}, missing "
-        f"{s['missing_setpoints']}, ignored {s['setpoints_ignored']}; failsafes {s['failsafes']} "
-        f"{s['failsafe_counts']}",
-        f"  link: received {link['received']}, bad data {link['bad_data']}, unknown ids "
-        f"{link['unknown_id']}, rejected signature {link['rejected_signature']}, foreign "
-        f"{link['ignored_foreign']}, rejected setpoints {link['rejected_setpoint']}",
-        f"  wall {s['wall_s']:.2f} s{rate}; truth log {s.get('log_file') or '-'}",
-    ])
+    return "\n".join(
+        [
+            f"run {s['scenario']} ({s['mode']}): {outcome} after {s['steps']} steps, "
+            f"cost {s['cost']:.1f}",
+            f"  setpoints applied {s['setpoints_applied']}, late {s['late_setpoints']}, missing "
+            f"{s['missing_setpoints']}, ignored {s['setpoints_ignored']}; failsafes "
+            f"{s['failsafes']} {s['failsafe_counts']}",
+            f"  link: received {link['received']}, bad data {link['bad_data']}, unknown ids "
+            f"{link['unknown_id']}, rejected signature {link['rejected_signature']}, foreign "
+            f"{link['ignored_foreign']}, rejected setpoints {link['rejected_setpoint']}",
+            f"  wall {s['wall_s']:.2f} s{rate}; truth log {s.get('log_file') or '-'}",
+        ]
+    )
 
 
 # --------------------------------------------------------------------------- two processes
@@ -197,12 +253,39 @@ def run_pair(
     vjson, cjson = workdir / "vehicle.json", workdir / "companion.json"
     logs = ["--log-dir", log_dir] if log_dir else ["--no-log"]
     key = ["--signing-key", signing_key] if signing_key else []
-    ccmd = [sys.executable, "-m", "companion.cli", "--udp", f"127.0.0.1:{port}", "--seed",
-            str(seed), "--summary-json", str(cjson), *logs, *key,
-            *(["--config", config] if config else []), *(extra_companion or [])]
-    vcmd = [sys.executable, "-m", "simbridge.cli", "run", "--scenario", scenario, "--seed",
-            str(seed), "--out", f"udpout:127.0.0.1:{port}", "--summary-json", str(vjson),
-            *logs, *key, *(["--lockstep"] if lockstep else []), *(extra_vehicle or [])]
+    ccmd = [
+        sys.executable,
+        "-m",
+        "companion.cli",
+        "--udp",
+        f"127.0.0.1:{port}",
+        "--seed",
+        str(seed),
+        "--summary-json",
+        str(cjson),
+        *logs,
+        *key,
+        *(["--config", config] if config else []),
+        *(extra_companion or []),
+    ]
+    vcmd = [
+        sys.executable,
+        "-m",
+        "simbridge.cli",
+        "run",
+        "--scenario",
+        scenario,
+        "--seed",
+        str(seed),
+        "--out",
+        f"udpout:127.0.0.1:{port}",
+        "--summary-json",
+        str(vjson),
+        *logs,
+        *key,
+        *(["--lockstep"] if lockstep else []),
+        *(extra_vehicle or []),
+    ]
     env = _child_env()
     with open(workdir / "companion.log", "wb") as cout, open(workdir / "vehicle.log", "wb") as vout:
         comp = subprocess.Popen(ccmd, stdout=cout, stderr=subprocess.STDOUT, env=env)
@@ -217,8 +300,11 @@ def run_pair(
             if veh is not None:
                 _stop(veh)
             _stop(comp)
-    out: dict[str, Any] = {"port": port, "vehicle_log": str(workdir / "vehicle.log"),
-                           "companion_log": str(workdir / "companion.log")}
+    out: dict[str, Any] = {
+        "port": port,
+        "vehicle_log": str(workdir / "vehicle.log"),
+        "companion_log": str(workdir / "companion.log"),
+    }
     for name, path in (("vehicle", vjson), ("companion", cjson)):
         if not path.is_file():
             raise SimbridgeError(f"the {name} wrote no summary; see {out[name + '_log']}")
@@ -238,8 +324,14 @@ def _add_demo(sub: Any) -> None:
 
 def _demo(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="simbridge-demo-") as tmp:
-        res = run_pair(scenario=args.scenario, seed=args.seed, workdir=Path(tmp),
-                       log_dir=args.log_dir, config=args.config, timeout_s=args.timeout)
+        res = run_pair(
+            scenario=args.scenario,
+            seed=args.seed,
+            workdir=Path(tmp),
+            log_dir=args.log_dir,
+            config=args.config,
+            timeout_s=args.timeout,
+        )
         v, c = res["vehicle"], res["companion"]
         if not v["reached"]:
             sys.stderr.write(Path(res["companion_log"]).read_text(errors="replace")[-3000:])
@@ -264,16 +356,22 @@ def _demo(args: argparse.Namespace) -> int:
     else:
         m, lat = c["mpc_solve_us"], c["latency_us"]
         outcome = "reached the target" if v["reached"] else f"did NOT reach ({v['end_reason']})"
-        print("\n".join([
-            f"demo {v['scenario']} seed {args.seed}: lockstep over UDP 127.0.0.1:{res['port']}",
-            f"  outcome          : {outcome} after {v['steps']} steps, cost {v['cost']:.1f}",
-            f"  MPC solve        : p50 {_us(m['p50'])}, p99 {_us(m['p99'])}",
-            f"  obs -> setpoint  : p50 {_us(lat['p50'])}, p99 {_us(lat['p99'])}",
-            f"  deadline misses {c['deadline_misses']}, setpoints applied "
-            f"{v['setpoints_applied']}, failsafes {v['failsafes']}, "
-            f"{v['steps_per_s'] or 0:.0f} steps/s",
-            f"  logs             : {', '.join(summary['log_files']) or '(none)'}",
-        ]))
+        port = res["port"]
+        print(
+            "\n".join(
+                [
+                    f"demo {v['scenario']} seed {args.seed}: lockstep over UDP 127.0.0.1:{port}",
+                    f"  outcome          : {outcome} after {v['steps']} steps, "
+                    f"cost {v['cost']:.1f}",
+                    f"  MPC solve        : p50 {_us(m['p50'])}, p99 {_us(m['p99'])}",
+                    f"  obs -> setpoint  : p50 {_us(lat['p50'])}, p99 {_us(lat['p99'])}",
+                    f"  deadline misses {c['deadline_misses']}, setpoints applied "
+                    f"{v['setpoints_applied']}, failsafes {v['failsafes']}, "
+                    f"{v['steps_per_s'] or 0:.0f} steps/s",
+                    f"  logs             : {', '.join(summary['log_files']) or '(none)'}",
+                ]
+            )
+        )
     return 0 if v["reached"] else 1
 
 
@@ -294,13 +392,26 @@ def _bench(args: argparse.Namespace) -> int:
     rows = []
     with tempfile.TemporaryDirectory(prefix="simbridge-bench-") as tmp:
         for seed in range(args.seeds):
-            res = run_pair(scenario=args.scenario, seed=seed, workdir=Path(tmp) / str(seed),
-                           log_dir=args.log_dir, config=args.config)
+            res = run_pair(
+                scenario=args.scenario,
+                seed=seed,
+                workdir=Path(tmp) / str(seed),
+                log_dir=args.log_dir,
+                config=args.config,
+            )
             v, c = res["vehicle"], res["companion"]
-            rows.append({"seed": seed, "steps": v["steps"], "reached": v["reached"],
-                         "steps_per_s": v["steps_per_s"], "latency_us": c["latency_us"],
-                         "mpc_solve_us": c["mpc_solve_us"], "pilot_step_us": c["pilot_step_us"],
-                         "deadline_misses": c["deadline_misses"]})
+            rows.append(
+                {
+                    "seed": seed,
+                    "steps": v["steps"],
+                    "reached": v["reached"],
+                    "steps_per_s": v["steps_per_s"],
+                    "latency_us": c["latency_us"],
+                    "mpc_solve_us": c["mpc_solve_us"],
+                    "pilot_step_us": c["pilot_step_us"],
+                    "deadline_misses": c["deadline_misses"],
+                }
+            )
     steps = sum(r["steps"] for r in rows)
     wall = sum(r["steps"] / r["steps_per_s"] for r in rows if r["steps_per_s"])
     result = {
@@ -317,13 +428,18 @@ def _bench(args: argparse.Namespace) -> int:
         print(json.dumps(result))
     else:
         for r in rows:
-            print(f"seed {r['seed']}: {r['steps']} steps ({'reached' if r['reached'] else 'not reached'}),"
-                  f" {r['steps_per_s']:.0f} steps/s, latency p50 {_us(r['latency_us']['p50'])} "
-                  f"p99 {_us(r['latency_us']['p99'])}, Pilot p99 {_us(r['pilot_step_us']['p99'])}")
-        print(f"lockstep over UDP loopback: {result['steps_per_s']:.0f} steps/s over {steps} steps;"
-              f" latency p50 {_us(result['latency_p50_us_median'])} (median of runs), p99 "
-              f"{_us(result['latency_p99_us_worst'])} (worst run); deadline misses "
-              f"{result['deadline_misses']}")
+            outcome = "reached" if r["reached"] else "not reached"
+            print(
+                f"seed {r['seed']}: {r['steps']} steps ({outcome}), "
+                f"{r['steps_per_s']:.0f} steps/s, latency p50 {_us(r['latency_us']['p50'])} "
+                f"p99 {_us(r['latency_us']['p99'])}, Pilot p99 {_us(r['pilot_step_us']['p99'])}"
+            )
+        print(
+            f"lockstep over UDP loopback: {result['steps_per_s']:.0f} steps/s over {steps} steps;"
+            f" latency p50 {_us(result['latency_p50_us_median'])} (median of runs), p99 "
+            f"{_us(result['latency_p99_us_worst'])} (worst run); deadline misses "
+            f"{result['deadline_misses']}"
+        )
     return 0
 
 

@@ -62,16 +62,24 @@ class Procs:
         module = "companion.cli" if name.startswith("companion") else "simbridge.cli"
         log = self.tmp / f"{name}.log"
         out = open(log, "wb")  # noqa: SIM115 - closed with the process below
-        proc = subprocess.Popen([sys.executable, "-m", module, *args], stdout=out,
-                                stderr=subprocess.STDOUT, env=_env(), cwd=self.tmp)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", module, *args],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            env=_env(),
+            cwd=self.tmp,
+        )
         out.close()
         self.started.append(proc)
         self.logs.append(log)
         return proc
 
     def text(self) -> str:
-        return "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-4000:]}"
-                         for p in self.logs if p.exists())
+        return "\n".join(
+            f"--- {p.name}\n{p.read_text(errors='replace')[-4000:]}"
+            for p in self.logs
+            if p.exists()
+        )
 
     def stop(self, proc: subprocess.Popen[bytes], timeout_s: float = 5.0) -> int:
         if proc.poll() is None:
@@ -168,11 +176,34 @@ def _wait(proc, timeout_s, procs):
 def test_lockstep_reaches_the_target_and_equals_the_in_process_episode(procs, gcs, tmp_path):
     port = free_udp_port()
     logs = tmp_path / "logs"
-    comp = procs.start("companion", "--udp", f"127.0.0.1:{port}", "--seed", "0",
-                       "--log-dir", str(logs), "--summary-json", "c.json")
-    veh = procs.start("simbridge", "run", "--scenario", "swirl", "--seed", "0", "--lockstep",
-                      "--out", f"udpout:127.0.0.1:{port}", "--out", f"udpout:127.0.0.1:{gcs.port}",
-                      "--log-dir", str(logs), "--summary-json", "v.json")
+    comp = procs.start(
+        "companion",
+        "--udp",
+        f"127.0.0.1:{port}",
+        "--seed",
+        "0",
+        "--log-dir",
+        str(logs),
+        "--summary-json",
+        "c.json",
+    )
+    veh = procs.start(
+        "simbridge",
+        "run",
+        "--scenario",
+        "swirl",
+        "--seed",
+        "0",
+        "--lockstep",
+        "--out",
+        f"udpout:127.0.0.1:{port}",
+        "--out",
+        f"udpout:127.0.0.1:{gcs.port}",
+        "--log-dir",
+        str(logs),
+        "--summary-json",
+        "v.json",
+    )
     # the ground station on the second --out sees a submarine with position telemetry
     gcs.wait(lambda: gcs.heartbeat is not None and gcs.positions > 0, 20, "telemetry", procs)
     assert gcs.heartbeat.type == MAV.MAV_TYPE_SUBMARINE
@@ -196,10 +227,18 @@ def test_real_time_reaches_the_target(procs, tmp_path):
     (tmp_path / "near.yaml").write_text(NEAR)
     (tmp_path / "k.yaml").write_text(KNOWN_MODEL)
     port = free_udp_port()
-    comp = procs.start("companion", "--udp", f"127.0.0.1:{port}", "--config", "k.yaml",
-                       "--no-log")
-    veh = procs.start("simbridge", "run", "--scenario", "near.yaml", "--out",
-                      f"udpout:127.0.0.1:{port}", "--no-log", "--summary-json", "v.json")
+    comp = procs.start("companion", "--udp", f"127.0.0.1:{port}", "--config", "k.yaml", "--no-log")
+    veh = procs.start(
+        "simbridge",
+        "run",
+        "--scenario",
+        "near.yaml",
+        "--out",
+        f"udpout:127.0.0.1:{port}",
+        "--no-log",
+        "--summary-json",
+        "v.json",
+    )
     assert _wait(veh, 20, procs) == 0
     procs.stop(comp)
     v = json.loads((tmp_path / "v.json").read_text())
@@ -214,9 +253,19 @@ def test_killing_the_companion_fails_safe_and_a_restart_resumes(procs, gcs, tmp_
     port = free_udp_port()
     companion_args = ("--udp", f"127.0.0.1:{port}", "--config", "k.yaml", "--no-log")
     comp = procs.start("companion", *companion_args)
-    veh = procs.start("simbridge", "run", "--scenario", "hold.yaml", "--out",
-                      f"udpout:127.0.0.1:{port}", "--out", f"udpout:127.0.0.1:{gcs.port}",
-                      "--no-log", "--summary-json", "v.json")
+    veh = procs.start(
+        "simbridge",
+        "run",
+        "--scenario",
+        "hold.yaml",
+        "--out",
+        f"udpout:127.0.0.1:{port}",
+        "--out",
+        f"udpout:127.0.0.1:{gcs.port}",
+        "--no-log",
+        "--summary-json",
+        "v.json",
+    )
     gcs.wait(lambda: gcs.echoes >= 5, 20, "setpoints being applied", procs)
     comp.kill()
     comp.wait()
@@ -229,8 +278,9 @@ def test_killing_the_companion_fails_safe_and_a_restart_resumes(procs, gcs, tmp_
     assert any("heartbeat" in t for t in gcs.texts)
     echoes = gcs.echoes
     comp2 = procs.start("companion2", *companion_args)
-    gcs.wait(lambda: gcs.heartbeat.armed and gcs.echoes >= echoes + 5, 20, "control resuming",
-             procs)
+    gcs.wait(
+        lambda: gcs.heartbeat.armed and gcs.echoes >= echoes + 5, 20, "control resuming", procs
+    )
     assert gcs.heartbeat.system_status == MAV.MAV_STATE_ACTIVE
     # SIGTERM on the companion disarms the vehicle
     comp2.send_signal(signal.SIGTERM)
@@ -242,8 +292,13 @@ def test_killing_the_companion_fails_safe_and_a_restart_resumes(procs, gcs, tmp_
     assert v["end_reason"] == "SIGTERM" and v["setpoints_applied"] > 10
 
 
-def _attack(gcs: GroundStation, companion_port: int, key: bytes, stop: threading.Event,
-            counts: dict[str, int]) -> None:
+def _attack(
+    gcs: GroundStation,
+    companion_port: int,
+    key: bytes,
+    stop: threading.Event,
+    counts: dict[str, int],
+) -> None:
     """Random datagrams, corrupted frames, unsigned setpoints, spoofed telemetry, replays."""
     import socket
 
@@ -290,18 +345,43 @@ def _attack(gcs: GroundStation, companion_port: int, key: bytes, stop: threading
 def test_with_signing_an_attack_changes_nothing_and_is_counted(procs, gcs, tmp_path):
     (tmp_path / "key").write_text(KEY_HEX)
     port = free_udp_port()
-    comp = procs.start("companion", "--udp", f"127.0.0.1:{port}", "--seed", "0", "--no-log",
-                       "--signing-key", "key", "--summary-json", "c.json")
+    comp = procs.start(
+        "companion",
+        "--udp",
+        f"127.0.0.1:{port}",
+        "--seed",
+        "0",
+        "--no-log",
+        "--signing-key",
+        "key",
+        "--summary-json",
+        "c.json",
+    )
     stop = threading.Event()
     counts = {"sent": 0}
-    attacker = threading.Thread(target=_attack, args=(gcs, port, bytes.fromhex(KEY_HEX), stop,
-                                                      counts), daemon=True)
+    attacker = threading.Thread(
+        target=_attack, args=(gcs, port, bytes.fromhex(KEY_HEX), stop, counts), daemon=True
+    )
     attacker.start()
     try:
-        veh = procs.start("simbridge", "run", "--scenario", "swirl", "--seed", "0", "--lockstep",
-                          "--out", f"udpout:127.0.0.1:{port}", "--out",
-                          f"udpout:127.0.0.1:{gcs.port}", "--signing-key", "key", "--no-log",
-                          "--summary-json", "v.json")
+        veh = procs.start(
+            "simbridge",
+            "run",
+            "--scenario",
+            "swirl",
+            "--seed",
+            "0",
+            "--lockstep",
+            "--out",
+            f"udpout:127.0.0.1:{port}",
+            "--out",
+            f"udpout:127.0.0.1:{gcs.port}",
+            "--signing-key",
+            "key",
+            "--no-log",
+            "--summary-json",
+            "v.json",
+        )
         assert _wait(veh, 90, procs) == 0
     finally:
         stop.set()

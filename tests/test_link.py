@@ -47,15 +47,15 @@ def pair(*, key: bytes | None = KEY, peer_key: bytes | None = None, accept=None)
     """A vehicle-side and a companion-side link over memory transports."""
     a, b = MemoryTransport.pair()
     vehicle = MavlinkLink(a, 1, 1, signing_key=key)
-    companion = MavlinkLink(b, 1, 191, signing_key=peer_key if peer_key is not None else key,
-                            accept_system_ids=accept)
+    companion = MavlinkLink(
+        b, 1, 191, signing_key=peer_key if peer_key is not None else key, accept_system_ids=accept
+    )
     return vehicle, companion, a, b
 
 
 def setpoint(ax: float = 0.5, ay: float = -0.25, t_ms: int = 100) -> SetpointLocalNed:
     """A setpoint (sent the 'wrong' way, vehicle -> companion, to test the codec only)."""
-    return SetpointLocalNed(t_ms, 1, 0, MAV.MAV_FRAME_LOCAL_NED, 0x0C3F,
-                            accel_m_s2=(ax, ay, 0.0))
+    return SetpointLocalNed(t_ms, 1, 0, MAV.MAV_FRAME_LOCAL_NED, 0x0C3F, accel_m_s2=(ax, ay, 0.0))
 
 
 def f32(x: float) -> float:
@@ -91,9 +91,11 @@ def test_round_trip_every_message_type(msg):
 
 def test_floats_travel_as_float32_and_several_frames_share_a_datagram():
     vehicle, companion, a, _ = pair(key=None)
-    vehicle.send(LocalPositionNed(300, 1.1, -2.2, 0.0, 0.3, -0.4, 0.0),
-                 Odometry(300_000, (1.1, -2.2, 0.0), (0.3, -0.4, 0.0)),
-                 SimState(1.0, 2.0, 0.1, 0.2))
+    vehicle.send(
+        LocalPositionNed(300, 1.1, -2.2, 0.0, 0.3, -0.4, 0.0),
+        Odometry(300_000, (1.1, -2.2, 0.0), (0.3, -0.4, 0.0)),
+        SimState(1.0, 2.0, 0.1, 0.2),
+    )
     assert len(a.sent) == 1  # one datagram
     lpn, odo, sim = (i.message for i in companion.recv())
     assert (lpn.x_m, lpn.y_m, lpn.vx_m_s, lpn.vy_m_s) == (f32(1.1), f32(-2.2), f32(0.3), f32(-0.4))
@@ -129,8 +131,9 @@ def test_unknown_message_id_is_counted():
     _, companion, _, b = pair(key=None)
     payload = b"\x01\x02\x03\x04"
     msgid = 55555
-    header = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, 7, 1, 1, msgid & 0xFFFF,
-                         msgid >> 16)
+    header = struct.pack(
+        "<BBBBBBBHB", 0xFD, len(payload), 0, 0, 7, 1, 1, msgid & 0xFFFF, msgid >> 16
+    )
     b.inject(header + payload + b"\x00\x00")
     assert companion.recv() == []
     assert companion.counters.unknown_id == 1

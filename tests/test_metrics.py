@@ -9,13 +9,40 @@ import pytest
 from simbridge import metrics
 
 
-def row(model="T", disturbance="constant", index=0, *, obs="T", state="N", reached=True,
-        failed=False, steps=10, cost=100.0, wall_s=1.0, model_error=None, detected=None,
-        box_steps=0, excess=0.0, **params):
-    r = {"model": model, "disturbance": disturbance, "index": index, "obs": obs, "state": state,
-         "reached": reached, "failed": failed, "steps": steps, "cost": cost, "wall_s": wall_s,
-         "model_error": model_error, "detected": detected, "box_violation_steps": box_steps,
-         "max_box_excess": excess}
+def row(
+    model="T",
+    disturbance="constant",
+    index=0,
+    *,
+    obs="T",
+    state="N",
+    reached=True,
+    failed=False,
+    steps=10,
+    cost=100.0,
+    wall_s=1.0,
+    model_error=None,
+    detected=None,
+    box_steps=0,
+    excess=0.0,
+    **params,
+):
+    r = {
+        "model": model,
+        "disturbance": disturbance,
+        "index": index,
+        "obs": obs,
+        "state": state,
+        "reached": reached,
+        "failed": failed,
+        "steps": steps,
+        "cost": cost,
+        "wall_s": wall_s,
+        "model_error": model_error,
+        "detected": detected,
+        "box_violation_steps": box_steps,
+        "max_box_excess": excess,
+    }
     for name in ("k", "alpha", "x0", "y0", "width"):
         r[f"true_{name}"] = params.get(f"true_{name}")
         r[f"det_{name}"] = params.get(f"det_{name}")
@@ -39,10 +66,16 @@ def test_cost_gain_is_table3_orientation():
 
 
 def test_steps_and_time_gain_populations():
-    t = [row("T", index=0, steps=10, wall_s=1.0), row("T", index=1, steps=30, wall_s=3.0),
-         row("T", index=2, steps=500, reached=False, wall_s=50.0)]
-    td = [row("TFDE", index=0, steps=10, wall_s=2.0), row("TFDE", index=1, steps=10, wall_s=2.0),
-          row("TFDE", index=2, steps=20, wall_s=2.0)]
+    t = [
+        row("T", index=0, steps=10, wall_s=1.0),
+        row("T", index=1, steps=30, wall_s=3.0),
+        row("T", index=2, steps=500, reached=False, wall_s=50.0),
+    ]
+    td = [
+        row("TFDE", index=0, steps=10, wall_s=2.0),
+        row("TFDE", index=1, steps=10, wall_s=2.0),
+        row("TFDE", index=2, steps=20, wall_s=2.0),
+    ]
     # reached (default): L_T = 20, L_TD = 40/3 -> 33.33 %
     assert metrics.steps_gain(t, td) == pytest.approx(100 * (20 - 40 / 3) / 20)
     # paired: indices 0 and 1 only: 20 vs 10 -> 50 %
@@ -63,26 +96,66 @@ def test_error_gain_eq36_ratio_of_means_ignores_missing():
 
 def test_parameter_error_constant_is_canonical_and_wraps_the_angle():
     # true (k=-1, alpha=0) is (1, pi); estimate (1.1, -pi + 0.1) is (1.1, pi + 0.1)
-    r = row("TFDE", "constant", detected="constant", true_k=-1.0, true_alpha=0.0,
-            det_k=1.1, det_alpha=-math.pi + 0.1)
+    r = row(
+        "TFDE",
+        "constant",
+        detected="constant",
+        true_k=-1.0,
+        true_alpha=0.0,
+        det_k=1.1,
+        det_alpha=-math.pi + 0.1,
+    )
     expected = 100 * math.hypot(0.1, 0.1) / math.hypot(1.0, math.pi)
     assert metrics.parameter_error(r) == pytest.approx(expected)
     # an angle just below 2 pi against a true angle just above 0: the wrapped difference
-    r = row("TFDE", "constant", detected="constant", true_k=1.0, true_alpha=0.05,
-            det_k=1.0, det_alpha=2 * math.pi - 0.05)
+    r = row(
+        "TFDE",
+        "constant",
+        detected="constant",
+        true_k=1.0,
+        true_alpha=0.05,
+        det_k=1.0,
+        det_alpha=2 * math.pi - 0.05,
+    )
     assert metrics.parameter_error(r) == pytest.approx(100 * 0.1 / math.hypot(1.0, 0.05))
 
 
 def test_parameter_error_swirl_current_wrong_family_and_none():
-    sw = row("TFDE", "swirl", detected="swirl", true_k=1.0, true_x0=3.0, true_y0=4.0,
-             det_k=1.0, det_x0=3.0, det_y0=4.5)
+    sw = row(
+        "TFDE",
+        "swirl",
+        detected="swirl",
+        true_k=1.0,
+        true_x0=3.0,
+        true_y0=4.0,
+        det_k=1.0,
+        det_x0=3.0,
+        det_y0=4.5,
+    )
     assert metrics.parameter_error(sw) == pytest.approx(100 * 0.5 / math.sqrt(26.0))
     # a current's width sign is irrelevant (the field depends on width^2)
-    hc = row("TFDE", "hcurrent", detected="hcurrent", true_k=1.0, true_y0=0.0, true_width=5.0,
-             det_k=1.0, det_y0=0.0, det_width=-5.0)
+    hc = row(
+        "TFDE",
+        "hcurrent",
+        detected="hcurrent",
+        true_k=1.0,
+        true_y0=0.0,
+        true_width=5.0,
+        det_k=1.0,
+        det_y0=0.0,
+        det_width=-5.0,
+    )
     assert metrics.parameter_error(hc) == pytest.approx(0.0)
-    wrong = row("TFDE", "swirl", detected="constant", true_k=1.0, true_x0=0.0, true_y0=0.0,
-                det_k=0.3, det_alpha=1.0)
+    wrong = row(
+        "TFDE",
+        "swirl",
+        detected="constant",
+        true_k=1.0,
+        true_x0=0.0,
+        true_y0=0.0,
+        det_k=0.3,
+        det_alpha=1.0,
+    )
     assert metrics.parameter_error(wrong) is None
     # no true disturbance: |k| of whatever was detected, in m/s^2
     none = row("TFDE", "none", detected="hcurrent", det_k=-0.25, det_y0=1.0, det_width=3.0)
@@ -104,8 +177,19 @@ def _cell_rows():
             row("K", index=i, cost=ck, steps=10),
             row("T", index=i, cost=ct, steps=20, model_error=0.5, wall_s=2.0),
             row("TCDE", index=i, cost=ccde, steps=15, model_error=0.25, wall_s=1.0),
-            row("TFDE", index=i, cost=cfde, steps=10, model_error=0.05, wall_s=4.0,
-                detected="constant", true_k=1.0, true_alpha=0.0, det_k=1.0, det_alpha=0.0),
+            row(
+                "TFDE",
+                index=i,
+                cost=cfde,
+                steps=10,
+                model_error=0.05,
+                wall_s=4.0,
+                detected="constant",
+                true_k=1.0,
+                true_alpha=0.0,
+                det_k=1.0,
+                det_alpha=0.0,
+            ),
             row("TFDE+D", index=i, cost=50, steps=8),
         ]
     return rows
@@ -138,20 +222,30 @@ def test_tables_on_one_cell():
 
 
 def test_cells_follow_the_papers_row_order():
-    rows = [row("T", d, obs=o, state=s) for (o, s) in (("P", "KF"), ("T", "N"), ("P", "N"))
-            for d in ("constant", "none", "swirl")]
+    rows = [
+        row("T", d, obs=o, state=s)
+        for (o, s) in (("P", "KF"), ("T", "N"), ("P", "N"))
+        for d in ("constant", "none", "swirl")
+    ]
     keys = list(metrics.cells(rows))
     assert keys[0] == ("T", "N", "none") and keys[-1] == ("P", "KF", "constant")
     assert keys[1] == ("T", "N", "swirl")
 
 
 def test_reached_fraction_outcomes_and_box_violations():
-    rows = [row("K", reached=True), row("K", index=1, reached=False, failed=True),
-            row("T", reached=False, steps=500, box_steps=5, excess=0.5),
-            row("T", index=1, steps=100, box_steps=0, excess=0.0)]
+    rows = [
+        row("K", reached=True),
+        row("K", index=1, reached=False, failed=True),
+        row("T", reached=False, steps=500, box_steps=5, excess=0.5),
+        row("T", index=1, steps=100, box_steps=0, excess=0.0),
+    ]
     assert metrics.reached_fraction(rows) == {"K": 0.5, "T": 0.0 + 0.5}
-    assert metrics.outcome_counts(rows)["K"] == {"episodes": 2, "reached": 1, "failed": 1,
-                                                 "timed_out": 0}
+    assert metrics.outcome_counts(rows)["K"] == {
+        "episodes": 2,
+        "reached": 1,
+        "failed": 1,
+        "timed_out": 0,
+    }
     assert metrics.outcome_counts(rows)["T"]["timed_out"] == 1
     box = metrics.box_violations(rows)["T"]
     assert box["fraction"] == 0.5 and box["steps_mean"] == 2.5

@@ -297,6 +297,12 @@ def test_bad_arguments_raise(tmp_path):
     rec.close()
 
 
+@pytest.mark.parametrize("writer", ["process", "thread"])
+def test_an_unwritable_path_raises_at_construction(tmp_path, writer):
+    with pytest.raises(RecorderError, match="did not start|cannot write"):
+        McapRecorder(tmp_path, metadata={}, attachments={}, writer=writer)  # a directory
+
+
 def test_close_is_idempotent_and_later_records_are_counted_drops(tmp_path, episode, caplog):
     rec = McapRecorder(tmp_path / "c.mcap", metadata={}, attachments={})
     rec.record_step(episode.records[0], log_time_ns=EPOCH_NS)
@@ -476,3 +482,178 @@ def test_sigint_and_sigterm_leave_a_finished_indexed_file(crash_runs, name):
         assert run.proc.returncode == 128 + signal.SIGTERM
         truth = read_log(run.out.with_name("sigterm-truth.mcap"))
         assert truth.finished and len(truth.topic("/simbridge/truth")) == s["steps"]
+
+
+# ------------------------------------------------------------------------------ Foxglove layout
+
+
+def test_foxglove_layout_references_logged_topics_and_fields():
+    from simbridge.truthlog import TRUTH_TOPICS
+
+    layout = json.loads((Path(__file__).parents[1] / "config/foxglove/auv-run.json").read_text())
+    configs = layout["configById"]
+
+    def ids(node):
+        if isinstance(node, str):
+            yield node
+        else:
+            yield from ids(node["first"])
+            yield from ids(node["second"])
+
+    used = set(ids(layout["layout"]))
+    for tab in configs["Tab!raw"]["tabs"]:
+        used |= set(ids(tab["layout"]))
+    assert used == set(configs)
+    topics = {**COMPANION_TOPICS, **TRUTH_TOPICS}
+    paths = [p["value"] for c in configs.values() for p in c.get("paths", [])]
+    paths += [c["topicPath"] for c in configs.values() if "topicPath" in c]
+    paths += list(configs["3D!scene"]["topics"])
+    assert configs["RosOut!events"]["topicToRender"] in topics
+    for path in paths:
+        topic, _, field = path.partition(".")
+        assert topic in topics, path
+        if field:
+            assert field in schema(topics[topic])["properties"], path
+
+
+# ------------------------------------------------------------------------------ real SITL runs
+
+
+def _sitl_env() -> dict[str, str]:
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    root = str(Path(__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+class _Pair:
+    """``simbridge run`` (real time, 10 Hz) and ``companion --udp`` as real processes, each in
+    its own session (so a signal to the group reaches the writer children too)."""
+
+    def __init__(self, folder: Path) -> None:
+        import simbridge.vehicle_cli as vehicle_cli
+
+        self.folder = folder
+        folder.mkdir(parents=True, exist_ok=True)
+        port = vehicle_cli.free_udp_port()
+        scenario = folder / "hold.yaml"
+        scenario.write_text("disturbance: {type: none}\ninitial_state: [3.0, 2.0, 0.0, 0.0]\n"
+                            "observation: {noise_std: 0.05}\n"
+                            "episode: {reach_radius: 1.0e-6, max_steps: 100000}\n")
+        common = dict(env=_sitl_env(), cwd=folder, stdout=subprocess.DEVNULL,
+                      stderr=subprocess.DEVNULL, start_new_session=True)
+        self.vehicle = subprocess.Popen(
+            [sys.executable, "-m", "simbridge.cli", "run", "--scenario", str(scenario),
+             "--out", f"udpout:127.0.0.1:{port}", "--log-dir", str(folder)], **common)
+        self.companion = subprocess.Popen(
+            [sys.executable, "-m", "companion.cli", "--udp", f"127.0.0.1:{port}",
+             "--log-dir", str(folder)], **common)
+
+    def log(self, prefix: str) -> Path | None:
+        found = sorted(self.folder.glob(f"{prefix}-*.mcap"))
+        return found[0] if found else None
+
+    def steps(self) -> int:
+        path = self.log("companion")
+        return 0 if path is None else summarize(read_log(path))["steps"]
+
+    def cleanup(self) -> None:
+        for proc in (self.companion, self.vehicle):
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGCONT)
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+def _wait_until(predicate, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def real_runs(tmp_path_factory):
+    """In parallel: ``simbridge demo`` (lockstep, both sides real processes over UDP) and two
+    real-time pairs, whose companions get SIGKILL and SIGINT a few seconds in."""
+    pytest.importorskip("companion.runner")
+    pytest.importorskip("simbridge.vehicle_cli")
+    tmp = tmp_path_factory.mktemp("real")
+    demo_dir = tmp / "demo"
+    demo_dir.mkdir()
+    demo = subprocess.Popen(
+        [sys.executable, "-m", "simbridge.cli", "demo", "--scenario", "swirl", "--seed", "3",
+         "--log-dir", str(demo_dir), "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_sitl_env(),
+        cwd=demo_dir)
+    killed, interrupted = _Pair(tmp / "sigkill"), _Pair(tmp / "sigint")
+    out: dict = {}
+    try:
+        _wait_until(lambda: killed.steps() >= 30 and interrupted.steps() >= 20, 60,
+                    "30 logged steps from both real-time companions")
+        # SIGKILL: freeze the vehicle (no new observations), then kill the companion and its
+        # writer child; the vehicle's truth log (its writer keeps flushing) is the reference.
+        os.kill(killed.vehicle.pid, signal.SIGSTOP)
+        os.kill(interrupted.companion.pid, signal.SIGINT)  # Ctrl-C, as from a terminal
+        time.sleep(0.3)
+        os.killpg(killed.companion.pid, signal.SIGKILL)
+        killed.companion.wait()
+        out["sigint_rc"] = interrupted.companion.wait(20)
+        time.sleep(1.5)
+        out["killed_truth"] = read_log(killed.log("simbridge"))
+        out["killed_log"] = read_log(killed.log("companion"))
+        out["sigint_log"] = read_log(interrupted.log("companion"))
+        stdout, stderr = demo.communicate(timeout=120)
+        assert demo.returncode in (0, 1), stderr[-3000:]
+        out["demo"] = json.loads(stdout.strip().splitlines()[-1])
+        out["demo_companion"] = sorted(demo_dir.glob("companion-*.mcap"))
+        out["demo_truth"] = sorted(demo_dir.glob("simbridge-*.mcap"))
+    finally:
+        killed.cleanup()
+        interrupted.cleanup()
+        if demo.poll() is None:
+            demo.kill()
+            demo.communicate()
+    return out
+
+
+@pytest.mark.e2e
+def test_every_message_of_a_real_sitl_run_validates(real_runs):
+    from simbridge.truthlog import TRUTH_TOPICS
+
+    (companion,), (truth,) = real_runs["demo_companion"], real_runs["demo_truth"]
+    for path, topics in ((companion, COMPANION_TOPICS), (truth, TRUTH_TOPICS)):
+        summary, messages, metadata, _ = read_raw(path)
+        assert summary is not None and summary.chunk_indexes
+        assert messages and metadata["versions"]["git_revision"]
+        for s, c, m, payload in messages:
+            assert topics[c.topic] == s.name
+            validator(s.name).validate(payload)
+            assert m.log_time == m.publish_time
+    s = summarize(read_log(companion), read_log(truth))
+    assert s["steps"] == real_runs["demo"]["steps"] and s["missing_steps"] == 0
+    # one time base: every companion step has the truth record of the same time
+    assert s["truth"]["matched_estimates"] == s["steps"]
+    assert s["events"]["count"] > 0
+
+
+@pytest.mark.e2e
+def test_sigkill_of_the_real_companion_loses_at_most_about_a_second(real_runs):
+    log, truth = real_runs["killed_log"], real_runs["killed_truth"]
+    s = summarize(log)
+    assert not log.finished and log.recovered
+    assert s["first_step"] == 0 and s["missing_steps"] == 0
+    seen = len(truth.topic("/simbridge/truth"))  # steps the vehicle applied before SIGSTOP
+    lost = seen - s["steps"]
+    assert -1 <= lost <= 12, (seen, s["steps"])
+
+
+@pytest.mark.e2e
+def test_sigint_of_the_real_companion_leaves_a_finished_indexed_file(real_runs):
+    assert real_runs["sigint_rc"] == 0
+    log = real_runs["sigint_log"]
+    assert log.finished and not log.recovered
+    assert log.metadata["recorder"]["ended"] == "closed"
+    assert summarize(log)["steps"] >= 20

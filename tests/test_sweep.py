@@ -58,11 +58,23 @@ def small_run(tmp_path_factory):
 # --------------------------------------------------------------------------- experiment files
 
 
-@pytest.mark.parametrize("name", ["paper", "paper-authors", "paper-ours", "hard"])
-def test_shipped_experiment_files_load(name):
-    exp = load_experiment(EXPERIMENTS / f"{name}.yaml")
-    assert exp.name == name
-    assert exp.episodes == 100
+@pytest.mark.parametrize("path", sorted(EXPERIMENTS.glob("*.yaml")), ids=lambda p: p.stem)
+def test_shipped_experiment_files_load(path):
+    exp = load_experiment(path)
+    assert exp.name == path.stem
+    assert exp.episodes == (30 if path.stem.startswith("ablation-") else 100)
+    assert expand(exp)  # the grid is not empty
+
+
+def test_ablations_change_one_setting_of_paper_yaml():
+    paper = load_experiment(EXPERIMENTS / "paper.yaml")
+    for path in EXPERIMENTS.glob("ablation-*.yaml"):
+        exp = load_experiment(path)
+        mine, base = exp.pilot_changes(), paper.pilot_changes()
+        changed = {k for k in mine.keys() | base.keys() if mine.get(k) != base.get(k)}
+        changed |= {"burn_in_steps"} if exp.burn_in_steps != paper.burn_in_steps else set()
+        assert 1 <= len(changed) <= 2, (path.name, changed)  # min_samples goes with exploration
+        assert exp.seed == paper.seed  # pairs with paper.yaml's episodes
 
 
 def test_paper_yaml_is_the_papers_grid():
@@ -112,10 +124,14 @@ def test_bad_experiment_names_file_and_key(tmp_path, data, needle):
 
 
 def test_extends_merges_deeply_and_rejects_cycles(tmp_path):
-    _write(tmp_path, {"episodes": 7, "pilot": {"exploration": {"steps": 30}, "mpc": {"horizon": 15}}},
-           "base.yaml")
-    child = _write(tmp_path, {"extends": "base.yaml", "pilot": {"mpc": {"horizon": 10}}},
-                   "child.yaml")
+    _write(
+        tmp_path,
+        {"episodes": 7, "pilot": {"exploration": {"steps": 30}, "mpc": {"horizon": 15}}},
+        "base.yaml",
+    )
+    child = _write(
+        tmp_path, {"extends": "base.yaml", "pilot": {"mpc": {"horizon": 10}}}, "child.yaml"
+    )
     exp = load_experiment(child)
     assert exp.episodes == 7 and exp.pilot.exploration.steps == 30 and exp.pilot.mpc.horizon == 10
     _write(tmp_path, {"extends": "b.yaml"}, "a.yaml")
@@ -138,8 +154,9 @@ def test_grid_shares_common_random_numbers_across_models_and_observations():
     assert all(len(seeds) == 1 for seeds in by_cell.values())
     assert len({next(iter(s)) for s in by_cell.values()}) == len(by_cell)
     # a smaller grid reproduces the same seeds (they do not depend on the grid's shape)
-    small = parse_experiment({**SMALL, "disturbances": ["constant"], "models": ["TFDE"]},
-                             source="s")
+    small = parse_experiment(
+        {**SMALL, "disturbances": ["constant"], "models": ["TFDE"]}, source="s"
+    )
     seeds = {(t.disturbance, t.index): t.seed for t in expand(small)}
     assert seeds.items() <= {(t.disturbance, t.index): t.seed for t in tasks}.items()
 
@@ -168,14 +185,33 @@ def test_small_sweep_writes_every_output(small_run):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["episodes"] == exp.n_episodes and summary["wall_s"] > 0
     assert set(summary["reached_fraction"]) == {"K", "T", "TFDE"}
-    (t1,) = [r for r in summary["table1"] if (r["obs"], r["state"], r["disturbance"])
-             == ("T", "N", "constant")]
-    assert set(t1) == {"obs", "state", "disturbance", "detected", "p_error", "error_gain",
-                       "time_gain", "steps_gain"}
+    (t1,) = [
+        r
+        for r in summary["table1"]
+        if (r["obs"], r["state"], r["disturbance"]) == ("T", "N", "constant")
+    ]
+    assert set(t1) == {
+        "obs",
+        "state",
+        "disturbance",
+        "detected",
+        "p_error",
+        "error_gain",
+        "time_gain",
+        "steps_gain",
+    }
     assert len(t1["detected"]) == 4
     t3 = summary["table3"][0]
-    assert set(t3) == {"obs", "state", "disturbance", "gain_T_K", "gain_TCDE_K", "gain_TFDE_K",
-                       "gain_TCDE_T", "gain_TFDE_T"}
+    assert set(t3) == {
+        "obs",
+        "state",
+        "disturbance",
+        "gain_T_K",
+        "gain_TCDE_K",
+        "gain_TFDE_K",
+        "gain_TCDE_T",
+        "gain_TFDE_T",
+    }
     assert summary["table2"] == []  # no TCDE in this grid
     tables = (out / "tables.md").read_text()
     assert "## Table 1" in tables and "## Table 3" in tables
@@ -214,11 +250,14 @@ def test_resume_skips_done_episodes_and_extends_the_grid(small_run, tmp_path):
 
 
 def test_resume_refuses_different_settings(tmp_path):
-    exp = parse_experiment({**SMALL, "episodes": 1, "disturbances": ["none"],
-                            "models": ["K"]}, source="a")
+    exp = parse_experiment(
+        {**SMALL, "episodes": 1, "disturbances": ["none"], "models": ["K"]}, source="a"
+    )
     run_sweep(exp, tmp_path, workers=1, report=False)
-    other = parse_experiment({**SMALL, "episodes": 1, "disturbances": ["none"], "models": ["K"],
-                              "burn_in_steps": 5}, source="b")
+    other = parse_experiment(
+        {**SMALL, "episodes": 1, "disturbances": ["none"], "models": ["K"], "burn_in_steps": 5},
+        source="b",
+    )
     with pytest.raises(ExperimentError, match="different settings"):
         run_sweep(other, tmp_path, workers=1, resume=True, report=False)
 
@@ -228,26 +267,47 @@ def test_dask_local_cluster_gives_the_same_rows(small_run, tmp_path):
     exp, result, _out = small_run
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # dask's own start-up chatter is not under test
-        with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                      dashboard_address=None) as cluster:
-            dask_result = run_sweep(exp, tmp_path, scheduler=cluster.scheduler_address,
-                                    figures=False)
+        with distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as cluster:
+            dask_result = run_sweep(
+                exp, tmp_path, scheduler=cluster.scheduler_address, figures=False
+            )
     assert _deterministic(dask_result.rows) == _deterministic(result.rows)
 
 
 def test_unreachable_scheduler_is_an_experiment_error(tmp_path):
     pytest.importorskip("distributed")
-    exp = parse_experiment({**SMALL, "episodes": 1, "disturbances": ["none"], "models": ["K"]},
-                           source="a")
+    exp = parse_experiment(
+        {**SMALL, "episodes": 1, "disturbances": ["none"], "models": ["K"]}, source="a"
+    )
     with pytest.raises(ExperimentError, match="cannot connect"):
         run_sweep(exp, tmp_path, scheduler="tcp://127.0.0.1:9", report=False)
 
 
 def test_cli_sweep_prints_wall_time(tmp_path, capsys):
-    path = _write(tmp_path, {**SMALL, "disturbances": ["constant"], "models": ["K", "TFDE"],
-                             "observations": [["total", "none"]]})
-    code = simbridge_main(["sweep", str(path), "--out", str(tmp_path / "out"), "--episodes", "1",
-                           "--workers", "1", "--no-figures"])
+    path = _write(
+        tmp_path,
+        {
+            **SMALL,
+            "disturbances": ["constant"],
+            "models": ["K", "TFDE"],
+            "observations": [["total", "none"]],
+        },
+    )
+    code = simbridge_main(
+        [
+            "sweep",
+            str(path),
+            "--out",
+            str(tmp_path / "out"),
+            "--episodes",
+            "1",
+            "--workers",
+            "1",
+            "--no-figures",
+        ]
+    )
     assert code == 0
     captured = capsys.readouterr()
     assert "2 episodes" in captured.out and "s wall" in captured.out

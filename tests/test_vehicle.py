@@ -54,8 +54,9 @@ class StubPilot:
 
     def step(self, obs):
         self.observations.append(obs.copy())
-        rec = SimpleNamespace(state_estimate=obs, timing_s={"total": 1e-4}, mpc=None,
-                              deadline_missed=False)
+        rec = SimpleNamespace(
+            state_estimate=obs, timing_s={"total": 1e-4}, mpc=None, deadline_missed=False
+        )
         return self.command.copy(), rec
 
     def restart(self) -> None:
@@ -63,8 +64,11 @@ class StubPilot:
 
 
 def scenario(**episode):
-    data = {"disturbance": {"type": "none"}, "initial_state": [3.0, 2.0, 0.5, 0.0],
-            "observation": {"noise_std": 0.0}}
+    data = {
+        "disturbance": {"type": "none"},
+        "initial_state": [3.0, 2.0, 0.5, 0.0],
+        "observation": {"noise_std": 0.0},
+    }
     if episode:
         data["episode"] = episode
     return parse_scenario(data, source="test").resolve(episode_streams(0))
@@ -77,8 +81,18 @@ def _connect(a: MemoryTransport, b: MemoryTransport) -> None:
 class Loop:
     """A vehicle and (optionally) a runner on one fake clock."""
 
-    def __init__(self, *, sc=None, lockstep=True, pilot=None, key=None, seed=0,
-                 vehicle_settings=None, link_settings=None, runner=True):
+    def __init__(
+        self,
+        *,
+        sc=None,
+        lockstep=True,
+        pilot=None,
+        key=None,
+        seed=0,
+        vehicle_settings=None,
+        link_settings=None,
+        runner=True,
+    ):
         self.clock = FakeClock()
         self.key = key
         self.events: list[str] = []
@@ -87,8 +101,13 @@ class Loop:
         sc = sc if sc is not None else scenario(max_steps=10_000, reach_radius=1e-6)
         vs = vehicle_settings or VehicleSettings(lockstep=lockstep)
         stepper = EpisodeStepper(sc, noise_rng=episode_streams(seed).noise)
-        self.vehicle = Vehicle(self.vlink, stepper, settings=vs, clock=self.clock,
-                               say=lambda lvl, text: self.events.append(text))
+        self.vehicle = Vehicle(
+            self.vlink,
+            stepper,
+            settings=vs,
+            clock=self.clock,
+            say=lambda lvl, text: self.events.append(text),
+        )
         self.link_settings = link_settings or LinkSettings()
         self.runner = None
         self.pilot = pilot or StubPilot()
@@ -98,10 +117,17 @@ class Loop:
     def new_runner(self, pilot):
         transport = MemoryTransport("companion")
         _connect(self.va, transport)
-        link = MavlinkLink(transport, 1, 191, signing_key=self.key, signing_link_id=1,
-                           clock=self.clock)
-        self.runner = Runner(link, pilot, dt_s=0.1, settings=self.link_settings,
-                             clock=self.clock, say=lambda lvl, text: self.events.append(text))
+        link = MavlinkLink(
+            transport, 1, 191, signing_key=self.key, signing_link_id=1, clock=self.clock
+        )
+        self.runner = Runner(
+            link,
+            pilot,
+            dt_s=0.1,
+            settings=self.link_settings,
+            clock=self.clock,
+            say=lambda lvl, text: self.events.append(text),
+        )
         return self.runner
 
     def run(self, seconds, *, dt=0.01, vehicle=True, runner=True, until=None):
@@ -148,8 +174,9 @@ class FakeCompanion:
 
 
 def acks(inbound):
-    return [(i.message.command, i.message.result) for i in inbound
-            if isinstance(i.message, CommandAck)]
+    return [
+        (i.message.command, i.message.result) for i in inbound if isinstance(i.message, CommandAck)
+    ]
 
 
 def of_type(inbound, cls):
@@ -214,7 +241,8 @@ def test_every_command_long_is_acknowledged():
     assert acks(fc.command(MAV.MAV_CMD_DO_SET_MODE, 1, 99)) == [(176, MAV.MAV_RESULT_DENIED)]
     assert acks(fc.command(MAV.MAV_CMD_DO_SET_MODE, math.nan, 4)) == [(176, MAV.MAV_RESULT_DENIED)]
     assert acks(fc.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1e5)) == [
-        (511, MAV.MAV_RESULT_DENIED)]
+        (511, MAV.MAV_RESULT_DENIED)
+    ]
     got = fc.command(MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     assert acks(got) == [(512, MAV.MAV_RESULT_ACCEPTED)] and of_type(got, AutopilotVersion)
     got = fc.command(MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
@@ -232,7 +260,8 @@ def test_message_interval_disables_and_restores_a_stream():
     loop = Loop(runner=False)
     fc = FakeCompanion(loop)
     assert acks(fc.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_ODOMETRY, -1)) == [
-        (511, 0)]
+        (511, 0)
+    ]
     loop.clock.t += 0.2
     assert not of_type(fc.send(), Odometry)
     fc.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_ODOMETRY, 0)
@@ -244,8 +273,12 @@ def test_invalid_setpoints_are_rejected_and_never_applied():
     loop = Loop(runner=False)
     fc = FakeCompanion(loop)
     fc.guided_and_armed()
-    for accel in ((math.nan, 0.0, 0.0), (math.inf, 0.0, 0.0), (0.0, -25.0, 0.0),
-                  (0.0, 0.0, math.nan)):
+    for accel in (
+        (math.nan, 0.0, 0.0),
+        (math.inf, 0.0, 0.0),
+        (0.0, -25.0, 0.0),
+        (0.0, 0.0, math.nan),
+    ):
         fc.setpoint(0, accel=accel)
     fc.setpoint(0, frame=MAV.MAV_FRAME_BODY_NED)
     fc.setpoint(0, mask=0x0FFF)
@@ -324,10 +357,17 @@ def test_realtime_counts_late_and_missing_setpoints():
     st.lists(
         st.one_of(
             st.binary(max_size=200),
-            st.tuples(st.integers(0, 1000), st.lists(
-                st.floats(allow_nan=True, allow_infinity=True, width=32), min_size=7, max_size=7)),
-            st.tuples(st.integers(0, 2**16 - 1), st.integers(0, 20),
-                      st.floats(allow_nan=True, allow_infinity=True, width=32)),
+            st.tuples(
+                st.integers(0, 1000),
+                st.lists(
+                    st.floats(allow_nan=True, allow_infinity=True, width=32), min_size=7, max_size=7
+                ),
+            ),
+            st.tuples(
+                st.integers(0, 2**16 - 1),
+                st.integers(0, 20),
+                st.floats(allow_nan=True, allow_infinity=True, width=32),
+            ),
         ),
         max_size=20,
     )
@@ -344,8 +384,9 @@ def test_the_vehicle_survives_anything(items):
             fc.send(CommandLong(item[0], tuple(item[1]), 1, 1))
         else:
             mask, frame, value = item
-            fc.send(SetpointLocalNed(0, 1, 1, frame, mask, (value,) * 3, (value,) * 3,
-                                     (value,) * 3))
+            fc.send(
+                SetpointLocalNed(0, 1, 1, frame, mask, (value,) * 3, (value,) * 3, (value,) * 3)
+            )
     assert loop.vehicle.handler_errors == 0
     assert all(np.all(np.isfinite(s)) for s in loop.vehicle.stepper.states)
 
@@ -372,6 +413,23 @@ def test_failsafes_then_a_new_companion_resumes_control():
     assert v.armed and not v.failsafe and v._system_status() == MAV.MAV_STATE_ACTIVE
 
 
+def test_runner_velocity_mode_sends_estimate_plus_accel_times_dt():
+    from companion.runner import SetpointMode
+
+    loop = Loop(
+        pilot=StubPilot((1.0, -1.0)),
+        link_settings=LinkSettings(setpoint_mode=SetpointMode.VELOCITY),
+    )
+    assert loop.run(1.0, until=lambda: loop.vehicle.stepper.n >= 3)
+    v = loop.vehicle.stepper
+    obs0 = v.observations[0]
+    expected = obs0[2:] + np.array([1.0, -1.0]) * 0.1  # v̂ + a·dt (v̂ = o_n for the stub)
+    np.testing.assert_allclose(
+        v.commands[0], np.clip((expected - v.states[0][2:]) / 0.1, -2, 2), atol=1e-5
+    )
+    assert loop.vlink.counters.rejected_setpoint == 0
+
+
 def test_runner_link_loss_then_handshake_again_and_pilot_restart():
     loop = Loop(lockstep=False)
     r = loop.runner
@@ -387,9 +445,14 @@ def test_runner_gives_a_clear_handshake_timeout():
     clock = FakeClock()
     a, b = MemoryTransport.pair()
     vehicle = MavlinkLink(a, 1, 1, clock=clock)
-    runner = Runner(MavlinkLink(b, 1, 191, clock=clock), StubPilot(), dt_s=0.1,
-                    settings=LinkSettings(ack_timeout_s=0.1, retries=2, max_handshake_failures=1),
-                    clock=clock, say=lambda *_: None)
+    runner = Runner(
+        MavlinkLink(b, 1, 191, clock=clock),
+        StubPilot(),
+        dt_s=0.1,
+        settings=LinkSettings(ack_timeout_s=0.1, retries=2, max_handshake_failures=1),
+        clock=clock,
+        say=lambda *_: None,
+    )
     vehicle.send(Heartbeat(12, 3))  # a vehicle that never acknowledges
     with pytest.raises(HandshakeTimeout, match="stream interval after 2 tries"):
         for _ in range(100):
@@ -406,8 +469,9 @@ def test_runner_steps_once_per_observation():
     before = len(loop.pilot.observations)
     obs = LocalPositionNed(777_000, 1.0, 2.0, 0.0, 0.1, 0.2, 0.0)
     for _ in range(3):
-        r.link.transport.inject(vehicle_side.encode(obs, Odometry(777_000_000, (1, 2, 0),
-                                                                  (0.1, 0.2, 0))))
+        r.link.transport.inject(
+            vehicle_side.encode(obs, Odometry(777_000_000, (1, 2, 0), (0.1, 0.2, 0)))
+        )
         r.poll(0.0)
     assert len(loop.pilot.observations) == before + 1
     assert r.setpoints_resent >= 2
@@ -434,9 +498,13 @@ def test_runner_notices_a_restarted_vehicle():
     assert loop.run(2.0, until=lambda: r.steps >= 5)
     restarted = Loop(lockstep=False, runner=False)
     restarted.clock = loop.clock
-    new = Vehicle(MavlinkLink(restarted.va, 1, 1, clock=loop.clock),
-                  EpisodeStepper(scenario(max_steps=10_000), noise_rng=np.random.default_rng(0)),
-                  settings=VehicleSettings(), clock=loop.clock, say=lambda *_: None)
+    new = Vehicle(
+        MavlinkLink(restarted.va, 1, 1, clock=loop.clock),
+        EpisodeStepper(scenario(max_steps=10_000), noise_rng=np.random.default_rng(0)),
+        settings=VehicleSettings(),
+        clock=loop.clock,
+        say=lambda *_: None,
+    )
     _connect(restarted.va, r.link.transport)
     loop.vehicle = new
     assert loop.run(3.0, until=lambda: r.vehicle_restarts == 1 and r.state is RunnerState.ACTIVE)
@@ -480,8 +548,13 @@ def test_statustext_on_events_and_summary_keys():
     s = loop.vehicle.summary()
     for key in ("reached", "steps", "cost", "setpoints_applied", "late_setpoints", "failsafes"):
         assert key in s
-    for key in ("received", "bad_data", "rejected_signature", "ignored_foreign",
-                "rejected_setpoint"):
+    for key in (
+        "received",
+        "bad_data",
+        "rejected_signature",
+        "ignored_foreign",
+        "rejected_setpoint",
+    ):
         assert key in s["link"]
     assert isinstance(StatusText(0, "x"), StatusText)
 
@@ -494,8 +567,9 @@ def test_simbridge_registers_run_demo_and_bench_loop():
 
     parser, handlers = build_parser()
     assert {"run", "demo", "bench-loop"} <= set(handlers)
-    args = parser.parse_args(["run", "--out", "udpout:127.0.0.1:1", "--out",
-                              "udpout:127.0.0.1:2", "--lockstep"])
+    args = parser.parse_args(
+        ["run", "--out", "udpout:127.0.0.1:1", "--out", "udpout:127.0.0.1:2", "--lockstep"]
+    )
     assert args.out == ["udpout:127.0.0.1:1", "udpout:127.0.0.1:2"] and args.lockstep
 
 

@@ -9,9 +9,11 @@ description: >
   The paper's grid and settings (Section 4.1): dt 0.1 s, k_f 0.5, N0 20, Q diag(100,100,1,1),
   R diag(0.1,0.1), boxes |x|,|y| <= 10, |v| <= 2, |u| <= 2; re-estimation every 5 steps with
   entries below 0.01 zeroed; k ~ U[-1.5,1.5], centres ~ N(0,3), alpha ~ U[0,2pi), width ~ N(5,1);
-  noise std 0.1; reach radius 1 m, 500 steps. What the paper leaves open takes the companion's
-  defaults (exploration 20 random steps, first estimate after 10 samples, KF R = 0.01 I,
-  P0 = I) and the authors' initial-state box and 20 m failure distance; no burn-in.
+  noise std 0.1; reach radius 1 m, 500 steps; Algorithm 1/2 as printed (alternating, eq. 22 with
+  the previous estimated model), least squares on the state estimates, a KF on Â, B̂ alone. What
+  the paper leaves open takes the companion's defaults (exploration 20 random steps, first
+  estimate after 10 samples, KF R = 0.01 I, Q = diag(1e-4, 1e-4, 2.5e-3, 2.5e-3), P0 = I) and the
+  authors' initial-state box and 20 m failure distance; no burn-in.
 seed: 0
 episodes: 100
 disturbances: [none, swirl, hcurrent, vcurrent, constant]
@@ -27,5 +29,11 @@ distributions:
   position_range: 10.0
   velocity_range: 2.0
 episode: {reach_radius: 1.0, fail_distance: 20.0, max_steps: 500}
-pilot: {}          # companion defaults (config/companion.yaml)
+pilot:             # companion defaults (config/companion.yaml) except where the paper is explicit
+  identification:
+    disturbance_fit: alternating   # Algorithm 1/2 as printed (companion default: joint)
+    residual_model: estimated      # eq. 22 with the previous Â, B̂
+    samples: estimate              # the window stores ŝ_n, the state estimates (default: raw o_n)
+  kalman:
+    predict_with_disturbance: false  # the paper's KF uses Â, B̂ only (default: adds dt * d̂)
 figure_index: 0
