@@ -12,7 +12,6 @@ import json
 import os
 import signal
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -116,9 +115,9 @@ def _recorder(
             f"companion: warning: no MCAP recorder ({exc}); running without a log", file=sys.stderr
         )
         return None, None
-    folder = Path(args.log_dir)
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"companion-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.mcap"
+    from companion.recorder import companion_log_path
+
+    path = companion_log_path(args.log_dir)  # DIR/companion-<UTC time>.mcap (issue item 1)
     return McapRecorder(path, metadata=metadata, attachments=attachments), path
 
 

@@ -16,10 +16,11 @@ import numpy as np
 from companion.config import ModelKind, PilotConfig
 from companion.model import PARAM_NAMES, DisturbanceKind, paper_matrices
 from companion.pilot import Pilot, StepRecord
+from simbridge.errors import SimbridgeError
 from simbridge.physics import TruthVehicle, stage_cost
 from simbridge.scenario import Scenario, episode_streams
 
-__all__ = ["EpisodeResult", "run_episode", "percentiles_us", "STATE_BOX"]
+__all__ = ["EpisodeResult", "EpisodeStepper", "run_episode", "percentiles_us", "STATE_BOX"]
 
 #: The MPC's state box |x|,|y| <= 10 m, |v| <= 2 m/s, to report how often the truth leaves it.
 STATE_BOX = np.array([10.0, 10.0, 2.0, 2.0])
@@ -97,6 +98,83 @@ def _q32(x: np.ndarray) -> np.ndarray:
     return np.asarray(x, dtype=np.float32).astype(np.float64)
 
 
+class EpisodeStepper:
+    """One episode's loop body, split at the Pilot call: :meth:`observe` o_n, then
+    :meth:`advance` with u_n (integrate, cost, reach/fail checks, box statistics).
+
+    ``run_episode`` and the MAVLink vehicle (``simbridge.vehicle``) both drive this, so the
+    lockstep run over MAVLink follows exactly the in-process loop.  ``wire_float32`` quantises
+    observations and commands to float32 as the MAVLink wire does.
+    """
+
+    def __init__(
+        self, scenario: Scenario, *, noise_rng: np.random.Generator, wire_float32: bool = True
+    ) -> None:
+        self.scenario = scenario
+        self.truth = TruthVehicle(scenario, noise_rng=noise_rng)
+        self._quant = _q32 if wire_float32 else (lambda x: np.asarray(x, dtype=float))
+        self.n = 0
+        self.cost = 0.0
+        self.reached = False
+        self.failed = False
+        self.box_violation_steps = 0
+        self.max_box_excess = 0.0
+        self.states: list[np.ndarray] = [self.truth.state.copy()]
+        self.commands: list[np.ndarray] = []
+        self.observations: list[np.ndarray] = []
+        self._obs: np.ndarray | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.reached or self.failed or self.n >= self.scenario.max_steps
+
+    @property
+    def end_reason(self) -> str | None:
+        if self.reached:
+            return "reached"
+        if self.failed:
+            return "failed"
+        return "step_cap" if self.n >= self.scenario.max_steps else None
+
+    def observe(self) -> np.ndarray:
+        """o_n ``(4,)``, drawn once per step (repeated calls return the same draw)."""
+        if self._obs is None:
+            self._obs = self._quant(self.truth.observe())
+        return self._obs.copy()
+
+    def last_observation(self) -> np.ndarray:
+        """o_n while the episode runs; after its end the last observation the Pilot saw."""
+        if self.done and self.observations:
+            return self.observations[-1].copy()
+        return self.observe()
+
+    def advance(self, command: np.ndarray) -> np.ndarray:
+        """Integrate step n with ``command (2,)`` m/s^2; returns s_{n+1} ``(4,)``."""
+        if self.done:
+            raise SimbridgeError("EpisodeStepper.advance: the episode is over")
+        obs = self.observe()
+        u = self._quant(command)
+        if u.shape != (2,) or not np.all(np.isfinite(u)):
+            raise SimbridgeError(f"EpisodeStepper.advance: command must be finite (2,), got {u}")
+        s_next = self.truth.step(u)
+        self.cost += stage_cost(s_next, u)
+        self.states.append(s_next)
+        self.commands.append(u)
+        self.observations.append(obs)
+        excess = float(np.max(np.abs(s_next) - STATE_BOX))
+        if excess > 0:
+            self.box_violation_steps += 1
+            self.max_box_excess = max(self.max_box_excess, excess)
+        self.n += 1
+        self._obs = None
+        dist = self.truth.distance_m
+        if dist < self.scenario.reach_radius_m:
+            self.reached = True
+        elif dist >= self.scenario.fail_distance_m:
+            self.failed = True
+        return s_next.copy()
+
+
 def run_episode(
     scenario: Scenario,
     config: PilotConfig,
@@ -113,7 +191,8 @@ def run_episode(
     state and the counted episode starts (burn-in cost and steps are not counted).
     """
     streams = episode_streams(seed)
-    vehicle = TruthVehicle(scenario, noise_rng=streams.noise)
+    stepper = EpisodeStepper(scenario, noise_rng=streams.noise, wire_float32=wire_float32)
+    vehicle = stepper.truth
     if burn_in_steps > 0:
         from dataclasses import replace
 
@@ -129,22 +208,13 @@ def run_episode(
         vehicle.reset()
 
     t0 = time.perf_counter()
-    states = [vehicle.state.copy()]
-    commands: list[np.ndarray] = []
-    observations: list[np.ndarray] = []
     records: list[StepRecord] = []
     mpc_solve_s: list[float] = []
     pilot_step_s: list[float] = []
     fallbacks: dict[str, int] = {}
     deadline_misses = 0
-    cost = 0.0
-    reached = failed = False
-    box_steps = 0
-    max_excess = 0.0
-    for _n in range(scenario.max_steps):
-        obs = quant(vehicle.observe())
-        u, rec = pilot.step(obs)
-        u = quant(u)
+    while not stepper.done:
+        u, rec = pilot.step(stepper.observe())
         pilot_step_s.append(rec.timing_s["total"])
         if rec.mpc is not None:
             mpc_solve_s.append(rec.mpc.solve_time_s)
@@ -153,22 +223,7 @@ def run_episode(
         deadline_misses += int(rec.deadline_missed)
         if keep_records:
             records.append(rec)
-        s_next = vehicle.step(u)
-        cost += stage_cost(s_next, u)
-        states.append(s_next)
-        commands.append(np.asarray(u, dtype=float))
-        observations.append(obs)
-        excess = float(np.max(np.abs(s_next) - STATE_BOX))
-        if excess > 0:
-            box_steps += 1
-            max_excess = max(max_excess, excess)
-        dist = vehicle.distance_m
-        if dist < scenario.reach_radius_m:
-            reached = True
-            break
-        if dist >= scenario.fail_distance_m:
-            failed = True
-            break
+        stepper.advance(u)
     wall_s = time.perf_counter() - t0
 
     model_error = None
@@ -190,10 +245,10 @@ def run_episode(
         model=config.model,
         state_estimator=config.state_estimator.value,
         seed=seed,
-        reached=reached,
-        failed=failed,
-        steps=len(commands),
-        cost=cost,
+        reached=stepper.reached,
+        failed=stepper.failed,
+        steps=stepper.n,
+        cost=stepper.cost,
         wall_s=wall_s,
         model_error=model_error,
         disturbance_detected=detected,
@@ -202,10 +257,10 @@ def run_episode(
         pilot_step_s=pilot_step_s,
         fallbacks=fallbacks,
         deadline_misses=deadline_misses,
-        box_violation_steps=box_steps,
-        max_box_excess=max_excess,
-        states=np.array(states),
-        commands=np.array(commands).reshape(-1, 2),
-        observations=np.array(observations).reshape(-1, 4),
+        box_violation_steps=stepper.box_violation_steps,
+        max_box_excess=stepper.max_box_excess,
+        states=np.array(stepper.states),
+        commands=np.array(stepper.commands).reshape(-1, 2),
+        observations=np.array(stepper.observations).reshape(-1, 4),
         records=records,
     )

@@ -912,12 +912,7 @@ class SweepResult:
 
 
 #: Source files whose content determines an episode's row (hashed into sweep.json).
-_CODE_FILES = (
-    "simbridge/episode.py",
-    "simbridge/physics.py",
-    "simbridge/scenario.py",
-    "simbridge/sweep.py",
-)
+_CODE_FILES = ("simbridge/episode.py", "simbridge/physics.py", "simbridge/scenario.py")
 
 
 def code_fingerprint() -> str:
@@ -950,6 +945,9 @@ def run_sweep(
     log: Callable[[str], None] | None = None,
 ) -> SweepResult:
     """Run (or resume) the grid into ``out_dir`` and write the report there."""
+    import simbridge.episode  # noqa: F401  (the parent runs the figure episodes: load the
+    # companion now, with the same sources as the workers, not at the end)
+
     out = Path(out_dir)
     workers = workers if workers is not None else (os.cpu_count() or 1)
     if workers < 1:

@@ -59,10 +59,9 @@ from companion.link import (
     SystemTime,
     local_to_global_deg,
 )
-from simbridge.episode import STATE_BOX, percentiles_us
+from simbridge.episode import EpisodeStepper, percentiles_us
 from simbridge.errors import SimbridgeError
-from simbridge.physics import ACTUATOR_LIMIT_M_S2, TruthVehicle, stage_cost
-from simbridge.scenario import Scenario
+from simbridge.physics import ACTUATOR_LIMIT_M_S2
 
 __all__ = ["VehicleSettings", "EpisodeStepper", "Vehicle", "MODE_GUIDED", "MODE_MANUAL"]
 
@@ -83,10 +82,6 @@ _WALL_STREAMS = (
     MAV.MAVLINK_MSG_ID_ATTITUDE,
     MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
 )
-
-
-def _q32(x: np.ndarray) -> np.ndarray:
-    return np.asarray(x, dtype=np.float32).astype(np.float64)
 
 
 @dataclass(frozen=True)
@@ -126,76 +121,6 @@ class VehicleSettings:
         for name in ("system_id", "component_id", "gcs_system_id"):
             if not 1 <= getattr(self, name) <= 255:
                 raise SimbridgeError(f"{name}: expected 1..255, got {getattr(self, name)}")
-
-
-class EpisodeStepper:
-    """``run_episode``'s loop body split at the Pilot call: :meth:`observe`, then
-    :meth:`advance` with the command.  Observations and commands are float32-quantised as on
-    the wire; the cost, the reach/fail checks and the box statistics are run_episode's."""
-
-    def __init__(self, scenario: Scenario, *, noise_rng: np.random.Generator) -> None:
-        self.scenario = scenario
-        self.truth = TruthVehicle(scenario, noise_rng=noise_rng)
-        self.n = 0
-        self.cost = 0.0
-        self.reached = False
-        self.failed = False
-        self.box_violation_steps = 0
-        self.max_box_excess = 0.0
-        self.states: list[np.ndarray] = [self.truth.state.copy()]
-        self.commands: list[np.ndarray] = []
-        self.observations: list[np.ndarray] = []
-        self._obs: np.ndarray | None = None
-
-    @property
-    def done(self) -> bool:
-        return self.reached or self.failed or self.n >= self.scenario.max_steps
-
-    @property
-    def end_reason(self) -> str | None:
-        if self.reached:
-            return "reached"
-        if self.failed:
-            return "failed"
-        return "step_cap" if self.n >= self.scenario.max_steps else None
-
-    def observe(self) -> np.ndarray:
-        """o_n ``(4,)``, drawn once per step (repeated calls return the same draw)."""
-        if self._obs is None:
-            self._obs = _q32(self.truth.observe())
-        return self._obs.copy()
-
-    def last_observation(self) -> np.ndarray:
-        """o_n while the episode runs; after its end the last observation the Pilot saw."""
-        if self.done and self.observations:
-            return self.observations[-1].copy()
-        return self.observe()
-
-    def advance(self, command: np.ndarray) -> np.ndarray:
-        """Integrate step n with ``command (2,)`` m/s^2; returns s_{n+1} ``(4,)``."""
-        if self.done:
-            raise SimbridgeError("EpisodeStepper.advance: the episode is over")
-        obs = self.observe()
-        u = _q32(command)
-        if u.shape != (2,) or not np.all(np.isfinite(u)):
-            raise SimbridgeError(f"EpisodeStepper.advance: command must be finite (2,), got {u}")
-        s_next = self.truth.step(u)
-        self.cost += stage_cost(s_next, u)
-        self.states.append(s_next)
-        self.commands.append(u)
-        self.observations.append(obs)
-        excess = float(np.max(np.abs(s_next) - STATE_BOX))
-        if excess > 0:
-            self.box_violation_steps += 1
-            self.max_box_excess = max(self.max_box_excess, excess)
-        self.n += 1
-        self._obs = None
-        dist = self.truth.distance_m
-        if dist < self.scenario.reach_radius_m:
-            self.reached = True
-        elif dist >= self.scenario.fail_distance_m:
-            self.failed = True
-        return s_next.copy()
 
 
 @dataclass(frozen=True)
@@ -571,6 +496,10 @@ class Vehicle:
         st.advance(u)
         self._record(n, t_ms, state, st.truth.last_field.copy(), st.commands[-1], noise)
         if st.done:
+            # the terminal state s_N (no command follows): with it the truth log's cost is the
+            # episode's and `companion inspect --truth` sees the target reached
+            s_end = st.truth.state.copy()
+            self._record(st.n, self.t_ms, s_end, st.truth.field_at(s_end), np.zeros(2), np.zeros(4))
             self._end(now)
             return
         st.observe()
@@ -674,6 +603,13 @@ class Vehicle:
         }.get(level, MAV.MAV_SEVERITY_INFO)
         self._out.append(StatusText(severity, text[:50]))
         self._say(level, f"[t={self.t_ms / 1000:.1f} s] {text}")
+        if self.recorder is not None:  # the truth log's /events (foxglove.Log)
+            try:
+                t_ns = (self.epoch_unix_us + self.t_ms * 1000) * 1000
+                self.recorder.log_event(level, text, log_time_ns=t_ns)
+            except Exception as exc:  # noqa: BLE001 - logging never stops the simulation
+                self.recorder = None
+                self._say("error", f"truth logging stopped: {type(exc).__name__}: {exc}")
 
     def _system_status(self) -> int:
         if self.failsafe:

@@ -91,21 +91,30 @@ def _add_run(sub: Any) -> None:
 
 
 def _truth_recorder(
-    args: argparse.Namespace, *, metadata: dict[str, str], attachments: dict[str, bytes]
+    args: argparse.Namespace,
+    *,
+    metadata: dict[str, str],
+    attachments: dict[str, bytes],
+    scenario: Any,
 ) -> tuple[Any, Path | None]:
     if args.no_log:
         return None, None
     try:
-        from simbridge.truthlog import TruthRecorder
+        from simbridge.truthlog import TruthRecorder, truth_log_path
     except ImportError as exc:
         print(
             f"simbridge: warning: no truth recorder ({exc}); running without a log", file=sys.stderr
         )
         return None, None
-    folder = Path(args.log_dir)
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"simbridge-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.mcap"
-    return TruthRecorder(path, metadata=metadata, attachments=attachments), path
+    path = truth_log_path(args.log_dir)  # DIR/simbridge-<UTC time>.mcap (issue item 2)
+    recorder = TruthRecorder(
+        path,
+        metadata=metadata,
+        attachments=attachments,
+        disturbance=scenario.disturbance,
+        reach_radius_m=scenario.reach_radius_m,
+    )
+    return recorder, path
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -148,11 +157,14 @@ def _run(args: argparse.Namespace) -> int:
         "seed": str(args.seed),
         "mode": "lockstep" if args.lockstep else "realtime",
         "epoch_unix_us": str(epoch_us),
+        "reach_radius_m": str(scenario.reach_radius_m),
         "outputs": ", ".join(map(str, endpoints)),
         "signing": "on" if key else "off",
     }
     attachments = {"scenario.yaml": yaml.safe_dump(scenario.as_dict()).encode("utf-8")}
-    recorder, log_path = _truth_recorder(args, metadata=metadata, attachments=attachments)
+    recorder, log_path = _truth_recorder(
+        args, metadata=metadata, attachments=attachments, scenario=scenario
+    )
     vehicle = Vehicle(
         link,
         EpisodeStepper(scenario, noise_rng=streams.noise),
