@@ -117,7 +117,11 @@ class FdeOptions:
     * ``grid_widths``: widths of the current initialisation grid (geometric spacing).
     * ``cold_max_iter``: iteration cap per family without a warm start for that family.
     * ``min_samples``: fewer samples than this give ``found=False``.
-    * ``min_width_m``: lower bound of a current's width (the upper one is ``param_bound``).
+    * ``min_width_m``: lower bound of a current's width (the upper one is ``param_bound``);
+      narrower "currents" mostly fit observation noise.
+    * ``max_field_m_s2``: the joint fit (companion.joint) refuses a field stronger than this
+      (2.5x the actuator limit by default): such a fit is an intercept nearly collinear with
+      the regressors, not water.
     * ``grid_on_warm_start``: also evaluate the grid when warm-starting (guards against a warm
       start stuck in a stale basin, costs well under a millisecond).
     * ``ftol``, ``gtol``: L-BFGS-B tolerances, applied to the objective divided by its value
@@ -134,7 +138,8 @@ class FdeOptions:
     grid_widths: int = 8
     cold_max_iter: int = 100
     min_samples: int = 10
-    min_width_m: float = 0.1
+    min_width_m: float = 0.5
+    max_field_m_s2: float = 5.0
     grid_on_warm_start: bool = True
     ftol: float = 1e-13
     gtol: float = 1e-9
@@ -159,6 +164,10 @@ class FdeOptions:
         if not (isinstance(width, int | float) and math.isfinite(width) and 0 < width < bound):
             raise ConfigError(
                 f"FdeOptions.min_width_m must be in (0, param_bound={bound}), got {width!r}"
+            )
+        if not (isinstance(self.max_field_m_s2, int | float) and self.max_field_m_s2 > 0):
+            raise ConfigError(
+                f"FdeOptions.max_field_m_s2 must be a positive number, got {self.max_field_m_s2!r}"
             )
         for name in ("ftol", "gtol"):
             tol = getattr(self, name)

@@ -207,8 +207,12 @@ def joint_fit(
                 fits.append(FamilyFit(kind, params, f_x, int(res.nit), bool(res.success)))
     if not fits:
         return DisturbanceEstimate(False, None, (), m, time.perf_counter() - t0, "no finite fit")
-    best = min(fits, key=lambda f: f.objective)
+    plausible = [f for f in fits if abs(f.params[0]) <= options.max_field_m_s2]
     null = FamilyFit(DisturbanceKind.NONE, (), float(np.sum(y_tilde * y_tilde)), 0, True)
+    if not plausible:
+        elapsed = time.perf_counter() - t0
+        return DisturbanceEstimate(True, null, (*fits, null), m, elapsed, "no plausible field")
+    best = min(plausible, key=lambda f: f.objective)
     if not _significant(best, null, n_values=2 * m, dof_used=2 * basis.shape[1]):
         elapsed = time.perf_counter() - t0
         return DisturbanceEstimate(True, null, (*fits, null), m, elapsed, "no significant field")
