@@ -110,7 +110,7 @@ class Pilot:
         self.disturbance: FamilyFit | None = None
         self._fde_previous: DisturbanceEstimate | None = None
         self._joint_previous: DisturbanceEstimate | None = None
-        self._fit_times: dict[str, float] = {"disturbance_fit": 0.0}
+        self._fit_times: dict[str, float] = {"disturbance_fit": 0.0, "disturbance_fit_cpu": 0.0}
         if not config.model.estimates_transition:
             a, b = paper_matrices(config.dt_s, config.known_friction_per_s)
             self._set_model(a, b)
@@ -138,7 +138,7 @@ class Pilot:
 
     def step(self, observation: np.ndarray) -> tuple[np.ndarray, StepRecord]:
         """One control step for observation ``(4,)``; returns command ``(2,)`` and the record."""
-        t_start = time.perf_counter()
+        t_start, cpu_start = time.perf_counter(), time.thread_time()
         obs = np.asarray(observation, dtype=float)
         if obs.shape != (N_STATE,):
             raise ShapeError(f"Pilot.step: observation must have shape (4,), got {obs.shape}")
@@ -169,7 +169,7 @@ class Pilot:
         ident: LeastSquaresResult | None = None
         dist_update: DisturbanceEstimate | None = None
         ic = cfg.identification
-        self._fit_times = {"disturbance_fit": 0.0}
+        self._fit_times = {"disturbance_fit": 0.0, "disturbance_fit_cpu": 0.0}
         if (
             cfg.model.estimates_transition
             and n > 0
@@ -218,6 +218,7 @@ class Pilot:
                 "control": t_end - t_id,
                 **self._fit_times,
                 "total": total,
+                "total_cpu": time.thread_time() - cpu_start,
             },
             deadline_missed=total > cfg.mpc.time_budget_s,
         )
@@ -252,9 +253,10 @@ class Pilot:
         if estimator is not None:
             a_ref, b_ref = self._residual_model(fit_ls)
             if a_ref is not None and b_ref is not None:
-                t_fit = time.perf_counter()
+                t_fit, cpu_fit = time.perf_counter(), time.thread_time()
                 dist_update = self._fit_disturbance(estimator, s, u, s_next, a_ref, b_ref)
                 self._fit_times["disturbance_fit"] = time.perf_counter() - t_fit
+                self._fit_times["disturbance_fit_cpu"] = time.thread_time() - cpu_fit
             if dist_update is not None and dist_update.found and dist_update.selected is not None:
                 sel = dist_update.selected
                 if sel.kind is DisturbanceKind.NONE:
@@ -315,7 +317,18 @@ class Pilot:
         for source in (alternating, self._joint_previous):
             for fit in source.fits if source is not None else ():
                 starts.setdefault(fit.kind, []).append(fit.params)
-        estimate = joint_fit(s, u, s_next, self.dt_s, starts=starts, options=self.config.fde)
+        # Refine jointly only the likely families: the alternating fit's two best and the
+        # previous joint winner (the constant field is closed form and always included).
+        ranked = sorted(alternating.fits, key=lambda f: f.objective) if alternating.found else []
+        families = {f.kind for f in ranked[:2]} | {DisturbanceKind.CONSTANT}
+        previous = self._joint_previous
+        if previous is not None and previous.selected is not None:
+            families.add(previous.selected.kind)
+        families.discard(DisturbanceKind.NONE)
+        order = [k for k in self.config.fde.families if k in families]
+        estimate = joint_fit(
+            s, u, s_next, self.dt_s, starts=starts, options=self.config.fde, families=order
+        )
         if estimate.found:
             self._joint_previous = estimate
         return estimate

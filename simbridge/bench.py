@@ -53,6 +53,7 @@ def _machine() -> dict[str, Any]:
         "processor": platform.machine(),
         "cpus": os.cpu_count(),
         "openblas_num_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
+        "load_average_1min": round(os.getloadavg()[0], 2),
     }
 
 
@@ -131,11 +132,21 @@ def run_bench(*, seeds: int = 4, slsqp_every: int = 10) -> dict[str, Any]:
     out: dict[str, Any] = {"machine": _machine(), "versions": _versions()}
     out.update(_mpc_comparison(seed_range, slsqp_every))
     pilot: dict[str, Any] = {}
-    updates: dict[str, list[float]] = {"TFDE": [], "TCDE": [], "TFDE_step": [], "TCDE_step": []}
+    pilot_cpu: dict[str, Any] = {}
+    updates: dict[str, list[float]] = {
+        "TFDE": [], "TCDE": [], "TFDE_step": [], "TCDE_step": [], "TFDE_cpu": []
+    }  # fmt: skip
     for model in ("K", "TFDE", "TCDE"):
         step_s: list[float] = []
+        step_cpu_s: list[float] = []
         for ep in _episodes(model, seeds=seed_range, noise=0.1, estimator="kf"):
             step_s.extend(rec.timing_s["total"] for rec in ep.records)
+            step_cpu_s.extend(rec.timing_s["total_cpu"] for rec in ep.records)
+            updates["TFDE_cpu"].extend(
+                rec.timing_s["disturbance_fit_cpu"]
+                for rec in ep.records
+                if rec.disturbance_update and model == "TFDE"
+            )
             if model in updates:
                 updates[model].extend(
                     rec.timing_s["disturbance_fit"] for rec in ep.records if rec.disturbance_update
@@ -145,7 +156,12 @@ def run_bench(*, seeds: int = 4, slsqp_every: int = 10) -> dict[str, Any]:
                 )
         if model != "TCDE":
             pilot[model] = _pct(step_s, 1e6)
+            pilot_cpu[model] = _pct(step_cpu_s, 1e6)
     out["pilot_step_us"] = pilot
+    # CPU time of the calling thread: what the step costs, without the waits for a core that
+    # a loaded machine adds to the wall-clock figures.
+    out["pilot_step_cpu_us"] = pilot_cpu
+    out["fde_update_cpu_ms"] = _pct(updates["TFDE_cpu"], 1e3)
     out["fde_update_ms"] = _pct(updates["TFDE"], 1e3)
     out["cde_update_ms"] = _pct(updates["TCDE"], 1e3)
     out["reestimation_step_ms"] = {
@@ -163,7 +179,8 @@ def format_bench(r: dict[str, Any]) -> str:
 
     lines = [
         f"simbridge bench — {r['machine']['platform']}, {r['machine']['cpus']} cpus, "
-        f"OPENBLAS_NUM_THREADS={r['machine']['openblas_num_threads']}",
+        f"OPENBLAS_NUM_THREADS={r['machine']['openblas_num_threads']}, "
+        f"load average {r['machine']['load_average_1min']}",
         f"MPC step on {r['states']} closed-loop states (same QP for every solver):",
         row("PIQP (ours, update + solve)", r["mpc_step_us"], "µs"),
         row("scipy SLSQP (paper's tool)", r["slsqp_step_us"], "µs"),
@@ -175,8 +192,11 @@ def format_bench(r: dict[str, Any]) -> str:
         "Pilot.step (partial observation, KF):",
         row("K", r["pilot_step_us"]["K"], "µs"),
         row("TFDE", r["pilot_step_us"]["TFDE"], "µs"),
+        row("K, CPU time", r["pilot_step_cpu_us"]["K"], "µs"),
+        row("TFDE, CPU time", r["pilot_step_cpu_us"]["TFDE"], "µs"),
         "Disturbance update (field fits only) and whole re-estimation step (+ least squares):",
         row("FDE update (alternating FDE + joint fit)", r["fde_update_ms"], "ms"),
+        row("FDE update, CPU time", r["fde_update_cpu_ms"], "ms"),
         row("CDE update (joint constant field)", r["cde_update_ms"], "ms"),
         row("TFDE re-estimation step", r["reestimation_step_ms"]["TFDE"], "ms"),
         row("TCDE re-estimation step", r["reestimation_step_ms"]["TCDE"], "ms"),

@@ -89,5 +89,8 @@ def test_bad_observations_raise(bad):
 def test_timings_are_recorded():
     pilot = Pilot(PilotConfig(model=ModelKind.TFDE), rng=np.random.default_rng(5))
     rec = _drive(pilot, 30)[-1]
-    assert set(rec.timing_s) == {"estimate", "identify", "control", "total", "disturbance_fit"}
+    assert set(rec.timing_s) == {
+        "estimate", "identify", "control", "total", "total_cpu", "disturbance_fit",
+        "disturbance_fit_cpu",
+    }  # fmt: skip
     assert rec.timing_s["total"] >= rec.timing_s["control"] >= 0
