@@ -136,11 +136,11 @@ class FdeOptions:
     param_bound: float = 20.0
     grid_size: int = 16
     grid_widths: int = 8
-    cold_max_iter: int = 100
+    cold_max_iter: int = 40
     min_samples: int = 10
     min_width_m: float = 0.5
     max_field_m_s2: float = 5.0
-    grid_on_warm_start: bool = True
+    grid_on_warm_start: bool = False
     ftol: float = 1e-13
     gtol: float = 1e-9
     families: tuple[DisturbanceKind, ...] = field(default=FDE_FAMILIES)
