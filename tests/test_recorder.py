@@ -46,7 +46,8 @@ HELPER = Path(__file__).with_name("recorder_kill_helper.py")
 
 
 def _episode(model=ModelKind.TFDE, estimator=StateEstimatorKind.KF, seed=3):
-    scenario = load_scenario("swirl").resolve(episode_streams(seed))
+    # Total observation: the field is then identified, so the field arrows are not empty.
+    scenario = load_scenario("swirl").resolve(episode_streams(seed), noise_std=0.0)
     cfg = PilotConfig(model=model, state_estimator=estimator)
     return run_episode(scenario, cfg, seed=seed, keep_records=True)
 
