@@ -88,7 +88,9 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, Handler]]:
     handlers: dict[str, Handler] = {}
 
     ep = sub.add_parser("episode", help="run one closed-loop episode in-process")
-    ep.add_argument("--scenario", default="swirl", help="scenario name or YAML file")
+    ep.add_argument(
+        "--scenario", default="default", help="scenario name or YAML file (default: embedded swirl)"
+    )
     ep.add_argument(
         "--model", default="TFDE", choices=["K", "T", "TCDE", "TFDE", "TCDE+D", "TFDE+D"]
     )

@@ -33,7 +33,9 @@ Handler = Callable[[argparse.Namespace], int]
 
 def _add_run(sub: Any) -> None:
     p = sub.add_parser("run", help="be the MAVLink vehicle (ArduSub-like) for a companion")
-    p.add_argument("--scenario", default="swirl", help="scenario name or YAML file")
+    p.add_argument(
+        "--scenario", default="default", help="scenario name or YAML file (default: embedded swirl)"
+    )
     p.add_argument(
         "--out",
         action="append",
@@ -120,7 +122,8 @@ def _truth_recorder(
 def _run(args: argparse.Namespace) -> int:
     import yaml
 
-    from companion.link import MavlinkLink, load_signing_key, open_transport, parse_endpoint
+    from companion.link import MavlinkLink, load_signing_key
+    from companion.transport import open_transport, parse_endpoint
     from simbridge.scenario import episode_streams, load_scenario
     from simbridge.vehicle import EpisodeStepper, Vehicle, VehicleSettings
 
@@ -326,7 +329,9 @@ def run_pair(
 
 def _add_demo(sub: Any) -> None:
     p = sub.add_parser("demo", help="vehicle (lockstep) + companion as two processes, one episode")
-    p.add_argument("--scenario", default="swirl", help="scenario name or YAML file")
+    p.add_argument(
+        "--scenario", default="default", help="scenario name or YAML file (default: embedded swirl)"
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--config", default=None, help="companion YAML (default: built-in)")
     p.add_argument("--log-dir", default="logs", help="MCAP logs of both sides (default logs/)")
@@ -393,7 +398,7 @@ def _us(value: float | None) -> str:
 
 def _add_bench(sub: Any) -> None:
     p = sub.add_parser("bench-loop", help="lockstep steps/s and companion latency over UDP")
-    p.add_argument("--scenario", default="swirl")
+    p.add_argument("--scenario", default="default")
     p.add_argument("--seeds", type=int, default=3, help="episodes, seeds 0..N-1 (default 3)")
     p.add_argument("--config", default=None, help="companion YAML (default: built-in, TFDE)")
     p.add_argument("--log-dir", default=None, help="also write MCAP logs (default: no logs)")
