@@ -16,6 +16,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+# Before numpy is imported anywhere: many small BLAS calls get slower with threads (DESIGN §4).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 from companion.errors import CompanionError, HandshakeTimeout
 
 __all__ = ["main", "build_parser"]
@@ -123,15 +127,10 @@ def _recorder(
 
 def _run(args: argparse.Namespace) -> int:
     from companion.config import load_pilot_config
-    from companion.link import (
-        MavlinkLink,
-        SerialTransport,
-        load_signing_key,
-        open_transport,
-        parse_endpoint,
-    )
+    from companion.link import MavlinkLink, load_signing_key
     from companion.pilot import Pilot
     from companion.runner import LinkSettings, Runner, SetpointMode, exploration_rng
+    from companion.transport import SerialTransport, open_transport, parse_endpoint
 
     config = load_pilot_config(args.config)
     settings = LinkSettings(
@@ -200,8 +199,6 @@ def _us(value: float | None) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     args_list = list(sys.argv[1:] if argv is None else argv)
     if args_list and args_list[0] == "inspect":
         return _inspect(args_list[1:])

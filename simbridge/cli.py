@@ -12,7 +12,12 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 
+# Before numpy is imported anywhere: many small BLAS calls get slower with threads (DESIGN §4).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 from companion.errors import CompanionError
+from simbridge import bench, sweep_cli, vehicle_cli
 from simbridge.errors import SimbridgeError
 
 __all__ = ["main", "build_parser"]
@@ -117,30 +122,12 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, Handler]]:
     ep.add_argument("--json", action="store_true", help="print one JSON object")
     handlers["episode"] = _episode
 
-    for register in _extensions():
-        register(sub, handlers)
+    for module in (bench, vehicle_cli, sweep_cli):
+        module.register(sub, handlers)
     return parser, handlers
 
 
-def _extensions() -> list[Callable[[argparse._SubParsersAction, dict[str, Handler]], None]]:
-    """Subcommands living in their own modules (each exposes ``register(sub, handlers)``)."""
-    import importlib
-
-    found = []
-    for name in ("simbridge.bench", "simbridge.vehicle_cli", "simbridge.sweep_cli"):
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
-            continue
-        found.append(module.register)
-    return found
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     parser, handlers = build_parser()
     args = parser.parse_args(argv)
     try:
