@@ -113,13 +113,12 @@ def _recorder(
     if args.no_log:
         return None, None
     try:
-        from companion.recorder import McapRecorder
+        from companion.recorder import McapRecorder, companion_log_path
     except ImportError as exc:
         print(
             f"companion: warning: no MCAP recorder ({exc}); running without a log", file=sys.stderr
         )
         return None, None
-    from companion.recorder import companion_log_path
 
     path = companion_log_path(args.log_dir)  # DIR/companion-<UTC time>.mcap (issue item 1)
     return McapRecorder(path, metadata=metadata, attachments=attachments), path

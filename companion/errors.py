@@ -3,7 +3,14 @@
 
 from __future__ import annotations
 
-__all__ = ["CompanionError", "ConfigError", "ShapeError", "LinkError", "HandshakeTimeout"]
+__all__ = [
+    "CompanionError",
+    "ConfigError",
+    "ShapeError",
+    "LinkError",
+    "HandshakeTimeout",
+    "RecorderError",
+]
 
 
 class CompanionError(Exception):
@@ -24,3 +31,8 @@ class LinkError(CompanionError, OSError):
 
 class HandshakeTimeout(CompanionError, TimeoutError):
     """The vehicle did not acknowledge a handshake step in time."""
+
+
+class RecorderError(CompanionError, ValueError):
+    """Bad arguments to a recorder (metadata not str -> str, an unknown log level, ...) or a
+    writer that could not start."""

@@ -35,14 +35,13 @@ from typing import Any, Protocol, cast
 import numpy as np
 
 from companion.errors import CompanionError, ConfigError, HandshakeTimeout
-from companion.link import (
+from companion.link import Inbound, MavlinkLink
+from companion.mavlink_messages import (
     MAV,
     CommandAck,
     CommandLong,
     Heartbeat,
-    Inbound,
     LocalPositionNed,
-    MavlinkLink,
     Message,
     SetpointLocalNed,
     StatusText,

@@ -1,7 +1,8 @@
 """simbridge's truth log: DIR/simbridge-<UTC time>.mcap beside the companion's log (DESIGN §6).
 
-The same writer machinery as ``companion.recorder`` (one background thread, bounded queue, drops
-counted and logged, a flush about once a second, summary and index on close) with the truth::
+The same writer machinery as ``companion.recorder`` (``companion.mcap_writer``: bounded queue,
+drops counted and logged, a writer process or thread, a flush about once a second, summary and
+index on close) with the truth::
 
     truth = TruthRecorder(truth_log_path("logs"), metadata={...}, attachments={...})
     truth.record(n, log_time_ns=t_ns, state=s_n, field_accel=d_n, command=u_n, noise=eps_n)
@@ -37,20 +38,9 @@ from typing import Any
 
 import numpy as np
 
+from companion.mcap_writer import DEFAULT_QUEUE_SIZE, McapJsonLog, timestamped_log_path
 from companion.model import Disturbance, DisturbanceKind
-from companion.recorder import McapJsonLog, timestamped_log_path
-from companion.schemas.messages import (
-    FRAME_NED,
-    color,
-    decimated,
-    field_arrows,
-    map_to_ned,
-    pose,
-    poses_in_frame,
-    scene_entity,
-    target_circle,
-    time_ns_to_stamp,
-)
+from companion.schemas.messages import PoseTrack, color, field_arrows, field_scene
 from simbridge.errors import SimbridgeError
 
 __all__ = ["TruthRecorder", "TruthConverter", "TRUTH_TOPICS", "truth_log_path", "TruthLogError"]
@@ -77,8 +67,9 @@ def truth_log_path(log_dir: str | os.PathLike[str]) -> Path:
 def _vector(value: Any, size: int, name: str) -> tuple[float, ...]:
     arr = np.asarray(value, dtype=float).reshape(-1)
     if arr.shape != (size,):
-        raise TruthLogError(f"TruthRecorder.record: {name} must have shape ({size},), got "
-                            f"{np.shape(value)}")
+        raise TruthLogError(
+            f"TruthRecorder.record: {name} must have shape ({size},), got {np.shape(value)}"
+        )
     return tuple(arr.tolist())
 
 
@@ -99,7 +90,7 @@ class TruthRecorder(McapJsonLog):
         disturbance: Disturbance | None = None,
         reach_radius_m: float = 1.0,
         writer: str = "process",
-        queue_size: int = 2048,
+        queue_size: int = DEFAULT_QUEUE_SIZE,
         flush_interval_s: float = 1.0,
         compression: str = "zstd",
     ) -> None:
@@ -158,42 +149,44 @@ class TruthConverter:
     ) -> None:
         self.field = None if field is None else Disturbance(DisturbanceKind(field[0]), field[1])
         self.reach_radius_m = float(reach_radius_m)
-        self._trajectory: list[dict[str, Any]] = []
-        self._yaw = 0.0
+        self._track = PoseTrack(
+            child_frame_id="auv_truth",
+            pose_topic="/simbridge/pose",
+            trajectory_topic="/simbridge/trajectory",
+            every=self.TRAJECTORY_EVERY,
+            max_poses=self.TRAJECTORY_MAX_POSES,
+        )
 
     def convert(self, item: tuple[Any, ...], dropped: int) -> list[tuple[str, int, dict[str, Any]]]:
         _, n, t, state, field, command, noise = item
         x, y, vx, vy = state
-        if vx * vx + vy * vy > 1e-8:
-            self._yaw = math.atan2(vy, vx)
-        here = pose(x, y, self._yaw)
-        ts = time_ns_to_stamp(t)
-        first = not self._trajectory
-        out: list[tuple[str, int, dict[str, Any]]] = []
-        if first or n % self.TRAJECTORY_EVERY == 0:
-            out.append(("/tf", t, map_to_ned(t)))
-        out.append(("/tf", t, {
-            "timestamp": ts, "parent_frame_id": FRAME_NED, "child_frame_id": "auv_truth",
-            "translation": here["position"], "rotation": here["orientation"],
-        }))
-        out.append(("/simbridge/pose", t, {"timestamp": ts, "frame_id": FRAME_NED, "pose": here}))
-        self._trajectory.append(here)
-        if first or n % self.TRAJECTORY_EVERY == 0:
-            out.append(("/simbridge/trajectory", t, poses_in_frame(
-                t, decimated(self._trajectory, self.TRAJECTORY_MAX_POSES))))
+        first = not self._track.poses
+        out = self._track.messages(n, t, state)
         if first and self.field is not None:
             d = self.field
             meta = {"kind": d.kind.value, "params": json.dumps(d.as_dict())}
             arrows = field_arrows(d.kind, d.params, color=color(1.0, 0.55, 0.1))
-            out.append(("/simbridge/field", t, {"deletions": [], "entities": [
-                scene_entity(t, "true_field", arrows=arrows, metadata=meta),
-                scene_entity(t, "target", lines=[target_circle(self.reach_radius_m)]),
-            ]}))
-        out.append(("/simbridge/truth", t, {
-            "step": n, "x_m": x, "y_m": y, "vx_m_s": vx, "vy_m_s": vy,
-            "distance_m": math.hypot(x, y),
-            "field_ax_m_s2": field[0], "field_ay_m_s2": field[1],
-            "command_ax_m_s2": command[0], "command_ay_m_s2": command[1],
-            "noise": list(noise),
-        }))
+            scene = field_scene(
+                t, "true_field", arrows=arrows, metadata=meta, reach_radius_m=self.reach_radius_m
+            )
+            out.append(("/simbridge/field", t, scene))
+        out.append(
+            (
+                "/simbridge/truth",
+                t,
+                {
+                    "step": n,
+                    "x_m": x,
+                    "y_m": y,
+                    "vx_m_s": vx,
+                    "vy_m_s": vy,
+                    "distance_m": math.hypot(x, y),
+                    "field_ax_m_s2": field[0],
+                    "field_ay_m_s2": field[1],
+                    "command_ax_m_s2": command[0],
+                    "command_ay_m_s2": command[1],
+                    "noise": list(noise),
+                },
+            )
+        )
         return out

@@ -37,7 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from companion.link import (
+from companion.link import Inbound, MavlinkLink
+from companion.mavlink_messages import (
     MAV,
     Attitude,
     AutopilotVersion,
@@ -45,9 +46,7 @@ from companion.link import (
     CommandLong,
     GlobalPositionInt,
     Heartbeat,
-    Inbound,
     LocalPositionNed,
-    MavlinkLink,
     Message,
     Odometry,
     PositionTargetLocalNed,

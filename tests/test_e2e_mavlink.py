@@ -20,18 +20,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.link import (
+from companion.link import MavlinkLink
+from companion.mavlink_messages import (
     MAV,
     CommandLong,
     Heartbeat,
     LocalPositionNed,
-    MavlinkLink,
-    MemoryTransport,
     PositionTargetLocalNed,
     SetpointLocalNed,
     StatusText,
-    UdpServerTransport,
 )
+from companion.transport import MemoryTransport, UdpServerTransport
 from simbridge.vehicle_cli import free_udp_port
 
 pytestmark = pytest.mark.e2e

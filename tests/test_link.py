@@ -1,4 +1,5 @@
-"""companion.link: framing, typed messages, counters and signing, without processes."""
+"""companion.link, companion.mavlink_messages and companion.transport: framing, typed messages,
+counters, signing and transports, without processes."""
 
 from __future__ import annotations
 
@@ -11,8 +12,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import companion.link
+import companion.mavlink_messages
+import companion.transport
 from companion.errors import ConfigError, LinkError
-from companion.link import (
+from companion.link import MavlinkLink, load_signing_key, signing_timestamp_now
+from companion.mavlink_messages import (
     MAV,
     Attitude,
     CommandAck,
@@ -20,23 +25,22 @@ from companion.link import (
     GlobalPositionInt,
     Heartbeat,
     LocalPositionNed,
-    MavlinkLink,
-    MemoryTransport,
     Odometry,
     Other,
     PositionTargetLocalNed,
-    SerialTransport,
     SetMode,
     SetpointLocalNed,
     SimState,
     StatusText,
     SysStatus,
     SystemTime,
+)
+from companion.transport import (
+    MemoryTransport,
+    SerialTransport,
     UdpClientTransport,
     UdpServerTransport,
-    load_signing_key,
     parse_endpoint,
-    signing_timestamp_now,
 )
 
 KEY = bytes(range(32))
@@ -365,3 +369,11 @@ def test_serial_open_failure_is_a_link_error(tmp_path):
         SerialTransport(str(tmp_path / "nope"), 115200)
     with pytest.raises(LinkError, match="baud"):
         SerialTransport("/dev/null", 12345)
+
+
+def test_link_still_exports_the_transports_and_message_types():
+    """``from companion.link import X`` keeps working for what moved to companion.transport and
+    companion.mavlink_messages."""
+    for home in (companion.transport, companion.mavlink_messages):
+        for name in home.__all__:
+            assert getattr(companion.link, name) is getattr(home, name), name

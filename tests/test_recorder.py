@@ -58,13 +58,22 @@ def episode():
 
 
 def write_log(path, records, *, writer="process", events=(), extra_every=0, **kw):
-    rec = McapRecorder(path, metadata={"scenario": "swirl", "reach_radius_m": "1.0"},
-                       attachments={"companion.yaml": b"model: TFDE\n",
-                                    "scenario.yaml": b"disturbance: {type: swirl}\n"},
-                       writer=writer, **kw)
+    rec = McapRecorder(
+        path,
+        metadata={"scenario": "swirl", "reach_radius_m": "1.0"},
+        attachments={
+            "companion.yaml": b"model: TFDE\n",
+            "scenario.yaml": b"disturbance: {type: swirl}\n",
+        },
+        writer=writer,
+        **kw,
+    )
     for i, r in enumerate(records):
-        extra = {"link_rx": i, "rtt_ms": 1.5, "mode": "GUIDED"} if extra_every and \
-            i % extra_every == 0 else None
+        extra = (
+            {"link_rx": i, "rtt_ms": 1.5, "mode": "GUIDED"}
+            if extra_every and i % extra_every == 0
+            else None
+        )
         rec.record_step(r, log_time_ns=EPOCH_NS + r.step * DT_NS, extra=extra)
     for level, text, step in events:
         rec.log_event(level, text, log_time_ns=EPOCH_NS + step * DT_NS)
@@ -85,9 +94,13 @@ def read_raw(path):
 @pytest.fixture(scope="module", params=["process", "thread"])
 def logged(request, episode, tmp_path_factory):
     path = tmp_path_factory.mktemp(request.param) / "run.mcap"
-    rec = write_log(path, episode.records, writer=request.param,
-                    events=[("info", "handshake complete", 0), ("warning", "failsafe: late", 3)],
-                    extra_every=7)
+    rec = write_log(
+        path,
+        episode.records,
+        writer=request.param,
+        events=[("info", "handshake complete", 0), ("warning", "failsafe: late", 3)],
+        extra_every=7,
+    )
     return path, rec, read_raw(path)
 
 
@@ -116,9 +129,14 @@ def test_foxglove_topics_embed_the_vendored_schema_verbatim(logged):
 
 
 def test_strict_schemas_reject_a_missing_field():
-    pose_msg = {"timestamp": {"sec": 1, "nsec": 0}, "frame_id": "ned",
-                "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
-                         "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}
+    pose_msg = {
+        "timestamp": {"sec": 1, "nsec": 0},
+        "frame_id": "ned",
+        "pose": {
+            "position": {"x": 0.0, "y": 0.0, "z": 0.0},
+            "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+        },
+    }
     validator("foxglove.PoseInFrame").validate(pose_msg)
     del pose_msg["timestamp"]["nsec"]  # Foxglove's own schema does not require it
     jsonschema.Draft202012Validator(schema("foxglove.PoseInFrame")).validate(pose_msg)
@@ -158,8 +176,9 @@ def test_times_are_the_callers_time_base(logged, episode):
     for _, channel, msg, payload in messages:
         assert msg.log_time == msg.publish_time
         if "timestamp" in payload:
-            assert payload["timestamp"]["sec"] * 10**9 + payload["timestamp"]["nsec"] == \
-                msg.log_time
+            assert (
+                payload["timestamp"]["sec"] * 10**9 + payload["timestamp"]["nsec"] == msg.log_time
+            )
         if "step" in payload:
             assert msg.log_time == EPOCH_NS + payload["step"] * DT_NS, channel.topic
 
@@ -191,10 +210,8 @@ def test_step_content_round_trips(logged, episode):
             assert mpc["status"] == r.mpc.status.value
             assert mpc["iterations"] == r.mpc.iterations
             assert mpc["u0"] == r.mpc.u0.tolist()
-            np.testing.assert_allclose(np.reshape(mpc["plan_s"], (-1, 4)), r.mpc.plan_s,
-                                       atol=1e-6)
-            np.testing.assert_allclose(np.reshape(mpc["plan_u"], (-1, 2)), r.mpc.plan_u,
-                                       atol=1e-6)
+            np.testing.assert_allclose(np.reshape(mpc["plan_s"], (-1, 4)), r.mpc.plan_s, atol=1e-6)
+            np.testing.assert_allclose(np.reshape(mpc["plan_u"], (-1, 2)), r.mpc.plan_u, atol=1e-6)
         timing = by_topic["/companion/timing"][n]
         assert timing["total_us"] == pytest.approx(r.timing_s["total"] * 1e6)
         dist = by_topic["/companion/disturbance"][n]
@@ -205,17 +222,23 @@ def test_step_content_round_trips(logged, episode):
             assert dist["params"] == list(r.disturbance.params)
         if r.disturbance_update is not None:
             fit = by_topic["/companion/disturbance_fit"][n]
-            assert [f["kind"] for f in fit["fits"]] == [f.kind.value for f in
-                                                        r.disturbance_update.fits]
+            assert [f["kind"] for f in fit["fits"]] == [
+                f.kind.value for f in r.disturbance_update.fits
+            ]
             assert [f["objective"] for f in fit["fits"]] == pytest.approx(
-                [f.objective for f in r.disturbance_update.fits])
+                [f.objective for f in r.disturbance_update.fits]
+            )
             if r.disturbance_update.selected is not None:
                 assert sum(f["selected"] for f in fit["fits"]) == 1
-        assert (n in by_topic.get("/companion/identification", {})) == \
-            (r.identification is not None)
+        assert (n in by_topic.get("/companion/identification", {})) == (
+            r.identification is not None
+        )
     assert len(by_topic["/companion/extra"]) == math.ceil(len(episode.records) / 7)
-    assert by_topic["/companion/extra"][7]["values"] == {"link_rx": 7, "rtt_ms": 1.5,
-                                                         "mode": "GUIDED"}
+    assert by_topic["/companion/extra"][7]["values"] == {
+        "link_rx": 7,
+        "rtt_ms": 1.5,
+        "mode": "GUIDED",
+    }
 
 
 def test_foxglove_scene_plan_and_events(logged, episode):
@@ -226,12 +249,15 @@ def test_foxglove_scene_plan_and_events(logged, episode):
     fields = [p for _, c, _, p in messages if c.topic == "/companion/field"]
     assert fields and all(p["entities"][0]["id"] == "estimated_field" for p in fields)
     assert any(p["entities"][0]["arrows"] for p in fields)
-    frames = {(p["parent_frame_id"], p["child_frame_id"])
-              for _, c, _, p in messages if c.topic == "/tf"}
+    frames = {
+        (p["parent_frame_id"], p["child_frame_id"]) for _, c, _, p in messages if c.topic == "/tf"
+    }
     assert frames == {("map", "ned"), ("ned", "auv")}
     events = [p for _, c, _, p in messages if c.topic == "/events"]
     assert [(e["level"], e["message"], e["name"]) for e in events] == [
-        (2, "handshake complete", "companion"), (3, "failsafe: late", "companion")]
+        (2, "handshake complete", "companion"),
+        (3, "failsafe: late", "companion"),
+    ]
 
 
 def test_metadata_attachments_and_summary(logged, episode):
@@ -245,8 +271,10 @@ def test_metadata_attachments_and_summary(logged, episode):
     assert metadata["recorder"]["dropped"] == "0"
     assert metadata["recorder"]["records"] == str(len(episode.records))
     assert metadata["recorder"]["ended"] == "closed"
-    assert attachments == {"companion.yaml": b"model: TFDE\n",
-                           "scenario.yaml": b"disturbance: {type: swirl}\n"}
+    assert attachments == {
+        "companion.yaml": b"model: TFDE\n",
+        "scenario.yaml": b"disturbance: {type: swirl}\n",
+    }
     assert rec.stats["records"] == len(episode.records)
     assert rec.stats["dropped"] == 0
     assert rec.stats["bytes"] == path.stat().st_size
@@ -258,8 +286,9 @@ def test_without_kf_and_with_non_finite_values(tmp_path):
     ident = LeastSquaresResult(False, None, None, 3, float("inf"), "ill-conditioned")
     records[5] = replace(records[5], identification=ident)
     with_mpc = next(i for i, r in enumerate(records) if r.mpc is not None)
-    records[with_mpc] = replace(records[with_mpc],
-                                mpc=replace(records[with_mpc].mpc, max_slack=float("nan")))
+    records[with_mpc] = replace(
+        records[with_mpc], mpc=replace(records[with_mpc].mpc, max_slack=float("nan"))
+    )
     path = tmp_path / "nokf.mcap"
     write_log(path, records, writer="thread")
     _, messages, _, _ = read_raw(path)
@@ -267,8 +296,7 @@ def test_without_kf_and_with_non_finite_values(tmp_path):
         validator(s.name).validate(payload)
     est = [p for _, c, _, p in messages if c.topic == "/companion/estimate"]
     assert all(not p["has_covariance"] and p["covariance"] == [] for p in est)
-    ident_msgs = {p["step"]: p for _, c, _, p in messages if c.topic ==
-                  "/companion/identification"}
+    ident_msgs = {p["step"]: p for _, c, _, p in messages if c.topic == "/companion/identification"}
     assert ident_msgs[records[5].step]["condition"] is None
     mpc = {p["step"]: p for _, c, _, p in messages if c.topic == "/companion/mpc"}
     assert mpc[records[with_mpc].step]["max_slack"] is None
@@ -309,7 +337,7 @@ def test_close_is_idempotent_and_later_records_are_counted_drops(tmp_path, episo
     rec.record_step(episode.records[0], log_time_ns=EPOCH_NS)
     rec.close()
     rec.close()
-    with caplog.at_level(logging.WARNING, logger="companion.recorder"):
+    with caplog.at_level(logging.WARNING, logger="companion.mcap_writer"):
         rec.record_step(episode.records[1], log_time_ns=EPOCH_NS + DT_NS)
     assert rec.stats["dropped"] == 1 and rec.stats["records"] == 1
     assert "dropped step 1 (closed)" in caplog.text
@@ -319,7 +347,7 @@ def test_close_is_idempotent_and_later_records_are_counted_drops(tmp_path, episo
 def test_a_full_queue_drops_counts_logs_and_records_it(tmp_path, episode, caplog):
     path = tmp_path / "drops.mcap"
     rec = McapRecorder(path, metadata={}, attachments={}, queue_size=1)
-    with caplog.at_level(logging.WARNING, logger="companion.recorder"):
+    with caplog.at_level(logging.WARNING, logger="companion.mcap_writer"):
         for k in range(600):  # far faster than the writer converts (~0.3 ms each)
             r = episode.records[k % len(episode.records)]
             rec.record_step(replace(r, step=k), log_time_ns=EPOCH_NS + k * DT_NS)
@@ -370,8 +398,13 @@ class _HelperRun:
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
         self.out = out
         self.proc = subprocess.Popen(
-            [sys.executable, str(HELPER), str(out), *extra], stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+            [sys.executable, str(HELPER), str(out), *extra],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+            start_new_session=True,
+        )
         self.last = -1
         self.lines: list[str] = []
         self._cond = threading.Condition()
@@ -392,8 +425,7 @@ class _HelperRun:
 
     def wait_for_step(self, step: int, timeout_s: float = 60.0) -> int:
         with self._cond:
-            ok = self._cond.wait_for(lambda: self.last >= step or "<eof>" in self.lines,
-                                     timeout_s)
+            ok = self._cond.wait_for(lambda: self.last >= step or "<eof>" in self.lines, timeout_s)
             if not ok or self.last < step:
                 raise AssertionError(f"helper did not reach step {step}: {self.lines[-5:]}")
             return self.last
@@ -420,8 +452,11 @@ def crash_runs(tmp_path_factory):
     }
     last = {}
     try:
-        for name, sig, step in (("sigint", signal.SIGINT, 8), ("sigterm", signal.SIGTERM, 8),
-                                ("kill", signal.SIGKILL, 15)):
+        for name, sig, step in (
+            ("sigint", signal.SIGINT, 8),
+            ("sigterm", signal.SIGTERM, 8),
+            ("kill", signal.SIGKILL, 15),
+        ):
             last[name] = runs[name].wait_for_step(step)
             runs[name].proc.send_signal(sig)
         last["killpg"] = runs["killpg"].wait_for_step(25)
@@ -538,17 +573,45 @@ class _Pair:
         folder.mkdir(parents=True, exist_ok=True)
         port = vehicle_cli.free_udp_port()
         scenario = folder / "hold.yaml"
-        scenario.write_text("disturbance: {type: none}\ninitial_state: [3.0, 2.0, 0.0, 0.0]\n"
-                            "observation: {noise_std: 0.05}\n"
-                            "episode: {reach_radius: 1.0e-6, max_steps: 100000}\n")
-        common = dict(env=_sitl_env(), cwd=folder, stdout=subprocess.DEVNULL,
-                      stderr=subprocess.DEVNULL, start_new_session=True)
+        scenario.write_text(
+            "disturbance: {type: none}\ninitial_state: [3.0, 2.0, 0.0, 0.0]\n"
+            "observation: {noise_std: 0.05}\n"
+            "episode: {reach_radius: 1.0e-6, max_steps: 100000}\n"
+        )
+        common = dict(
+            env=_sitl_env(),
+            cwd=folder,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
         self.vehicle = subprocess.Popen(
-            [sys.executable, "-m", "simbridge.cli", "run", "--scenario", str(scenario),
-             "--out", f"udpout:127.0.0.1:{port}", "--log-dir", str(folder)], **common)
+            [
+                sys.executable,
+                "-m",
+                "simbridge.cli",
+                "run",
+                "--scenario",
+                str(scenario),
+                "--out",
+                f"udpout:127.0.0.1:{port}",
+                "--log-dir",
+                str(folder),
+            ],
+            **common,
+        )
         self.companion = subprocess.Popen(
-            [sys.executable, "-m", "companion.cli", "--udp", f"127.0.0.1:{port}",
-             "--log-dir", str(folder)], **common)
+            [
+                sys.executable,
+                "-m",
+                "companion.cli",
+                "--udp",
+                f"127.0.0.1:{port}",
+                "--log-dir",
+                str(folder),
+            ],
+            **common,
+        )
 
     def log(self, prefix: str) -> Path | None:
         found = sorted(self.folder.glob(f"{prefix}-*.mcap"))
@@ -585,15 +648,33 @@ def real_runs(tmp_path_factory):
     demo_dir = tmp / "demo"
     demo_dir.mkdir()
     demo = subprocess.Popen(
-        [sys.executable, "-m", "simbridge.cli", "demo", "--scenario", "swirl", "--seed", "3",
-         "--log-dir", str(demo_dir), "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_sitl_env(),
-        cwd=demo_dir)
+        [
+            sys.executable,
+            "-m",
+            "simbridge.cli",
+            "demo",
+            "--scenario",
+            "swirl",
+            "--seed",
+            "3",
+            "--log-dir",
+            str(demo_dir),
+            "--json",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_sitl_env(),
+        cwd=demo_dir,
+    )
     killed, interrupted = _Pair(tmp / "sigkill"), _Pair(tmp / "sigint")
     out: dict = {}
     try:
-        _wait_until(lambda: killed.steps() >= 30 and interrupted.steps() >= 20, 60,
-                    "30 logged steps from both real-time companions")
+        _wait_until(
+            lambda: killed.steps() >= 30 and interrupted.steps() >= 20,
+            60,
+            "30 logged steps from both real-time companions",
+        )
         # SIGKILL: freeze the vehicle (no new observations), then kill the companion and its
         # writer child; the vehicle's truth log (its writer keeps flushing) is the reference.
         os.kill(killed.vehicle.pid, signal.SIGSTOP)

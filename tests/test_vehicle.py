@@ -13,21 +13,21 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from companion.errors import HandshakeTimeout
-from companion.link import (
+from companion.link import MavlinkLink
+from companion.mavlink_messages import (
     MAV,
     AutopilotVersion,
     CommandAck,
     CommandLong,
     Heartbeat,
     LocalPositionNed,
-    MavlinkLink,
-    MemoryTransport,
     Odometry,
     PositionTargetLocalNed,
     SetpointLocalNed,
     StatusText,
 )
 from companion.runner import LinkSettings, Runner, RunnerState, exploration_rng
+from companion.transport import MemoryTransport
 from simbridge.scenario import episode_streams, load_scenario, parse_scenario
 from simbridge.vehicle import MODE_GUIDED, EpisodeStepper, Vehicle, VehicleSettings
 

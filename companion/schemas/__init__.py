@@ -102,7 +102,7 @@ _FIT = _object(
     selected=_BOOL,
 )
 
-#: The project's schemas, by name. Topic → schema: see ``companion.recorder`` and
+#: The project's schemas, by name. Topic → schema: see ``companion.topics`` and
 #: ``simbridge.truthlog``.
 PROJECT_SCHEMAS: dict[str, dict[str, Any]] = {
     "auv.Observation.v1": _object(

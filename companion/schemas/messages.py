@@ -9,7 +9,7 @@ Display topics (poses, arrows) are rounded to 0.1 mm; the ``auv.*`` topics keep 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -28,8 +28,10 @@ __all__ = [
     "scene_entity",
     "field_arrows",
     "target_circle",
+    "field_scene",
     "log_message",
     "decimated",
+    "PoseTrack",
 ]
 
 
@@ -53,16 +55,23 @@ _DISPLAY_DIGITS = 4
 
 
 def _yaw_quaternion(yaw_rad: float) -> dict[str, float]:
-    return {"x": 0.0, "y": 0.0, "z": round(math.sin(0.5 * yaw_rad), 5),
-            "w": round(math.cos(0.5 * yaw_rad), 5)}
+    return {
+        "x": 0.0,
+        "y": 0.0,
+        "z": round(math.sin(0.5 * yaw_rad), 5),
+        "w": round(math.cos(0.5 * yaw_rad), 5),
+    }
 
 
 def pose(x: float, y: float, yaw_rad: float = 0.0) -> dict[str, Any]:
     """foxglove.Pose at (x, y, 0) heading ``yaw_rad`` about the frame's z axis (rounded for
     display: 0.1 mm)."""
     return {
-        "position": {"x": round(float(x), _DISPLAY_DIGITS), "y": round(float(y), _DISPLAY_DIGITS),
-                     "z": 0.0},
+        "position": {
+            "x": round(float(x), _DISPLAY_DIGITS),
+            "y": round(float(y), _DISPLAY_DIGITS),
+            "z": 0.0,
+        },
         "orientation": _yaw_quaternion(yaw_rad),
     }
 
@@ -179,6 +188,25 @@ def target_circle(radius_m: float, *, points: int = 32) -> dict[str, Any]:
     }
 
 
+def field_scene(
+    t_ns: int,
+    entity_id: str,
+    *,
+    arrows: list[dict[str, Any]],
+    metadata: Mapping[str, str],
+    reach_radius_m: float,
+) -> dict[str, Any]:
+    """foxglove.SceneUpdate: a field's arrows (entity ``entity_id``) and the reach circle
+    (entity ``target``)."""
+    return {
+        "deletions": [],
+        "entities": [
+            scene_entity(t_ns, entity_id, arrows=arrows, metadata=metadata),
+            scene_entity(t_ns, "target", lines=[target_circle(reach_radius_m)]),
+        ],
+    }
+
+
 def log_message(t_ns: int, level: int, text: str, name: str) -> dict[str, Any]:
     return {
         "timestamp": time_ns_to_stamp(t_ns),
@@ -196,3 +224,56 @@ def decimated(items: list[Any], max_items: int) -> list[Any]:
         return list(items)
     idx = np.unique(np.linspace(0, len(items) - 1, max_items).round().astype(int))
     return [items[i] for i in idx.tolist()]
+
+
+class PoseTrack:
+    """A vehicle's display messages, step by step (``(topic, log_time_ns, payload)``): on
+    ``/tf`` ``map -> ned`` at the first and every ``every``-th step and ``ned ->
+    child_frame_id`` every step; its pose on ``pose_topic``; with ``map -> ned``, the poses so
+    far on ``trajectory_topic`` (at most ``max_poses``, see :func:`decimated`).  The heading
+    follows the velocity and holds while the vehicle (nearly) stops."""
+
+    def __init__(
+        self,
+        *,
+        child_frame_id: str,
+        pose_topic: str,
+        trajectory_topic: str,
+        every: int = 10,
+        max_poses: int = 500,
+    ) -> None:
+        self.child_frame_id = child_frame_id
+        self.pose_topic = pose_topic
+        self.trajectory_topic = trajectory_topic
+        self.every = int(every)
+        self.max_poses = int(max_poses)
+        self.poses: list[dict[str, Any]] = []
+        self._yaw = 0.0
+
+    def messages(
+        self, n: int, t_ns: int, state: Sequence[float]
+    ) -> list[tuple[str, int, dict[str, Any]]]:
+        """The messages of step ``n`` at ``state`` = (x, y, vx, vy) in ``ned``."""
+        x, y, vx, vy = state
+        if vx * vx + vy * vy > 1e-8:
+            self._yaw = math.atan2(vy, vx)
+        here = pose(x, y, self._yaw)
+        ts = time_ns_to_stamp(t_ns)
+        keyframe = not self.poses or n % self.every == 0
+        out: list[tuple[str, int, dict[str, Any]]] = []
+        if keyframe:
+            out.append(("/tf", t_ns, map_to_ned(t_ns)))
+        transform = {
+            "timestamp": ts,
+            "parent_frame_id": FRAME_NED,
+            "child_frame_id": self.child_frame_id,
+            "translation": here["position"],
+            "rotation": here["orientation"],
+        }
+        out.append(("/tf", t_ns, transform))
+        out.append((self.pose_topic, t_ns, {"timestamp": ts, "frame_id": FRAME_NED, "pose": here}))
+        self.poses.append(here)
+        if keyframe:
+            trajectory = poses_in_frame(t_ns, decimated(self.poses, self.max_poses))
+            out.append((self.trajectory_topic, t_ns, trajectory))
+        return out
