@@ -120,8 +120,11 @@ class FdeOptions:
     * ``min_width_m``: lower bound of a current's width (the upper one is ``param_bound``);
       narrower "currents" mostly fit observation noise.
     * ``max_field_m_s2``: the joint fit (companion.joint) refuses a field stronger than this
-      (2.5x the actuator limit by default): such a fit is an intercept nearly collinear with
+      (1.5x the actuator limit by default): such a fit is an intercept nearly collinear with
       the regressors, not water.
+    * ``min_identifiable_share``: the joint fit also refuses a field whose part orthogonal to
+      the regressors' span is below this share of its norm (the window cannot tell it apart
+      from the linear model).
     * ``grid_on_warm_start``: also evaluate the grid when warm-starting (guards against a warm
       start stuck in a stale basin, costs well under a millisecond).
     * ``ftol``, ``gtol``: L-BFGS-B tolerances, applied to the objective divided by its value
@@ -139,7 +142,8 @@ class FdeOptions:
     cold_max_iter: int = 40
     min_samples: int = 10
     min_width_m: float = 0.5
-    max_field_m_s2: float = 5.0
+    max_field_m_s2: float = 3.0
+    min_identifiable_share: float = 0.0
     grid_on_warm_start: bool = False
     ftol: float = 1e-13
     gtol: float = 1e-9
@@ -168,6 +172,11 @@ class FdeOptions:
         if not (isinstance(self.max_field_m_s2, int | float) and self.max_field_m_s2 > 0):
             raise ConfigError(
                 f"FdeOptions.max_field_m_s2 must be a positive number, got {self.max_field_m_s2!r}"
+            )
+        if not 0 <= self.min_identifiable_share < 1:
+            raise ConfigError(
+                "FdeOptions.min_identifiable_share must be in [0, 1), got "
+                f"{self.min_identifiable_share!r}"
             )
         for name in ("ftol", "gtol"):
             tol = getattr(self, name)

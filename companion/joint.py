@@ -207,7 +207,12 @@ def joint_fit(
                 fits.append(FamilyFit(kind, params, f_x, int(res.nit), bool(res.success)))
     if not fits:
         return DisturbanceEstimate(False, None, (), m, time.perf_counter() - t0, "no finite fit")
-    plausible = [f for f in fits if abs(f.params[0]) <= options.max_field_m_s2]
+    plausible = [
+        f
+        for f in fits
+        if abs(f.params[0]) <= options.max_field_m_s2
+        and _identifiable_share(f, positions, basis) >= options.min_identifiable_share
+    ]
     null = FamilyFit(DisturbanceKind.NONE, (), float(np.sum(y_tilde * y_tilde)), 0, True)
     if not plausible:
         elapsed = time.perf_counter() - t0
@@ -217,6 +222,17 @@ def joint_fit(
         elapsed = time.perf_counter() - t0
         return DisturbanceEstimate(True, null, (*fits, null), m, elapsed, "no significant field")
     return DisturbanceEstimate(True, best, tuple(fits), m, time.perf_counter() - t0, "ok")
+
+
+def _identifiable_share(fit: FamilyFit, positions: np.ndarray, basis: np.ndarray) -> float:
+    """``||(I - P) F|| / ||F||``: the part of the fitted field the regressors cannot mimic.  A
+    field mostly inside their span (a near-constant position column absorbs a constant field
+    during a short exploration or a straight approach) is not identified by this window."""
+    f = field_accel(fit.kind, np.asarray(fit.params), positions)
+    norm = float(np.sqrt(np.sum(f * f)))
+    if norm == 0.0:
+        return 0.0
+    return float(np.sqrt(np.sum(project_out(basis, f) ** 2))) / norm
 
 
 def _significant(best: FamilyFit, null: FamilyFit, *, n_values: int, dof_used: int) -> bool:

@@ -132,6 +132,7 @@ class Pilot:
         self._prev_sample = None
         self._prev_command = None
         self._last_plan = None
+        self.mpc.reset()  # a fallback must not replay a plan from before the jump
         if self.kf is not None:
             self.kf.x = None
         self.n = max(self.n, self.config.exploration.steps)
@@ -139,7 +140,7 @@ class Pilot:
     def step(self, observation: np.ndarray) -> tuple[np.ndarray, StepRecord]:
         """One control step for observation ``(4,)``; returns command ``(2,)`` and the record."""
         t_start, cpu_start = time.perf_counter(), time.thread_time()
-        obs = np.asarray(observation, dtype=float)
+        obs = np.array(observation, dtype=float)  # a copy: the window keeps it
         if obs.shape != (N_STATE,):
             raise ShapeError(f"Pilot.step: observation must have shape (4,), got {obs.shape}")
         if not np.all(np.isfinite(obs)):
@@ -234,8 +235,10 @@ class Pilot:
     def _identify(self) -> tuple[LeastSquaresResult, DisturbanceEstimate | None]:
         """One re-estimation: Algorithm 1/2 (alternating) or its joint least-squares form."""
         ic = self.config.identification
-        s, u, s_next = self.window.arrays()
         estimator = self.model_kind.disturbance_estimator
+        # The field and eq. 21 use the same samples (the paper's M): the FDE's bounded window.
+        last = self.config.fde.max_samples if estimator is not None else None
+        s, u, s_next = self.window.arrays(last=last)
         fit_ls = partial(
             least_squares_ab,
             s,
@@ -250,6 +253,7 @@ class Pilot:
         )
         dist_update: DisturbanceEstimate | None = None
         d_state = None
+        field_fit: FamilyFit | None = self.disturbance
         if estimator is not None:
             a_ref, b_ref = self._residual_model(fit_ls)
             if a_ref is not None and b_ref is not None:
@@ -257,17 +261,19 @@ class Pilot:
                 dist_update = self._fit_disturbance(estimator, s, u, s_next, a_ref, b_ref)
                 self._fit_times["disturbance_fit"] = time.perf_counter() - t_fit
                 self._fit_times["disturbance_fit_cpu"] = time.thread_time() - cpu_fit
+            # Without a usable field this update is eq. 19 and the field estimate is dropped.
+            field_fit = None
             if dist_update is not None and dist_update.found and dist_update.selected is not None:
                 sel = dist_update.selected
-                if sel.kind is DisturbanceKind.NONE:
-                    self.disturbance = None  # no significant field: eq. 19 this time
-                else:
-                    self.disturbance = sel
+                if sel.kind is not DisturbanceKind.NONE:
+                    field_fit = sel
                     field = field_accel(sel.kind, np.asarray(sel.params), s[:, :2])
                     d_state = disturbance_state(field, self.dt_s)
         result = fit_ls(disturbance_state=d_state)
         if result.found and result.a is not None and result.b is not None:
+            # Field and model are committed together, only when eq. 19/21 is accepted.
             self._set_model(result.a, result.b)
+            self.disturbance = field_fit
         return result, dist_update
 
     def _residual_model(self, fit_ls) -> tuple[np.ndarray | None, np.ndarray | None]:

@@ -15,7 +15,7 @@ import numpy as np
 
 from companion.config import ModelKind, PilotConfig
 from companion.model import PARAM_NAMES, DisturbanceKind, paper_matrices
-from companion.pilot import Pilot, StepRecord
+from companion.pilot import Phase, Pilot, StepRecord
 from simbridge.errors import SimbridgeError
 from simbridge.physics import TruthVehicle, stage_cost
 from simbridge.scenario import Scenario, episode_streams
@@ -64,6 +64,8 @@ class EpisodeResult:
     commands: np.ndarray  # (steps, 2) applied commands
     observations: np.ndarray  # (steps, 4) what the Pilot saw
     records: list[StepRecord] = field(default_factory=list)
+    exploration_steps: int = 0  # steps with random exploration controls (counted in steps)
+    exploration_cost: float = 0.0  # their share of ``cost``
 
     def summary(self) -> dict[str, Any]:
         d = self.scenario.disturbance
@@ -77,6 +79,8 @@ class EpisodeResult:
             "failed": self.failed,
             "steps": self.steps,
             "cost": self.cost,
+            "exploration_steps": self.exploration_steps,
+            "exploration_cost": self.exploration_cost,
             "true_disturbance": d.kind.value,
             "true_params": d.as_dict(),
             "initial_state": list(self.scenario.initial_state),
@@ -213,6 +217,8 @@ def run_episode(
     pilot_step_s: list[float] = []
     fallbacks: dict[str, int] = {}
     deadline_misses = 0
+    exploration_steps = 0
+    exploration_cost = 0.0
     while not stepper.done:
         u, rec = pilot.step(stepper.observe())
         pilot_step_s.append(rec.timing_s["total"])
@@ -223,7 +229,11 @@ def run_episode(
         deadline_misses += int(rec.deadline_missed)
         if keep_records:
             records.append(rec)
+        cost_before = stepper.cost
         stepper.advance(u)
+        if rec.phase == Phase.EXPLORATION:
+            exploration_steps += 1
+            exploration_cost += stepper.cost - cost_before
     wall_s = time.perf_counter() - t0
 
     model_error = None
@@ -263,4 +273,6 @@ def run_episode(
         commands=np.array(stepper.commands).reshape(-1, 2),
         observations=np.array(stepper.observations).reshape(-1, 4),
         records=records,
+        exploration_steps=exploration_steps,
+        exploration_cost=exploration_cost,
     )
