@@ -17,7 +17,6 @@ and returns the minimiser ``z`` (``qp.plan_u(z)`` / ``qp.u0(z)`` map it back to 
 from __future__ import annotations
 
 import numpy as np
-import osqp
 import scipy.sparse as sp
 from scipy.linalg import solve_triangular
 from scipy.optimize import minimize
@@ -72,6 +71,8 @@ def solve_osqp(
     a = sp.vstack([sp.csc_matrix(qp.G), sp.identity(n, format="csc")], format="csc")
     lo = np.concatenate([qp.h_l, qp.x_l])
     hi = np.concatenate([qp.h_u, qp.x_u])
+    import osqp  # test-only reference; not needed by `simbridge bench`
+
     solver = osqp.OSQP()
     solver.setup(
         P=sp.triu(sp.csc_matrix(qp.P), format="csc"),
