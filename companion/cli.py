@@ -107,21 +107,26 @@ def _inspect(argv: list[str]) -> int:
     return int(module.main(argv) or 0)
 
 
-def _recorder(
-    args: argparse.Namespace, *, metadata: dict[str, str], attachments: dict[str, bytes]
-) -> tuple[Any, Path | None]:
+def _log_path(args: argparse.Namespace) -> Path | None:
+    """DIR/companion-<UTC time>.mcap (issue item 1); a bad --log-dir raises RecorderError."""
     if args.no_log:
-        return None, None
+        return None
     try:
-        from companion.recorder import McapRecorder, companion_log_path
+        from companion.recorder import companion_log_path
     except ImportError as exc:
         print(
             f"companion: warning: no MCAP recorder ({exc}); running without a log", file=sys.stderr
         )
-        return None, None
+        return None
+    return companion_log_path(args.log_dir)
 
-    path = companion_log_path(args.log_dir)  # DIR/companion-<UTC time>.mcap (issue item 1)
-    return McapRecorder(path, metadata=metadata, attachments=attachments), path
+
+def _recorder(path: Path | None, *, metadata: dict[str, str], attachments: dict[str, bytes]) -> Any:
+    if path is None:
+        return None
+    from companion.recorder import McapRecorder
+
+    return McapRecorder(path, metadata=metadata, attachments=attachments)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -145,6 +150,7 @@ def _run(args: argparse.Namespace) -> int:
         max_handshake_failures=args.max_handshake_failures,
     )
     key = load_signing_key(args.signing_key) if args.signing_key else None
+    log_path = _log_path(args)  # before the link is opened: a bad --log-dir fails fast
     if args.serial:
         transport: Any = SerialTransport(args.serial, args.baud)
         where = f"serial {args.serial} at {args.baud} baud"
@@ -165,7 +171,7 @@ def _run(args: argparse.Namespace) -> int:
         "signing": "on" if key else "off",
     }
     attachments = {"companion.yaml": Path(args.config).read_bytes()} if args.config else {}
-    recorder, log_path = _recorder(args, metadata=metadata, attachments=attachments)
+    recorder = _recorder(log_path, metadata=metadata, attachments=attachments)
     runner = Runner(link, pilot, dt_s=config.dt_s, settings=settings, recorder=recorder)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: runner.request_stop())

@@ -10,12 +10,20 @@ the current chunk and flushes it to the OS every ``flush_interval_s`` (so a kill
 every complete chunk readable by a linear scan) and, on :meth:`Engine.finish`, writes the
 ``recorder`` metadata, the summary and the index.
 
-A converter error is logged and recorded as an ``/events`` error, never stops the log; an I/O
-error stops the writing (``Engine.failed``) and is logged once.
+A converter error is logged and recorded as an ``/events`` error, never stops the log.  An I/O
+error (a full disk: ENOSPC, a failing one: EIO) stops the writing for good: the first one is kept
+in ``Engine.failed`` / ``Engine.error`` (its errno named by :func:`describe_error`) and reported
+by the caller side, once; the engine does not log it.  ``Engine.written`` counts the items whose
+data had reached the OS at the last successful flush (what a crash of the writer cannot lose).
+
+The child reports to its parent with lines on its stdout: ``ready`` (or ``oserror: ...`` /
+``error: ...`` when it cannot start), then ``written N`` after each flush that moved ``written``
+and ``failed <what>`` when the writing failed.
 """
 
 from __future__ import annotations
 
+import errno
 import importlib
 import importlib.metadata
 import json
@@ -41,6 +49,7 @@ from companion.schemas.messages import log_message
 __all__ = [
     "Engine",
     "TopicMessage",
+    "describe_error",
     "dumps",
     "git_revision",
     "run_versions",
@@ -130,6 +139,22 @@ def run_versions() -> dict[str, str]:
     return out
 
 
+def describe_error(exc: BaseException) -> str:
+    """``No space left on device (ENOSPC, errno 28)`` for an OSError, else ``repr(exc)``."""
+    if isinstance(exc, OSError) and exc.errno is not None:
+        code = errno.errorcode.get(exc.errno, "?")
+        return f"{exc.strerror or os.strerror(exc.errno)} ({code}, errno {exc.errno})"
+    return repr(exc)
+
+
+def _close_quietly(file: Any) -> None:
+    """Close ``file``; a flush error on the way (the disk is full) is not raised again."""
+    try:
+        file.close()
+    except (OSError, ValueError):
+        pass
+
+
 def _media_type(name: str) -> str:
     lower = name.lower()
     if lower.endswith((".yaml", ".yml")):
@@ -146,7 +171,10 @@ def _media_type(name: str) -> str:
 
 class Engine:
     """Owns the file and the ``mcap.Writer``; turns packed items into JSON messages (runs in
-    the writer child process or the writer thread, never in the loop's thread)."""
+    the writer child process or the writer thread, never in the loop's thread).
+
+    Raises OSError when the file cannot be created or its header written (the file is closed).
+    """
 
     def __init__(self, cfg: Mapping[str, Any]) -> None:
         self.path = Path(cfg["path"])
@@ -162,6 +190,21 @@ class Engine:
             "none": CompressionType.NONE,
         }[cfg["compression"]]
         self._file = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
+        try:
+            self._start(cfg, comp)
+        except BaseException:
+            _close_quietly(self._file)
+            raise
+        self.handled = 0  # items given to handle()
+        self.written = 0  # of those, items whose data reached the OS at the last flush
+        self.messages = 0
+        self.errors = 0
+        self.failed: BaseException | None = None
+        self._dropped_reported = 0
+        self._last_log_time_ns = 0
+        self._next_flush = time.monotonic() + self.flush_interval_s
+
+    def _start(self, cfg: Mapping[str, Any], comp: CompressionType) -> None:
         self._writer = Writer(self._file, chunk_size=int(cfg["chunk_size"]), compression=comp)
         self._writer.start(profile="", library=f"auv-mpc-companion {LIBRARY_IDENTIFIER}")
         schema_ids: dict[str, int] = {}
@@ -187,13 +230,14 @@ class Engine:
                 data=bytes(data),
             )
         self._file.flush()
-        self.handled = 0
-        self.messages = 0
-        self.errors = 0
-        self.failed: BaseException | None = None
-        self._dropped_reported = 0
-        self._last_log_time_ns = 0
-        self._next_flush = time.monotonic() + self.flush_interval_s
+
+    @property
+    def error(self) -> str | None:
+        """What stopped the writing, e.g. ``writing /x.mcap failed: No space left on device
+        (ENOSPC, errno 28)``; None while it works."""
+        if self.failed is None:
+            return None
+        return f"writing {self.path} failed: {describe_error(self.failed)}"
 
     def time_to_flush(self) -> float:
         return max(0.0, self._next_flush - time.monotonic())
@@ -239,9 +283,11 @@ class Engine:
         if self.failed is not None:
             return
         try:
-            self._writer.flush()
+            self._writer.flush()  # closes the chunk, writes it and flushes the file
         except (OSError, ValueError) as exc:
             self._fail(exc)
+        else:
+            self.written = self.handled
 
     def finish(self, final: Mapping[str, str]) -> None:
         """Write the ``recorder`` metadata, the summary and the index; close the file."""
@@ -256,12 +302,13 @@ class Engine:
                 self._writer.add_metadata("recorder", stats)
                 self._writer.finish()
                 self._file.flush()
+                self.written = self.handled
         except (OSError, ValueError) as exc:
             self._fail(exc)
         finally:
             try:
                 self._file.close()
-            except OSError as exc:
+            except (OSError, ValueError) as exc:
                 self._fail(exc)
 
     def _write(self, topic: str, t_ns: int, payload: dict[str, Any]) -> None:
@@ -299,8 +346,9 @@ class Engine:
             )
 
     def _fail(self, exc: BaseException) -> None:
-        self.failed = exc
-        logger.error("%s: writing failed, recording stops: %r", self.path, exc)
+        """Keep the first I/O error (later ones follow from it: the same full disk)."""
+        if self.failed is None:
+            self.failed = exc
 
 
 # ------------------------------------------------------------------- the writer child process
@@ -341,8 +389,39 @@ class FrameReader:
             self.buffer += chunk
 
 
+class _Status:
+    """The child's report lines to its parent (its stdout pipe); a parent that is gone is no
+    reason to stop: the file is still finished, and the failure goes to stderr instead."""
+
+    def __init__(self, stream: Any) -> None:
+        self.stream = stream
+        self.ok = True
+        self.written = 0
+        self.failed = False
+
+    def send(self, line: str) -> bool:
+        if self.ok:
+            try:
+                self.stream.write(line + "\n")
+                self.stream.flush()
+            except (OSError, ValueError):
+                self.ok = False
+        return self.ok
+
+    def report(self, engine: Engine) -> None:
+        if engine.written != self.written:
+            self.written = engine.written
+            self.send(f"written {engine.written}")
+        if engine.error is not None and not self.failed:
+            self.failed = True
+            if not self.send(f"failed {engine.error}"):
+                logger.error("%s; recording stopped", engine.error)
+
+
 def child_main() -> None:
-    """Entry of the writer child: config frame, then item frames until "stop" or EOF."""
+    """Entry of the writer child: config frame, then item frames until "stop" or EOF.
+
+    Exits with status 1 when the writing failed (already reported on stdout), else 0."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)  # the parent decides when the log ends
     try:  # the control loop comes first; a writer that falls behind fills its queue (drops
@@ -355,12 +434,16 @@ def child_main() -> None:
     cfg = pickle.loads(reader.read(None) or b"")
     try:
         engine = Engine(cfg)
+    except OSError as exc:
+        status.write(f"oserror: {describe_error(exc)}\n")
+        status.flush()
+        sys.exit(1)
     except Exception as exc:
         status.write(f"error: {exc!r}\n")
         status.flush()
         sys.exit(1)
-    status.write("ready\n")
-    status.flush()
+    report = _Status(status)
+    report.send("ready")
     dropped = 0
     try:
         while True:
@@ -369,8 +452,12 @@ def child_main() -> None:
                 kind, dropped, payload = pickle.loads(frame)
                 if kind == "stop":
                     engine.finish({**payload, "ended": "closed"})
-                    return
+                    break
                 engine.handle(payload, dropped)
             engine.tick(dropped)
+            report.report(engine)
     except EOFError:
         engine.finish({"dropped": str(dropped), "ended": "input closed (producer gone)"})
+    report.report(engine)
+    if engine.failed is not None:
+        sys.exit(1)

@@ -24,6 +24,18 @@ with its whole process group) leaves a file whose complete chunks a linear scan 
 index; it is registered with ``atexit`` (normal exit, ``sys.exit``, an uncaught
 ``KeyboardInterrupt``) and :func:`finish_on_signals` turns SIGTERM/SIGHUP into ``SystemExit`` so
 ``finally`` and ``atexit`` run.
+
+Failures.  A full or failing disk (the engine's first I/O error), a writer child that dies
+(SIGKILL, a crash) or a writer thread that fails puts the log in the failed state, reported once:
+one ``logger.error`` naming the file and the errno (``No space left on device (ENOSPC, errno
+28)``) or how the child ended (``killed by SIGKILL``), :attr:`McapJsonLog.error` and
+``stats["write_errors"]``.  The caller's thread is never blocked nor raised at: recording stops,
+every later item is dropped and counted (``stats["dropped"]``, no more warnings per drop), and
+the items the writer had taken but not yet flushed are counted in ``stats["lost"]`` (at most
+that many when the child was killed).  What was flushed before (``stats["written"]``) stays
+readable by a linear scan (``companion inspect``).  ``close()`` then returns at once, does not
+raise and logs one summary warning.  A log directory that cannot be created, or a file that
+cannot be created or written at the start, raises :class:`RecorderError` naming it.
 """
 
 from __future__ import annotations
@@ -46,7 +58,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.errors import RecorderError
-from companion.mcap_engine import Engine, write_frame
+from companion.mcap_engine import Engine, describe_error, write_frame
 
 __all__ = [
     "McapJsonLog",
@@ -79,10 +91,26 @@ _DROP_WARN_INTERVAL_S = 1.0
 _CHILD_START_TIMEOUT_S = 60.0
 
 
-def timestamped_log_path(log_dir: str | os.PathLike[str], prefix: str) -> Path:
-    """``log_dir/<prefix>-<UTC time>.mcap`` (directory created; ``-1``, ``-2``... if taken)."""
+def _log_dir(log_dir: str | os.PathLike[str]) -> Path:
+    """``log_dir``, created if needed; RecorderError naming it when it cannot be."""
     folder = Path(log_dir)
-    folder.mkdir(parents=True, exist_ok=True)
+    if folder.exists() and not folder.is_dir():
+        raise RecorderError(f"log directory {folder}: exists and is not a directory")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        at = f" (at {exc.filename})" if exc.filename and Path(exc.filename) != folder else ""
+        raise RecorderError(
+            f"log directory {folder}: cannot create it: {describe_error(exc)}{at}"
+        ) from exc
+    return folder
+
+
+def timestamped_log_path(log_dir: str | os.PathLike[str], prefix: str) -> Path:
+    """``log_dir/<prefix>-<UTC time>.mcap`` (directory created; ``-1``, ``-2``... if taken).
+
+    Raises RecorderError naming ``log_dir`` when it is not a directory or cannot be created."""
+    folder = _log_dir(log_dir)
     now = _dt.datetime.now(_dt.UTC)
     stamp = now.strftime("%Y%m%dT%H%M%S") + f".{now.microsecond // 1000:03d}Z"
     path = folder / f"{prefix}-{stamp}.mcap"
@@ -149,7 +177,7 @@ class McapJsonLog:
         if not flush_interval_s > 0:
             raise RecorderError(f"flush_interval_s: expected > 0, got {flush_interval_s}")
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        _log_dir(self.path.parent)
         self.writer = writer
         cfg = {
             "path": str(self.path.resolve()),
@@ -170,18 +198,30 @@ class McapJsonLog:
         self._drop_lock = threading.Lock()
         self._closed = False
         self._close_lock = threading.Lock()
-        self._failed: str | None = None
+        self._failed: str | None = None  # what stopped the recording (names file and errno)
+        self._fail_lock = threading.Lock()
+        self._handed = 0  # items given to the engine (thread) or sent to the child (process)
+        self._discarded = 0  # items accepted, then thrown away by the writer side after a failure
+        self._child_written = 0  # the child's last "written N"
+        self._stop_sent = False
         self._engine: Engine | None = None
         self._child: subprocess.Popen[bytes] | None = None
+        self._status_thread: threading.Thread | None = None
         if writer == "thread":
             try:
                 self._engine = Engine(cfg)
             except OSError as exc:
-                raise RecorderError(f"{self.path}: cannot write the log: {exc}") from exc
+                raise RecorderError(
+                    f"{self.path}: cannot write the log: {describe_error(exc)}"
+                ) from exc
             target = self._run_thread
         else:
             self._child = self._start_child(cfg)
             target = self._run_feeder
+            self._status_thread = threading.Thread(
+                target=self._read_status, name=f"mcap-status-{node_name}", daemon=True
+            )
+            self._status_thread.start()
         self._thread = threading.Thread(
             target=target, name=f"mcap-{writer}-{node_name}", daemon=True
         )
@@ -191,8 +231,9 @@ class McapJsonLog:
     # -------------------------------------------------------------- hot path (caller thread)
 
     def _submit(self, item: tuple[Any, ...]) -> bool:
-        """Queue ``item`` without blocking; a full queue (or a closed log) drops and counts it."""
-        if not self._closed:
+        """Queue ``item`` without blocking; a full queue, a closed or a failed log drops and
+        counts it (after a failure, silently: the failure was reported)."""
+        if not self._closed and self._failed is None:
             try:
                 self._queue.put_nowait(item)
                 return True
@@ -202,7 +243,7 @@ class McapJsonLog:
             self._dropped += 1
             dropped = self._dropped
             now = time.monotonic()
-            warn = now - self._last_drop_warning >= _DROP_WARN_INTERVAL_S
+            warn = self._failed is None and now - self._last_drop_warning >= _DROP_WARN_INTERVAL_S
             if warn:
                 self._last_drop_warning = now
         if warn:
@@ -228,36 +269,61 @@ class McapJsonLog:
 
     @property
     def stats(self) -> dict[str, int]:
-        """``records`` (steps accepted), ``dropped``, ``bytes`` (file size on disk now) and
-        ``queued`` (waiting for the writer)."""
+        """``records`` (steps accepted), ``dropped`` (items not accepted: queue full, closed or
+        failed log), ``written`` (items the writer has flushed to the file), ``lost`` (items
+        accepted but not in the file because the writing failed), ``write_errors`` (1 once
+        failed, see :attr:`error`), ``bytes`` (file size on disk now) and ``queued`` (waiting
+        for the writer).  Items are steps and events: a submitted step is counted in
+        ``records`` or ``dropped``, and an accepted one is in the file or counted in ``lost``."""
         try:
             size = os.stat(self.path).st_size
         except OSError:
             size = 0
+        written = self._written()
         return {
             "records": self._records,
             "dropped": self._dropped,
+            "written": written,
+            "lost": self._lost(written),
+            "write_errors": 0 if self._failed is None else 1,
             "bytes": size,
             "queued": self._queue.qsize(),
         }
+
+    @property
+    def error(self) -> str | None:
+        """Why recording stopped (names the file and the errno or the writer's end), or None."""
+        return self._failed
+
+    @property
+    def writer_pid(self) -> int | None:
+        """The writer child's process id (``writer="process"``), else None."""
+        return None if self._child is None else self._child.pid
 
     @property
     def closed(self) -> bool:
         return self._closed
 
     def close(self, timeout_s: float = 30.0) -> None:
-        """Drain the queue, write the summary and index, close the file (idempotent)."""
+        """Drain the queue, write the summary and index, close the file (idempotent).
+
+        Never raises for a failed log (see the module docstring): it logs a summary instead."""
         with self._close_lock:
             if self._closed:
                 return
             self._closed = True
         atexit.unregister(self.close)
         deadline = time.monotonic() + timeout_s
-        try:  # blocks only until the writer makes room
-            self._queue.put(_STOP, timeout=timeout_s)
-        except queue.Full:
-            logger.error("%s: writer is stuck; file left unfinished", self.path)
-            return
+        if self._thread.is_alive():
+            try:  # blocks only until the writer makes room
+                self._queue.put(_STOP, timeout=timeout_s)
+            except queue.Full:
+                logger.error("%s: writer is stuck; file left unfinished", self.path)
+                return
+        else:  # it died of a bug (already reported): what it left in the queue is lost
+            while not self._queue.empty():
+                self._queue.get_nowait()
+                self._discarded += 1
         self._thread.join(max(0.0, deadline - time.monotonic()))
         if self._child is not None:
             try:
@@ -271,10 +337,22 @@ class McapJsonLog:
                 )
                 self._child.kill()
                 self._child.wait()
-            if self._child.returncode != 0:
+            if self._status_thread is not None:
+                self._status_thread.join(max(0.1, deadline - time.monotonic()))
+            if self._child.returncode != 0 and self._failed is None:
                 logger.error("%s: writer process exited with %s", self.path, self._child.returncode)
         elif self._thread.is_alive():
             logger.error("%s: writer thread did not finish within %.0f s", self.path, timeout_s)
+        if self._failed is not None:
+            s = self.stats
+            logger.warning(
+                "%s: closed after the recording failed: %d items written before the failure "
+                "(readable by companion inspect), %d lost with it, %d dropped in all",
+                self.path,
+                s["written"],
+                s["lost"],
+                s["dropped"],
+            )
 
     def __enter__(self) -> McapJsonLog:
         return self
@@ -295,6 +373,31 @@ class McapJsonLog:
     def _final_stats(self) -> dict[str, str]:
         return {"records": str(self._records), "dropped": str(self._dropped)}
 
+    # ------------------------------------------------------------------ failures
+
+    def _written(self) -> int:
+        if self._engine is not None:
+            return self._engine.written
+        return self._child_written
+
+    def _lost(self, written: int) -> int:
+        if self._failed is None:
+            return 0
+        return max(0, self._handed - written) + self._discarded
+
+    def _on_failure(self, what: str, *, exc_info: bool = False) -> None:
+        """Enter the failed state (first call only) and say so, once (with the traceback of
+        the exception being handled when ``exc_info``: a bug rather than a fault)."""
+        with self._fail_lock:
+            if self._failed is not None:
+                return
+            self._failed = what
+        logger.error(
+            "%s; recording stopped: later records are dropped and counted (stats['dropped'])",
+            what,
+            exc_info=exc_info,
+        )
+
     # ------------------------------------------------------------------ writer thread mode
 
     def _run_thread(self) -> None:
@@ -309,12 +412,20 @@ class McapJsonLog:
                 if item is _STOP:
                     break
                 if item is not None:
-                    engine.handle(self._pack(item), self._dropped)
+                    if self._failed is None:
+                        self._handed += 1
+                        engine.handle(self._pack(item), self._dropped)
+                    else:
+                        self._discarded += 1
                 engine.tick(self._dropped)
-        except Exception:  # a bug here must not lose the file: log it and still finish
-            logger.exception("%s: writer thread failed; finishing the file", self.path)
+                if engine.error is not None:
+                    self._on_failure(engine.error)
+        except Exception as exc:  # a bug here must not lose the file: log it and still finish
+            self._on_failure(f"the writer thread of {self.path} failed: {exc!r}", exc_info=True)
         finally:
             engine.finish({**self._final_stats(), "ended": "closed"})
+            if engine.error is not None:
+                self._on_failure(engine.error)
 
     # ------------------------------------------------------------------ process mode
 
@@ -346,11 +457,53 @@ class McapJsonLog:
                     pipe.close()
                 except OSError:
                     pass
+            if line.startswith("oserror: "):  # the file cannot be created or written
+                detail = line.removeprefix("oserror: ")
+                raise RecorderError(f"{self.path}: cannot write the log: {detail}")
             raise RecorderError(
                 f"{self.path}: the MCAP writer process did not start ({line or 'no answer'})"
             )
-        child.stdout.close()
-        return child
+        return child  # its stdout stays open: the status lines (see _read_status)
+
+    def _child_death(self) -> str:
+        """How the writer child ended, for the failure report (waits briefly for its status)."""
+        child = self._child
+        assert child is not None
+        try:
+            rc: int | None = child.wait(timeout=1.0)
+        except subprocess.TimeoutExpired:
+            rc = None
+        if rc is None:
+            how = "closed its pipes but is still running"
+        elif rc < 0:
+            try:
+                how = f"was killed by {signal.Signals(-rc).name}"
+            except ValueError:
+                how = f"was killed by signal {-rc}"
+        else:
+            how = f"exited with status {rc}"
+        return f"the MCAP writer process of {self.path} (pid {child.pid}) {how}"
+
+    def _read_status(self) -> None:
+        """The child's ``written N`` / ``failed ...`` lines; EOF before ``stop`` means it died."""
+        child = self._child
+        assert child is not None and child.stdout is not None
+        try:
+            for raw in child.stdout:
+                kind, _, rest = raw.decode(errors="replace").strip().partition(" ")
+                if kind == "written" and rest.isdigit():
+                    self._child_written = int(rest)
+                elif kind == "failed":
+                    self._on_failure(rest)
+        except (OSError, ValueError):
+            pass
+        finally:
+            try:
+                child.stdout.close()
+            except OSError:
+                pass
+        if not self._stop_sent:
+            self._on_failure(self._child_death())
 
     def _run_feeder(self) -> None:
         child = self._child
@@ -360,28 +513,27 @@ class McapJsonLog:
             while True:
                 item = self._queue.get()
                 if item is _STOP:
-                    frame = ("stop", self._dropped, self._final_stats())
-                    write_frame(fd, pickle.dumps(frame, protocol=5))
+                    self._stop_sent = True  # from now on the child's EOF is expected
+                    try:  # a failed child still closes its file; a dead one cannot
+                        frame = ("stop", self._dropped, self._final_stats())
+                        write_frame(fd, pickle.dumps(frame, protocol=5))
+                    except OSError:
+                        pass
                     break
                 if self._failed is not None:
-                    with self._drop_lock:
-                        self._dropped += 1
+                    self._discarded += 1
                     continue
                 try:
                     frame = ("item", self._dropped, self._pack(item))
                     write_frame(fd, pickle.dumps(frame, protocol=5))
-                except OSError as exc:  # BrokenPipeError: the child is gone
-                    self._failed = repr(exc)
-                    with self._drop_lock:
-                        self._dropped += 1
-                    logger.error(
-                        "%s: the writer process is gone (%r); further records are "
-                        "dropped and counted",
-                        self.path,
-                        exc,
-                    )
-        except Exception:
-            logger.exception("%s: feeder thread failed", self.path)
+                except OSError:  # BrokenPipeError: the child is gone
+                    self._discarded += 1
+                    self._on_failure(self._child_death())
+                else:
+                    self._handed += 1
+        except Exception as exc:
+            self._discarded += 1  # the item in hand
+            self._on_failure(f"the feeder thread of {self.path} failed: {exc!r}", exc_info=True)
         finally:
             try:
                 child.stdin.close()

@@ -17,6 +17,12 @@ a second: a killed writer leaves every complete chunk readable (all but about th
 and the child finishes the file even when the companion is SIGKILLed. ``close()`` is registered
 with ``atexit``; :func:`finish_on_signals` turns SIGTERM/SIGHUP into ``SystemExit``.
 
+Faults never reach the control loop: a full or failing disk or a killed writer child is
+reported once (a logged error naming the file and the errno or signal, ``.error``,
+``stats["write_errors"]``), later records are dropped and counted, ``close()`` stays quiet and
+the file keeps what was flushed before (``companion inspect`` reads it). A ``log_dir`` or file
+that cannot be created raises :class:`RecorderError` at the start, naming it.
+
 Where it lives: the queue, the writer process or thread and the crash-safety guarantees in
 :mod:`companion.mcap_writer` (shared with ``simbridge.truthlog``); the file, chunking and
 flushing in :mod:`companion.mcap_engine`; ``StepRecord`` -> plain values in
