@@ -28,14 +28,10 @@ Handler = Callable[[argparse.Namespace], int]
 def _episode(args: argparse.Namespace) -> int:
     from companion.config import ModelKind, StateEstimatorKind, load_pilot_config
     from simbridge.episode import run_episode
-    from simbridge.scenario import episode_streams, load_scenario
+    from simbridge.scenario import episode_streams, load_scenario, observation_noise
 
     spec = load_scenario(args.scenario)
-    noise = None
-    if args.observation == "total":
-        noise = 0.0
-    elif args.observation == "partial":
-        noise = spec.noise_std if spec.noise_std else 0.1
+    noise = observation_noise(spec, args.observation)
     scenario = spec.resolve(episode_streams(args.seed), noise_std=noise)
     config = load_pilot_config(
         args.config,

@@ -36,6 +36,7 @@ __all__ = [
     "load_scenario",
     "parse_scenario",
     "scenario_names",
+    "observation_noise",
     "DEFAULT_SCENARIO",
 ]
 
@@ -282,6 +283,18 @@ def _parse(data: Any, source: str, distributions: Distributions) -> ScenarioSpec
         name=Path(source).stem,
         distributions=distributions,
     )
+
+
+def observation_noise(spec: ScenarioSpec, mode: str | None) -> float | None:
+    """The ``--observation`` flag: ``total`` is no noise, ``partial`` the file's ``noise_std``
+    (0.1 if the file sets none or 0), ``None`` leaves it to the file."""
+    if mode is None:
+        return None
+    if mode == "total":
+        return 0.0
+    if mode == "partial":
+        return spec.noise_std if spec.noise_std else 0.1
+    raise ScenarioError(f"observation: expected total or partial, got {mode!r}")
 
 
 def scenario_names() -> list[str]:

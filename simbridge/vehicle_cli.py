@@ -124,15 +124,11 @@ def _run(args: argparse.Namespace) -> int:
 
     from companion.link import MavlinkLink, load_signing_key
     from companion.transport import open_transport, parse_endpoint
-    from simbridge.scenario import episode_streams, load_scenario
+    from simbridge.scenario import episode_streams, load_scenario, observation_noise
     from simbridge.vehicle import EpisodeStepper, Vehicle, VehicleSettings
 
     spec = load_scenario(args.scenario)
-    noise = None
-    if args.observation == "total":
-        noise = 0.0
-    elif args.observation == "partial":
-        noise = spec.noise_std if spec.noise_std else 0.1
+    noise = observation_noise(spec, args.observation)
     streams = episode_streams(args.seed)
     scenario = spec.resolve(streams, noise_std=noise)
     settings = VehicleSettings(
