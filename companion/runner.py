@@ -188,6 +188,7 @@ class Runner:
         self.dt_s = dt_s
         self.settings = settings or LinkSettings()
         self.recorder = recorder
+        self.recorder_stats: dict[str, Any] | None = None
         self.clock = clock
         self._say = say
         self.link.accept_system_ids = {self.settings.target_system}
@@ -289,7 +290,14 @@ class Runner:
             "link_losses": self.link_losses,
             "vehicle_restarts": self.vehicle_restarts,
             "link": self.link.counters.as_dict(),
+            "recorder": self._recorder_stats(),
         }
+
+    def _recorder_stats(self) -> dict[str, Any] | None:
+        """The log's counters (records, dropped, written, lost, write_errors, bytes), if any."""
+        if self.recorder is not None:
+            return dict(getattr(self.recorder, "stats", {}) or {})
+        return self.recorder_stats
 
     # ------------------------------------------------------------------ messages
 
@@ -593,4 +601,5 @@ class Runner:
                 self.recorder.close()
             except Exception as exc:  # noqa: BLE001
                 self._say("error", f"closing the log failed: {exc}")
+            self.recorder_stats = dict(getattr(self.recorder, "stats", {}) or {})
             self.recorder = None
