@@ -384,18 +384,26 @@ def outcome_counts(rows: Iterable[Row]) -> dict[str, dict[str, int]]:
 
 
 def box_violations(
-    rows: Iterable[Row], *, by: Callable[[Row], Any] = lambda r: r["model"]
+    rows: Iterable[Row],
+    *,
+    by: Callable[[Row], Any] = lambda r: r["model"],
+    mpc_only: bool = False,
 ) -> dict[Any, dict[str, float]]:
     """How often and by how much the TRUE state leaves the MPC's state box, per group.
 
     ``fraction``: of episodes with at least one step outside; ``steps_mean``: mean steps outside
     per episode; ``steps_share``: steps outside / all counted steps; ``excess_mean`` and
     ``excess_max``: mean and max over episodes of the largest excess (0 when never outside).
+    ``mpc_only``: count only the steps the MPC controlled (columns ``mpc_box_violation_steps``,
+    ``mpc_max_box_excess``; rows without them are skipped), not the random exploration.
     """
+    steps_key = "mpc_box_violation_steps" if mpc_only else "box_violation_steps"
+    excess_key = "mpc_max_box_excess" if mpc_only else "max_box_excess"
+    rows = [r for r in rows if r.get(steps_key) is not None]
     out = {}
     for key, rs in sorted(_by(rows, by).items(), key=lambda kv: str(kv[0])):
-        steps_out = np.array([float(r["box_violation_steps"]) for r in rs])
-        excess = np.array([float(r["max_box_excess"]) for r in rs])
+        steps_out = np.array([float(r[steps_key]) for r in rs])
+        excess = np.array([float(r[excess_key]) for r in rs])
         total_steps = float(sum(float(r["steps"]) for r in rs))
         out[key] = {
             "episodes": len(rs),

@@ -124,6 +124,68 @@ def _clean(value: Any) -> Any:
     return value
 
 
+def _box_by_disturbance(rows: Sequence[dict[str, Any]], *, mpc_only: bool) -> dict[str, Any]:
+    by = metrics.box_violations(
+        rows, by=lambda r: (r["model"], r["disturbance"]), mpc_only=mpc_only
+    )
+    return {f"{m}/{d}": v for (m, d), v in by.items()}
+
+
+def _box_section(summary: dict[str, Any], key: str, title: str) -> list[str]:
+    exp = summary["experiment"]
+    table = summary.get(key) or {}
+    if not table:
+        return []
+    out = [
+        "",
+        title,
+        "",
+        "| Model | Episodes with a violation | Mean steps outside | Share of steps "
+        "| Mean max excess | Max excess |",
+        "|---|---|---|---|---|---|",
+    ]
+    for m, b in table.items():
+        out.append(
+            f"| {m} | {_f(b['fraction'], 3)} | {_f(b['steps_mean'])} | "
+            f"{_f(b['steps_share'], 4)} | {_f(b['excess_mean'], 3)} | {_f(b['excess_max'], 3)} |"
+        )
+    out += [
+        "",
+        "By disturbance (fraction of episodes with a violation / mean max excess):",
+        "",
+        "| Model | " + " | ".join(_NAMES.get(d, d) for d in exp["disturbances"]) + " |",
+        "|---|" + "---|" * len(exp["disturbances"]),
+    ]
+    byd = summary.get(key + "_by_disturbance") or {}
+    for m in table:
+        cells = []
+        for d in exp["disturbances"]:
+            b = byd.get(f"{m}/{d}")
+            cells.append(
+                "—" if b is None else f"{_f(b['fraction'], 2)} / {_f(b['excess_mean'], 3)}"
+            )
+        out.append(f"| {m} | " + " | ".join(cells) + " |")
+    by_obs = summary.get(key + "_by_observation") or {}
+    if by_obs:
+        labels = [f"{o}/{s}" for o, s in exp["observations_short"]]
+        out += [
+            "",
+            "By observation setting (fraction of episodes with a violation / mean max excess):",
+            "",
+            "| Model | " + " | ".join(labels) + " |",
+            "|---|" + "---|" * len(labels),
+        ]
+        for m in table:
+            cells = []
+            for label in labels:
+                b = by_obs.get(f"{m}/{label}")
+                cells.append(
+                    "—" if b is None else f"{_f(b['fraction'], 2)} / {_f(b['excess_mean'], 3)}"
+                )
+            out.append(f"| {m} | " + " | ".join(cells) + " |")
+    return out
+
+
 def _mean_costs(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     out = []
     for cell, by_model in metrics.cells(rows).items():
@@ -178,17 +240,23 @@ def build_summary(
         "episodes": len(rows),
         "wall_s": wall_s,
         # beyond the keys
-        "experiment": experiment.resolved(),
+        "experiment": {
+            **experiment.resolved(),
+            "observations_short": [[o.obs, o.state] for o in experiment.observations],
+        },
         "source": experiment.source,
         "pilot_changes": experiment.pilot_changes(),
         "runs": list(runs),
         "outcomes": metrics.outcome_counts(rows),
         "our_models": metrics.extra_model_gains(rows),
         "box_violations": metrics.box_violations(rows),
-        "box_violations_by_disturbance": {
-            f"{m}/{d}": v
-            for (m, d), v in metrics.box_violations(
-                rows, by=lambda r: (r["model"], r["disturbance"])
+        "box_violations_by_disturbance": _box_by_disturbance(rows, mpc_only=False),
+        "box_violations_mpc": metrics.box_violations(rows, mpc_only=True),
+        "box_violations_mpc_by_disturbance": _box_by_disturbance(rows, mpc_only=True),
+        "box_violations_mpc_by_observation": {
+            f"{m}/{o}": v
+            for (m, o), v in metrics.box_violations(
+                rows, by=lambda r: (r["model"], f"{r['obs']}/{r['state']}"), mpc_only=True
             ).items()
         },
         "mean_cost": _mean_costs(rows),
@@ -397,35 +465,16 @@ def render_tables(summary: dict[str, Any]) -> str:
             f"| {m} | {o['episodes']} | {o['reached']} | {o['failed']} | {o['timed_out']} | "
             f"{_f(summary['reached_fraction'][m], 3)} |"
         )
-    out += [
-        "",
-        "## True state outside the MPC's state box (|x|, |y| > 10 m or |v| > 2 m/s)",
-        "",
-        "| Model | Episodes with a violation | Mean steps outside | Share of steps "
-        "| Mean max excess | Max excess |",
-        "|---|---|---|---|---|---|",
-    ]
-    for m, b in summary["box_violations"].items():
-        out.append(
-            f"| {m} | {_f(b['fraction'], 3)} | {_f(b['steps_mean'])} | "
-            f"{_f(b['steps_share'], 4)} | {_f(b['excess_mean'], 3)} | {_f(b['excess_max'], 3)} |"
-        )
-    out += [
-        "",
-        "By disturbance (fraction of episodes with a violation / mean max excess):",
-        "",
-        "| Model | " + " | ".join(_NAMES.get(d, d) for d in exp["disturbances"]) + " |",
-        "|---|" + "---|" * len(exp["disturbances"]),
-    ]
-    byd = summary["box_violations_by_disturbance"]
-    for m in summary["box_violations"]:
-        cells = []
-        for d in exp["disturbances"]:
-            b = byd.get(f"{m}/{d}")
-            cells.append(
-                "—" if b is None else f"{_f(b['fraction'], 2)} / {_f(b['excess_mean'], 3)}"
-            )
-        out.append(f"| {m} | " + " | ".join(cells) + " |")
+    out += _box_section(
+        summary,
+        "box_violations_mpc",
+        "## True state outside the MPC's state box (|x|, |y| > 10 m or |v| > 2 m/s), MPC steps",
+    )
+    out += _box_section(
+        summary,
+        "box_violations",
+        "## The same over all counted steps (including the random exploration)",
+    )
     out += [
         "",
         "## Mean total cost per model",

@@ -564,6 +564,8 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     *((f"det_{p}", "float?") for p in _PARAM_COLUMNS),
     ("box_violation_steps", "int"),
     ("max_box_excess", "float"),
+    ("mpc_box_violation_steps", "int?"),
+    ("mpc_max_box_excess", "float?"),
     ("fallbacks", "int"),
     ("wall_s", "float"),
     ("deadline_misses", "int"),
@@ -616,6 +618,8 @@ def row_from_summary(task: EpisodeTask, summary: dict[str, Any]) -> dict[str, An
         **{f"det_{p}": det_params.get(p) for p in _PARAM_COLUMNS},
         "box_violation_steps": int(summary["box_violation_steps"]),
         "max_box_excess": float(summary["max_box_excess"]),
+        "mpc_box_violation_steps": summary.get("mpc_box_violation_steps"),
+        "mpc_max_box_excess": summary.get("mpc_max_box_excess"),
         "fallbacks": int(summary["fallbacks"]),
         "wall_s": float(summary["wall_s"]),
         "deadline_misses": int(summary["deadline_misses"]),
@@ -679,6 +683,16 @@ def read_rows(path: Path) -> list[dict[str, Any]]:
     if not lines:
         return []
     header = tuple(lines[0])
+    kinds = dict(COLUMNS)
+    older = (
+        header != COLUMN_NAMES
+        and set(header) <= set(COLUMN_NAMES)
+        and all(kinds[c].endswith("?") for c in set(COLUMN_NAMES) - set(header))
+        and [c for c in COLUMN_NAMES if c in header] == list(header)
+    )
+    if older:  # a file from before optional columns were added: they read as empty
+        lines = [list(COLUMN_NAMES)] + [_widen(header, cells) for cells in lines[1:]]
+        header = COLUMN_NAMES
     if header != COLUMN_NAMES:
         raise ExperimentError(
             f"{path}: the header does not match this version's columns (first difference: "
@@ -702,6 +716,13 @@ def read_rows(path: Path) -> list[dict[str, Any]]:
                 break
             raise
     return rows
+
+
+def _widen(header: tuple[str, ...], cells: list[str]) -> list[str]:
+    if len(cells) != len(header):
+        return cells  # a truncated line stays truncated (dropped or reported by the caller)
+    by_name = dict(zip(header, cells, strict=True))
+    return [by_name.get(name, "") for name in COLUMN_NAMES]
 
 
 def row_key(row: dict[str, Any]) -> tuple[str, int, str, str, str]:
@@ -742,8 +763,34 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
 
     _limit_threads()
     scenario = task.spec.resolve(episode_streams(task.seed), noise_std=task.noise_std)
-    result = run_episode(scenario, task.pilot, seed=task.seed, burn_in_steps=task.burn_in_steps)
-    return row_from_summary(task, result.summary())
+    result = run_episode(
+        scenario, task.pilot, seed=task.seed, burn_in_steps=task.burn_in_steps, keep_records=True
+    )
+    summary = result.summary()
+    if "mpc_box_violation_steps" not in summary:
+        summary.update(mpc_box_statistics(result))
+    return row_from_summary(task, summary)
+
+
+def mpc_box_statistics(result: Any) -> dict[str, Any]:
+    """Box violations of the TRUE state over the steps the MPC controlled (not the random
+    exploration): ``{"mpc_box_violation_steps": int, "mpc_max_box_excess": float}``.
+    ``result`` is an EpisodeResult run with ``keep_records=True``."""
+    import numpy as np
+
+    from companion.pilot import Phase
+    from simbridge.episode import STATE_BOX
+
+    steps = 0
+    worst = 0.0
+    for rec, s_next in zip(result.records, result.states[1:], strict=True):
+        if rec.phase != Phase.MPC:
+            continue
+        excess = float(np.max(np.abs(s_next) - STATE_BOX))
+        if excess > 0:
+            steps += 1
+            worst = max(worst, excess)
+    return {"mpc_box_violation_steps": steps, "mpc_max_box_excess": worst}
 
 
 def run_task_result(task: EpisodeTask):  # -> EpisodeResult (for figures)
@@ -790,6 +837,9 @@ def _run_local(
         except BaseException:
             for fut in pending:
                 fut.cancel()
+            # a lone SIGINT/SIGTERM to this process does not reach the workers: stop them
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.terminate()
             pool.shutdown(wait=False, cancel_futures=True)
             raise
 

@@ -337,3 +337,29 @@ def test_progress_bar_on_a_terminal_and_lines_otherwise():
     p.update()
     p.close()
     assert tty.getvalue().count("\r") == 2 and "[" + "#" * 30 + "]" in tty.getvalue()
+
+
+def test_mpc_box_columns_count_only_mpc_steps(small_run):
+    _exp, result, out = small_run
+    for r in result.rows:
+        assert r["mpc_box_violation_steps"] is not None
+        assert r["mpc_box_violation_steps"] <= r["box_violation_steps"]
+        assert r["mpc_max_box_excess"] <= r["max_box_excess"] + 1e-12
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["box_violations_mpc"]) == {"K", "T", "TFDE"}
+
+
+def test_read_rows_accepts_a_file_without_the_newer_optional_columns(small_run, tmp_path):
+    _exp, result, out = small_run
+    with (out / "episodes.csv").open() as fh:
+        lines = list(csv.reader(fh))
+    drop = [COLUMN_NAMES.index("mpc_box_violation_steps"), COLUMN_NAMES.index("mpc_max_box_excess")]
+    old = tmp_path / "old.csv"
+    with old.open("w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        for cells in lines:
+            w.writerow([c for i, c in enumerate(cells) if i not in drop])
+    rows = read_rows(old)
+    assert len(rows) == len(result.rows)
+    assert all(r["mpc_box_violation_steps"] is None for r in rows)
+    assert rows[0]["cost"] == result.rows[0]["cost"]
