@@ -718,5 +718,17 @@ def fde_fit(
                 fits.append(fit)
     if not fits:
         return fail("no family produced a finite fit")
-    best = min(fits, key=lambda f: f.objective)
+    best = _select(fits)
     return DisturbanceEstimate(True, best, tuple(fits), m, time.perf_counter() - t0, "ok")
+
+
+def _select(fits: list[FamilyFit]) -> FamilyFit:
+    """The smallest objective (Algorithm 1, line 7); a near-tie (within 1e-9 relative, e.g. an
+    all-zero residual that every family fits exactly) goes to the simplest family, so round-off
+    does not decide between them: constant, then the currents, then the swirl."""
+    lowest = min(f.objective for f in fits)
+    tol = 1e-9 * max(lowest, 1e-300) + 1e-300
+    simplicity = {DisturbanceKind.CONSTANT: 0, DisturbanceKind.HCURRENT: 1,
+                  DisturbanceKind.VCURRENT: 1, DisturbanceKind.SWIRL: 2}  # fmt: skip
+    near = [f for f in fits if f.objective <= lowest + tol]
+    return min(near, key=lambda f: (simplicity.get(f.kind, 3), f.objective))

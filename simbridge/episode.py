@@ -64,6 +64,8 @@ class EpisodeResult:
     commands: np.ndarray  # (steps, 2) applied commands
     observations: np.ndarray  # (steps, 4) what the Pilot saw
     records: list[StepRecord] = field(default_factory=list)
+    mpc_box_violation_steps: int = 0  # box violations on the steps the MPC controlled
+    mpc_max_box_excess: float = 0.0
     exploration_steps: int = 0  # steps with random exploration controls (counted in steps)
     exploration_cost: float = 0.0  # their share of ``cost``
 
@@ -94,6 +96,8 @@ class EpisodeResult:
             "deadline_misses": self.deadline_misses,
             "box_violation_steps": self.box_violation_steps,
             "max_box_excess": self.max_box_excess,
+            "mpc_box_violation_steps": self.mpc_box_violation_steps,
+            "mpc_max_box_excess": self.mpc_max_box_excess,
             "wall_s": self.wall_s,
         }
 
@@ -219,6 +223,7 @@ def run_episode(
     deadline_misses = 0
     exploration_steps = 0
     exploration_cost = 0.0
+    mpc_box_steps, mpc_max_excess = 0, 0.0
     while not stepper.done:
         u, rec = pilot.step(stepper.observe())
         pilot_step_s.append(rec.timing_s["total"])
@@ -230,10 +235,15 @@ def run_episode(
         if keep_records:
             records.append(rec)
         cost_before = stepper.cost
-        stepper.advance(u)
+        s_next = stepper.advance(u)
         if rec.phase == Phase.EXPLORATION:
             exploration_steps += 1
             exploration_cost += stepper.cost - cost_before
+        else:  # the MPC's own steps, not the random exploration
+            excess = float(np.max(np.abs(s_next) - STATE_BOX))
+            if excess > 0:
+                mpc_box_steps += 1
+                mpc_max_excess = max(mpc_max_excess, excess)
     wall_s = time.perf_counter() - t0
 
     model_error = None
@@ -273,6 +283,8 @@ def run_episode(
         commands=np.array(stepper.commands).reshape(-1, 2),
         observations=np.array(stepper.observations).reshape(-1, 4),
         records=records,
+        mpc_box_violation_steps=mpc_box_steps,
+        mpc_max_box_excess=mpc_max_excess,
         exploration_steps=exploration_steps,
         exploration_cost=exploration_cost,
     )

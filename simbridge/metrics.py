@@ -19,6 +19,8 @@ key                         meaning
 ``true_<p>``, ``det_<p>``   true / last estimated parameters, ``<p>`` in k, alpha, x0, y0, width
 ``box_violation_steps``     steps whose TRUE state left |x|,|y| <= 10, |v| <= 2
 ``max_box_excess``          the largest excess over that box (m or m/s)
+``mpc_box_violation_steps`` the same over the steps the MPC controlled (no exploration);
+``mpc_max_box_excess``      None in files written before these columns existed
 ==========================  ================================================================
 
 Definitions, and how we resolved what the paper leaves open

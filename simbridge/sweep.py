@@ -17,7 +17,8 @@ Experiment file (``config/experiments/*.yaml``; every key optional except where 
     episode: {reach_radius: 1.0, fail_distance: 20.0, max_steps: 500}
     pilot: {...}                 # companion PilotConfig keys (not model/state_estimator),
                                  # applied to every episode; validated by load_mapping
-    figure_index: 0              # initial state of the trajectory figures
+    figure_index: 3              # initial state of the trajectory figures (default: per
+                                 # disturbance, the first one at least 8 m from the target)
 
 Unknown keys and bad values raise :class:`ExperimentError` naming the file and the key.
 
@@ -105,7 +106,7 @@ PAPER_DEFAULTS: dict[str, Any] = {
     "distributions": {},
     "episode": {},
     "pilot": {},
-    "figure_index": 0,
+    "figure_index": None,
 }
 
 
@@ -151,7 +152,7 @@ class Experiment:
     fail_distance_m: float
     max_steps: int
     pilot: PilotConfig
-    figure_index: int
+    figure_index: int | None  # None: per disturbance, the first initial state >= 8 m away
     mapping: dict[str, Any]
 
     def with_episodes(self, episodes: int) -> Experiment:
@@ -434,9 +435,11 @@ def _parse(data: Any, source: str) -> Experiment:
         pilot = load_mapping(PilotConfig, pilot_data, source="pilot")
     except CompanionError as exc:
         raise ExperimentError(str(exc).replace("pilot: ", "pilot.", 1)) from None
-    figure_index = _int(d["figure_index"], "figure_index", 0)
-    if figure_index >= episodes:
-        figure_index = 0
+    figure_index = d["figure_index"]
+    if figure_index is not None:
+        figure_index = _int(figure_index, "figure_index", 0)
+        if figure_index >= episodes:
+            figure_index = 0
 
     exp = Experiment(
         name=name,
@@ -1132,15 +1135,28 @@ def trajectory_results(
     if not available:
         available = [experiment.models[-1].value]
     out: dict[str, dict[str, Any]] = {}
+    from simbridge.scenario import episode_streams
+
     for dist in experiment.disturbances:
         spec = experiment.scenario_spec(dist, setting.observation)
-        seed = episode_seed(experiment.seed, dist, experiment.figure_index)
-        out[dist] = {"setting": setting.label, "index": experiment.figure_index, "models": {}}
+        index = experiment.figure_index
+        if index is None:  # like the paper's Figure 2: a start well away from the target
+            index = 0
+            for i in range(experiment.episodes):
+                s0 = spec.resolve(episode_streams(episode_seed(experiment.seed, dist, i)))
+                if (
+                    math.hypot(*s0.initial_state[:2])
+                    >= 0.8 * experiment.distributions.position_range
+                ):
+                    index = i
+                    break
+        seed = episode_seed(experiment.seed, dist, index)
+        out[dist] = {"setting": setting.label, "index": index, "models": {}}
         for m in available:
             task = EpisodeTask(
                 experiment=experiment.name,
                 disturbance=dist,
-                index=experiment.figure_index,
+                index=index,
                 obs=setting.obs,
                 state=setting.state,
                 model=m,

@@ -36,4 +36,4 @@ pilot:             # companion defaults (config/companion.yaml) except where the
     samples: estimate              # the window stores ŝ_n, the state estimates (default: raw o_n)
   kalman:
     predict_with_disturbance: false  # the paper's KF uses Â, B̂ only (default: adds dt * d̂)
-figure_index: 0
+figure_index: null  # trajectory figures: the first initial state >= 8 m from the target
