@@ -48,6 +48,11 @@ from companion.mpc import MpcController, MpcResult
 __all__ = ["Pilot", "StepRecord", "Phase"]
 
 
+#: Per-step timings of the field fits (s): all of it, its CPU time, and the FDE of Algorithm 1
+#: alone (``fde``; the joint refinement is the rest of ``disturbance_fit``).
+_NO_FIT_TIMES = {"disturbance_fit": 0.0, "disturbance_fit_cpu": 0.0, "fde": 0.0}
+
+
 class Phase:
     EXPLORATION = "exploration"
     MPC = "mpc"
@@ -110,7 +115,7 @@ class Pilot:
         self.disturbance: FamilyFit | None = None
         self._fde_previous: DisturbanceEstimate | None = None
         self._joint_previous: DisturbanceEstimate | None = None
-        self._fit_times: dict[str, float] = {"disturbance_fit": 0.0, "disturbance_fit_cpu": 0.0}
+        self._fit_times: dict[str, float] = dict(_NO_FIT_TIMES)
         if not config.model.estimates_transition:
             a, b = paper_matrices(config.dt_s, config.known_friction_per_s)
             self._set_model(a, b)
@@ -170,7 +175,7 @@ class Pilot:
         ident: LeastSquaresResult | None = None
         dist_update: DisturbanceEstimate | None = None
         ic = cfg.identification
-        self._fit_times = {"disturbance_fit": 0.0, "disturbance_fit_cpu": 0.0}
+        self._fit_times = dict(_NO_FIT_TIMES)
         if (
             cfg.model.estimates_transition
             and n > 0
@@ -312,9 +317,11 @@ class Pilot:
                     families=(DisturbanceKind.CONSTANT,),
                 )
             return _cde_estimate(accel)
+        t_fde = time.perf_counter()
         alternating = fde_fit(
             positions, accel, previous=self._fde_previous, options=self.config.fde
         )
+        self._fit_times["fde"] = time.perf_counter() - t_fde
         if alternating.found:
             self._fde_previous = alternating
         if not joint:

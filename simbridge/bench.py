@@ -6,8 +6,9 @@
    the paper's tool, and by DAQP, an exact active-set solver, as the reference.  SLSQP is slow,
    so it sees every k-th state; the speedup is the ratio of medians over that same subsample.
 2. Pilot.step for K and TFDE (partial observation, KF) over the shipped scenarios.
-3. The disturbance updates of TFDE (alternating FDE fits that seed the joint fit, plus the joint
-   fit) and TCDE, and the whole re-estimation step (with least squares), from those episodes.
+3. The disturbance updates: the FDE of Algorithm 1 alone, TFDE's whole field update (that FDE
+   seeding the joint fit, plus the joint fit) and TCDE's, and the whole re-estimation step (with
+   least squares), from those episodes.
 
 Figures are medians and p99s of wall time on this machine; nothing here asserts a threshold.
 """
@@ -134,7 +135,7 @@ def run_bench(*, seeds: int = 4, slsqp_every: int = 10) -> dict[str, Any]:
     pilot: dict[str, Any] = {}
     pilot_cpu: dict[str, Any] = {}
     updates: dict[str, list[float]] = {
-        "TFDE": [], "TCDE": [], "TFDE_step": [], "TCDE_step": [], "TFDE_cpu": []
+        "TFDE": [], "TCDE": [], "TFDE_step": [], "TCDE_step": [], "TFDE_cpu": [], "FDE": []
     }  # fmt: skip
     for model in ("K", "TFDE", "TCDE"):
         step_s: list[float] = []
@@ -142,6 +143,11 @@ def run_bench(*, seeds: int = 4, slsqp_every: int = 10) -> dict[str, Any]:
         for ep in _episodes(model, seeds=seed_range, noise=0.1, estimator="kf"):
             step_s.extend(rec.timing_s["total"] for rec in ep.records)
             step_cpu_s.extend(rec.timing_s["total_cpu"] for rec in ep.records)
+            updates["FDE"].extend(
+                rec.timing_s["fde"]
+                for rec in ep.records
+                if rec.disturbance_update and model == "TFDE"
+            )
             updates["TFDE_cpu"].extend(
                 rec.timing_s["disturbance_fit_cpu"]
                 for rec in ep.records
@@ -162,7 +168,10 @@ def run_bench(*, seeds: int = 4, slsqp_every: int = 10) -> dict[str, Any]:
     # a loaded machine adds to the wall-clock figures.
     out["pilot_step_cpu_us"] = pilot_cpu
     out["fde_update_cpu_ms"] = _pct(updates["TFDE_cpu"], 1e3)
-    out["fde_update_ms"] = _pct(updates["TFDE"], 1e3)
+    # The FDE of Algorithm 1 (fits of the four families, warm-started, selection) ...
+    out["fde_update_ms"] = _pct(updates["FDE"], 1e3)
+    # ... and our default's whole disturbance update: that FDE seeding the joint refinement.
+    out["disturbance_update_ms"] = _pct(updates["TFDE"], 1e3)
     out["cde_update_ms"] = _pct(updates["TCDE"], 1e3)
     out["reestimation_step_ms"] = {
         "TFDE": _pct(updates["TFDE_step"], 1e3),
@@ -195,8 +204,9 @@ def format_bench(r: dict[str, Any]) -> str:
         row("K, CPU time", r["pilot_step_cpu_us"]["K"], "µs"),
         row("TFDE, CPU time", r["pilot_step_cpu_us"]["TFDE"], "µs"),
         "Disturbance update (field fits only) and whole re-estimation step (+ least squares):",
-        row("FDE update (alternating FDE + joint fit)", r["fde_update_ms"], "ms"),
-        row("FDE update, CPU time", r["fde_update_cpu_ms"], "ms"),
+        row("FDE update (Algorithm 1 fits)", r["fde_update_ms"], "ms"),
+        row("TFDE field update (FDE + joint fit)", r["disturbance_update_ms"], "ms"),
+        row("TFDE field update, CPU time", r["fde_update_cpu_ms"], "ms"),
         row("CDE update (joint constant field)", r["cde_update_ms"], "ms"),
         row("TFDE re-estimation step", r["reestimation_step_ms"]["TFDE"], "ms"),
         row("TCDE re-estimation step", r["reestimation_step_ms"]["TCDE"], "ms"),

@@ -91,6 +91,6 @@ def test_timings_are_recorded():
     rec = _drive(pilot, 30)[-1]
     assert set(rec.timing_s) == {
         "estimate", "identify", "control", "total", "total_cpu", "disturbance_fit",
-        "disturbance_fit_cpu",
+        "disturbance_fit_cpu", "fde",
     }  # fmt: skip
     assert rec.timing_s["total"] >= rec.timing_s["control"] >= 0
