@@ -2,7 +2,7 @@
 
 ``companion --udp HOST:PORT [...]`` binds HOST:PORT (udpin), finds the vehicle that sends there,
 does the handshake and flies it with the Pilot (see :mod:`companion.runner`).
-``companion inspect ...`` hands over to :func:`companion.inspect.main` when that module exists.
+``companion inspect ...`` hands over to :func:`companion.inspect.main`.
 """
 
 from __future__ import annotations
@@ -97,27 +97,15 @@ def build_parser() -> argparse.ArgumentParser:
 def _inspect(argv: list[str]) -> int:
     import importlib
 
-    try:
-        module = importlib.import_module("companion.inspect")
-    except ModuleNotFoundError as exc:
-        if exc.name != "companion.inspect":
-            raise
-        print("companion inspect: not available in this installation", file=sys.stderr)
-        return 2
-    return int(module.main(argv) or 0)
+    return int(importlib.import_module("companion.inspect").main(argv) or 0)
 
 
 def _log_path(args: argparse.Namespace) -> Path | None:
     """DIR/companion-<UTC time>.mcap (issue item 1); a bad --log-dir raises RecorderError."""
     if args.no_log:
         return None
-    try:
-        from companion.recorder import companion_log_path
-    except ImportError as exc:
-        print(
-            f"companion: warning: no MCAP recorder ({exc}); running without a log", file=sys.stderr
-        )
-        return None
+    from companion.recorder import companion_log_path
+
     return companion_log_path(args.log_dir)
 
 

@@ -211,7 +211,10 @@ def joint_fit(
         f
         for f in fits
         if abs(f.params[0]) <= options.max_field_m_s2
-        and _identifiable_share(f, positions, basis) >= options.min_identifiable_share
+        and (
+            options.min_identifiable_share == 0.0
+            or _identifiable_share(f, positions, basis) >= options.min_identifiable_share
+        )
     ]
     null = FamilyFit(DisturbanceKind.NONE, (), float(np.sum(y_tilde * y_tilde)), 0, True)
     if not plausible:

@@ -127,6 +127,7 @@ class EpisodeStepper:
         self.failed = False
         self.box_violation_steps = 0
         self.max_box_excess = 0.0
+        self.last_box_excess = 0.0  # of the last step: > 0 when s_{n+1} left the MPC's box
         self.states: list[np.ndarray] = [self.truth.state.copy()]
         self.commands: list[np.ndarray] = []
         self.observations: list[np.ndarray] = []
@@ -169,7 +170,7 @@ class EpisodeStepper:
         self.states.append(s_next)
         self.commands.append(u)
         self.observations.append(obs)
-        excess = float(np.max(np.abs(s_next) - STATE_BOX))
+        self.last_box_excess = excess = float(np.max(np.abs(s_next) - STATE_BOX))
         if excess > 0:
             self.box_violation_steps += 1
             self.max_box_excess = max(self.max_box_excess, excess)
@@ -235,15 +236,13 @@ def run_episode(
         if keep_records:
             records.append(rec)
         cost_before = stepper.cost
-        s_next = stepper.advance(u)
+        stepper.advance(u)
         if rec.phase == Phase.EXPLORATION:
             exploration_steps += 1
             exploration_cost += stepper.cost - cost_before
-        else:  # the MPC's own steps, not the random exploration
-            excess = float(np.max(np.abs(s_next) - STATE_BOX))
-            if excess > 0:
-                mpc_box_steps += 1
-                mpc_max_excess = max(mpc_max_excess, excess)
+        elif stepper.last_box_excess > 0:  # the MPC's own steps, not the random exploration
+            mpc_box_steps += 1
+            mpc_max_excess = max(mpc_max_excess, stepper.last_box_excess)
     wall_s = time.perf_counter() - t0
 
     model_error = None

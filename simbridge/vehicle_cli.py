@@ -101,13 +101,8 @@ def _truth_recorder(
 ) -> tuple[Any, Path | None]:
     if args.no_log:
         return None, None
-    try:
-        from simbridge.truthlog import TruthRecorder, truth_log_path
-    except ImportError as exc:
-        print(
-            f"simbridge: warning: no truth recorder ({exc}); running without a log", file=sys.stderr
-        )
-        return None, None
+    from simbridge.truthlog import TruthRecorder, truth_log_path
+
     path = truth_log_path(args.log_dir)  # DIR/simbridge-<UTC time>.mcap (issue item 2)
     recorder = TruthRecorder(
         path,
