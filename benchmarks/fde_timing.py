@@ -1,4 +1,4 @@
-"""Timing of :func:`companion.disturbance.fde_fit` on sliding windows of a simulated trajectory.
+"""Timing of :func:`companion.nav.disturbance.fde_fit` on sliding windows of a simulated trajectory.
 
 For every FDE family a trajectory is simulated with the paper's model (eq. 32-34, dt 0.1 s,
 k_f 0.5) under a random disturbance of that family (parameters drawn as in Section 4.1.1) and a
@@ -22,8 +22,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from companion.disturbance import FdeOptions, fde_fit, residual_accel  # noqa: E402
-from companion.model import (  # noqa: E402
+from companion.nav.disturbance import FdeOptions, fde_fit, residual_accel  # noqa: E402
+from companion.nav.model import (  # noqa: E402
     FDE_FAMILIES,
     Disturbance,
     DisturbanceKind,

@@ -1,4 +1,4 @@
-"""Timing of :meth:`companion.mpc.MpcController.solve` against reference QP solvers.
+"""Timing of :meth:`companion.nav.mpc.MpcController.solve` against reference QP solvers.
 
 Closed-loop episodes with the paper's model (eq. 32-34, dt 0.1 s, k_f 0.5): initial states uniform
 in [-10, 10]^2 x [-2, 2]^2, the truth disturbed by a constant current (|d| uniform in
@@ -40,8 +40,8 @@ import piqp  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from companion.model import Disturbance, DisturbanceKind, paper_matrices, step_state  # noqa: E402
-from companion.mpc import DenseQP, MpcController, MpcSettings  # noqa: E402
+from companion.nav.model import Disturbance, DisturbanceKind, paper_matrices, step_state  # noqa: E402
+from companion.nav.mpc import DenseQP, MpcController, MpcSettings  # noqa: E402
 from simbridge.qp_baselines import (  # noqa: E402
     BaselineError,
     solve_daqp,

@@ -33,11 +33,11 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 import numpy as np  # noqa: E402
 
-from companion.config import load_pilot_config  # noqa: E402
-from companion.pilot import Pilot  # noqa: E402
-from companion.recorder import McapRecorder  # noqa: E402
-from simbridge.physics import TruthVehicle  # noqa: E402
-from simbridge.scenario import episode_streams, load_scenario  # noqa: E402
+from companion.log.recorder import McapRecorder  # noqa: E402
+from companion.nav.config import load_pilot_config  # noqa: E402
+from companion.nav.pilot import Pilot  # noqa: E402
+from simbridge.sim.physics import TruthVehicle  # noqa: E402
+from simbridge.sim.scenario import episode_streams, load_scenario  # noqa: E402
 
 EPOCH_NS = 1_750_000_000_000_000_000
 DT_NS = 100_000_000
@@ -91,7 +91,7 @@ def run_loop(steps: int, *, rate_hz: float | None, recorder: McapRecorder | None
 def conversion_cost(path: Path, steps: int) -> dict[str, float]:
     """Writer-side CPU per step (packing, ``CompanionConverter.convert`` and JSON encoding),
     timed in the main thread."""
-    from companion.recorder import CompanionConverter, dumps
+    from companion.log.recorder import CompanionConverter, dumps
 
     rec = McapRecorder(path, metadata={}, attachments={}, writer="thread")
     converter = CompanionConverter()

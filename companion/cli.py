@@ -2,7 +2,7 @@
 
 ``companion --udp HOST:PORT [...]`` binds HOST:PORT (udpin), finds the vehicle that sends there,
 does the handshake and flies it with the Pilot (see :mod:`companion.runner`).
-``companion inspect ...`` hands over to :func:`companion.inspect.main`.
+``companion inspect ...`` hands over to :func:`companion.log.inspect.main`.
 """
 
 from __future__ import annotations
@@ -97,14 +97,14 @@ def build_parser() -> argparse.ArgumentParser:
 def _inspect(argv: list[str]) -> int:
     import importlib
 
-    return int(importlib.import_module("companion.inspect").main(argv) or 0)
+    return int(importlib.import_module("companion.log.inspect").main(argv) or 0)
 
 
 def _log_path(args: argparse.Namespace) -> Path | None:
     """DIR/companion-<UTC time>.mcap (issue item 1); a bad --log-dir raises RecorderError."""
     if args.no_log:
         return None
-    from companion.recorder import companion_log_path
+    from companion.log.recorder import companion_log_path
 
     return companion_log_path(args.log_dir)
 
@@ -112,17 +112,17 @@ def _log_path(args: argparse.Namespace) -> Path | None:
 def _recorder(path: Path | None, *, metadata: dict[str, str], attachments: dict[str, bytes]) -> Any:
     if path is None:
         return None
-    from companion.recorder import McapRecorder
+    from companion.log.recorder import McapRecorder
 
     return McapRecorder(path, metadata=metadata, attachments=attachments)
 
 
 def _run(args: argparse.Namespace) -> int:
-    from companion.config import load_pilot_config
-    from companion.link import MavlinkLink, load_signing_key
-    from companion.pilot import Pilot
+    from companion.mavlink.link import MavlinkLink, load_signing_key
+    from companion.mavlink.transport import SerialTransport, open_transport, parse_endpoint
+    from companion.nav.config import load_pilot_config
+    from companion.nav.pilot import Pilot
     from companion.runner import LinkSettings, Runner, SetpointMode, exploration_rng
-    from companion.transport import SerialTransport, open_transport, parse_endpoint
 
     config = load_pilot_config(args.config)
     settings = LinkSettings(

@@ -37,4 +37,4 @@ class RecorderError(CompanionError, ValueError):
     """Bad arguments to a recorder (metadata not str -> str, an unknown log level, ...), a log
     directory or file that cannot be created or written at the start (the message names it and
     the errno), or a writer that could not start.  A write that fails later never raises: see
-    ``companion.mcap_writer``."""
+    ``companion.log.writer``."""

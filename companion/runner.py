@@ -35,8 +35,8 @@ from typing import Any, Protocol, cast
 import numpy as np
 
 from companion.errors import CompanionError, ConfigError, HandshakeTimeout
-from companion.link import Inbound, MavlinkLink
-from companion.mavlink_messages import (
+from companion.mavlink.link import Inbound, MavlinkLink
+from companion.mavlink.messages import (
     MAV,
     CommandAck,
     CommandLong,
@@ -126,7 +126,7 @@ class RunnerState(enum.Enum):
 
 def exploration_rng(seed: int | None) -> np.random.Generator:
     """The Pilot's exploration stream for ``seed``: the 4th child of ``SeedSequence(seed)``,
-    exactly ``simbridge.scenario.episode_streams(seed).exploration`` (the companion does not
+    exactly ``simbridge.sim.scenario.episode_streams(seed).exploration`` (the companion does not
     import simbridge); None gives fresh OS entropy."""
     if seed is None:
         return np.random.default_rng()

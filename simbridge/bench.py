@@ -59,9 +59,9 @@ def _machine() -> dict[str, Any]:
 
 
 def _episodes(model: str, *, seeds: range, noise: float, estimator: str, keep: bool = True):
-    from companion.config import ModelKind, PilotConfig, StateEstimatorKind
-    from simbridge.episode import run_episode
-    from simbridge.scenario import episode_streams, load_scenario, scenario_names
+    from companion.nav.config import ModelKind, PilotConfig, StateEstimatorKind
+    from simbridge.sim.episode import run_episode
+    from simbridge.sim.scenario import episode_streams, load_scenario, scenario_names
 
     cfg = PilotConfig(model=ModelKind(model), state_estimator=StateEstimatorKind(estimator))
     for name in scenario_names():
@@ -72,8 +72,8 @@ def _episodes(model: str, *, seeds: range, noise: float, estimator: str, keep: b
 
 
 def _mpc_comparison(seeds: range, slsqp_every: int) -> dict[str, Any]:
-    from companion.model import paper_matrices
-    from companion.mpc import MpcController, MpcSettings
+    from companion.nav.model import paper_matrices
+    from companion.nav.mpc import MpcController, MpcSettings
     from simbridge.qp_baselines import BaselineError, solve_daqp, solve_slsqp
 
     states = [

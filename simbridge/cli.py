@@ -17,8 +17,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from companion.errors import CompanionError
-from simbridge import bench, sweep_cli, vehicle_cli
+from simbridge import bench
 from simbridge.errors import SimbridgeError
+from simbridge.experiments import cli as experiments_cli
+from simbridge.vehicle import cli as vehicle_cli
 
 __all__ = ["main", "build_parser"]
 
@@ -26,9 +28,9 @@ Handler = Callable[[argparse.Namespace], int]
 
 
 def _episode(args: argparse.Namespace) -> int:
-    from companion.config import ModelKind, StateEstimatorKind, load_pilot_config
-    from simbridge.episode import run_episode
-    from simbridge.scenario import episode_streams, load_scenario, observation_noise
+    from companion.nav.config import ModelKind, StateEstimatorKind, load_pilot_config
+    from simbridge.sim.episode import run_episode
+    from simbridge.sim.scenario import episode_streams, load_scenario, observation_noise
 
     spec = load_scenario(args.scenario)
     noise = observation_noise(spec, args.observation)
@@ -118,7 +120,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, Handler]]:
     ep.add_argument("--json", action="store_true", help="print one JSON object")
     handlers["episode"] = _episode
 
-    for module in (bench, vehicle_cli, sweep_cli):
+    for module in (bench, vehicle_cli, experiments_cli):
         module.register(sub, handlers)
     return parser, handlers
 

@@ -1,4 +1,5 @@
-"""Reference solvers for a :class:`companion.mpc.DenseQP` (tests and ``benchmarks/mpc_timing.py``).
+"""Reference solvers for a :class:`companion.nav.mpc.DenseQP` (tests and
+``benchmarks/mpc_timing.py``).
 
 Each takes the exported condensed QP ``min 1/2 z'Pz + c'z  s.t. h_l <= Gz <= h_u, x_l <= z <= x_u``
 and returns the minimiser ``z`` (``qp.plan_u(z)`` / ``qp.u0(z)`` map it back to inputs), or raises
@@ -21,7 +22,7 @@ import scipy.sparse as sp
 from scipy.linalg import solve_triangular
 from scipy.optimize import minimize
 
-from companion.mpc import DenseQP
+from companion.nav.mpc import DenseQP
 from simbridge.errors import SimbridgeError
 
 __all__ = ["BaselineError", "solve_daqp", "solve_osqp", "solve_slsqp"]

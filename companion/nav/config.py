@@ -1,0 +1,300 @@
+"""Frozen, validated configuration read once from YAML.
+
+:func:`load_mapping` turns a YAML mapping into a (nested) frozen dataclass, checking every key
+against the dataclass fields: an unknown key, a wrong type or a value out of range raises
+:class:`ConfigError` naming the file, the dotted key and what was expected.  Range checks live in
+each dataclass's ``__post_init__`` (which raises ``ConfigError`` with the field name; the loader
+prefixes the file and the path).
+
+Defaults are the paper's Section 4.1: dt = 0.1 s, k_f = 0.5 1/s, N0 = 20, Q = diag(100,100,1,1),
+R = diag(0.1,0.1), |x|,|y| <= 10 m, |v| <= 2 m/s, |u| <= 2 m/s^2, re-estimation every 5 steps,
+entries of the estimated matrices below 0.01 set to 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from companion.errors import ConfigError
+from companion.nav.disturbance import FdeOptions
+from companion.nav.mpc import MpcSettings
+
+__all__ = [
+    "ModelKind",
+    "StateEstimatorKind",
+    "DisturbanceFit",
+    "ResidualModel",
+    "SampleSource",
+    "ExplorationConfig",
+    "IdentificationConfig",
+    "KalmanConfig",
+    "PilotConfig",
+    "load_mapping",
+    "read_yaml",
+    "load_pilot_config",
+]
+
+
+class ModelKind(enum.StrEnum):
+    """Which model the Pilot uses (paper Section 4.3, plus our offset-free variants)."""
+
+    K = "K"  # known A, B (eq 34), no disturbance estimate
+    T = "T"  # transition estimator alone, eq 19
+    TCDE = "TCDE"  # transition + constant disturbance estimator, Algorithm 2
+    TFDE = "TFDE"  # transition + full disturbance estimator, Algorithm 1
+    TCDE_D = "TCDE+D"  # TCDE with the estimated field inside the MPC prediction
+    TFDE_D = "TFDE+D"  # TFDE with the estimated field inside the MPC prediction
+
+    @property
+    def estimates_transition(self) -> bool:
+        return self is not ModelKind.K
+
+    @property
+    def disturbance_estimator(self) -> str | None:
+        if self in (ModelKind.TCDE, ModelKind.TCDE_D):
+            return "cde"
+        if self in (ModelKind.TFDE, ModelKind.TFDE_D):
+            return "fde"
+        return None
+
+    @property
+    def disturbance_in_prediction(self) -> bool:
+        return self in (ModelKind.TCDE_D, ModelKind.TFDE_D)
+
+
+class StateEstimatorKind(enum.StrEnum):
+    NONE = "none"
+    KF = "kf"
+
+
+class DisturbanceFit(enum.StrEnum):
+    """How TCDE/TFDE combine the field fit with least squares (see companion.nav.joint)."""
+
+    JOINT = "joint"  # min over (A, B, p) of one sum of squares (variable projection)
+    ALTERNATING = "alternating"  # the paper's Algorithm 1/2: eq 22 with the previous model
+
+
+class SampleSource(enum.StrEnum):
+    """What the least-squares window stores as s_n: the state estimate (paper) or the raw
+    observation (decouples identification from a KF running on the model being identified)."""
+
+    ESTIMATE = "estimate"
+    OBSERVATION = "observation"
+
+
+class ResidualModel(enum.StrEnum):
+    """Which model gives the eq. 22 residuals in the alternating form."""
+
+    ESTIMATED = "estimated"  # the paper: the previous Â, B̂
+    KNOWN = "known"  # the authors' code: the true Δ and k_f
+
+
+@dataclass(frozen=True)
+class ExplorationConfig:
+    """Random controls, uniform in the actuator box, for the first ``steps`` steps."""
+
+    steps: int = 20
+
+    def __post_init__(self) -> None:
+        if self.steps < 0:
+            raise ConfigError(f"steps: expected an integer >= 0, got {self.steps}")
+
+
+@dataclass(frozen=True)
+class IdentificationConfig:
+    """Least squares (19)/(21) over a window of samples, re-run every ``every`` steps."""
+
+    every: int = 5
+    zero_threshold: float = 0.01
+    window: int = 1000
+    min_samples: int = 10
+    max_condition: float = 1e8
+    max_standard_error: float | None = None  # e.g. 0.2: refuse a model this uncertain
+    ridge: float = 0.0
+    disturbance_fit: DisturbanceFit = DisturbanceFit.JOINT
+    residual_model: ResidualModel = ResidualModel.ESTIMATED
+    samples: SampleSource = SampleSource.OBSERVATION
+
+    def __post_init__(self) -> None:
+        if self.every < 1:
+            raise ConfigError(f"every: expected an integer >= 1, got {self.every}")
+        if not 0 <= self.zero_threshold < 1:
+            raise ConfigError(f"zero_threshold: expected 0 <= value < 1, got {self.zero_threshold}")
+        if self.min_samples < 6:
+            raise ConfigError(
+                f"min_samples: expected >= 6 (4 states + 2 inputs per row), got {self.min_samples}"
+            )
+        if self.window < self.min_samples:
+            raise ConfigError(
+                f"window: expected >= min_samples ({self.min_samples}), got {self.window}"
+            )
+        if not self.max_condition > 1:
+            raise ConfigError(f"max_condition: expected > 1, got {self.max_condition}")
+        if self.max_standard_error is not None and not self.max_standard_error > 0:
+            raise ConfigError(f"max_standard_error: expected > 0, got {self.max_standard_error}")
+        if self.ridge < 0:
+            raise ConfigError(f"ridge: expected >= 0, got {self.ridge}")
+
+
+@dataclass(frozen=True)
+class KalmanConfig:
+    """KF on the (known or estimated) linear model; H = I, diagonal noise covariances."""
+
+    observation_noise_std: tuple[float, ...] = (0.1, 0.1, 0.1, 0.1)
+    process_noise_std: tuple[float, ...] = (0.01, 0.01, 0.05, 0.05)
+    initial_std: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
+    #: TCDE/TFDE: add the estimated field (dt * d̂ on the velocity rows) to the KF prediction.
+    predict_with_disturbance: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("observation_noise_std", "process_noise_std", "initial_std"):
+            value = getattr(self, name)
+            if len(value) != 4 or not all(v > 0 and math.isfinite(v) for v in value):
+                raise ConfigError(f"{name}: expected 4 positive numbers, got {list(value)}")
+
+
+@dataclass(frozen=True)
+class PilotConfig:
+    """Everything one Pilot needs; ``dt_s`` is the control period (known to the companion)."""
+
+    model: ModelKind = ModelKind.TFDE
+    state_estimator: StateEstimatorKind = StateEstimatorKind.KF
+    dt_s: float = 0.1
+    known_friction_per_s: float = 0.5
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    identification: IdentificationConfig = field(default_factory=IdentificationConfig)
+    kalman: KalmanConfig = field(default_factory=KalmanConfig)
+    mpc: MpcSettings = field(default_factory=MpcSettings)
+    fde: FdeOptions = field(default_factory=FdeOptions)
+
+    def __post_init__(self) -> None:
+        if not (self.dt_s > 0 and math.isfinite(self.dt_s)):
+            raise ConfigError(f"dt_s: expected a positive number of seconds, got {self.dt_s}")
+        if not (self.known_friction_per_s >= 0 and math.isfinite(self.known_friction_per_s)):
+            raise ConfigError(
+                f"known_friction_per_s: expected a number >= 0, got {self.known_friction_per_s}"
+            )
+
+    def replace(self, **changes: Any) -> PilotConfig:
+        return dataclasses.replace(self, **changes)
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def _type_name(tp: Any) -> str:
+    if isinstance(tp, type):
+        if issubclass(tp, enum.Enum):
+            return "one of " + ", ".join(repr(m.value) for m in tp)
+        if dataclasses.is_dataclass(tp):
+            return "a mapping"
+        return {"float": "a number", "int": "an integer", "bool": "true or false"}.get(
+            tp.__name__, tp.__name__
+        )
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        return "a list of numbers"
+    return str(tp)
+
+
+def _convert(value: Any, tp: Any, where: str) -> Any:
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        return _convert(value, args[0], where)
+    if origin is tuple:
+        (item_tp, *_rest) = typing.get_args(tp)
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}")
+        return tuple(_convert(v, item_tp, f"{where}[{i}]") for i, v in enumerate(value))
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a mapping, got {value!r}")
+        return _build(tp, value, where)
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        try:
+            return tp(value)
+        except ValueError:
+            raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}") from None
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: expected a finite number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    raise ConfigError(f"{where}: unsupported field type {tp!r}")  # pragma: no cover
+
+
+def _build(cls: type, data: dict[str, Any], where: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(data) - set(fields))
+    prefix = f"{where}." if where else ""
+    if unknown:
+        raise ConfigError(
+            f"{prefix}{unknown[0]}: unknown key (expected one of: {', '.join(sorted(fields))})"
+        )
+    kwargs = {name: _convert(v, hints[name], f"{prefix}{name}") for name, v in data.items()}
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"{prefix}{exc}" if where else str(exc)) from None
+
+
+def load_mapping(cls: type, data: Any, *, source: str) -> Any:
+    """Build dataclass ``cls`` from a YAML mapping; errors are prefixed with ``source``."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(
+            f"{source}: expected a mapping at the top level, got {type(data).__name__}"
+        )
+    try:
+        return _build(cls, data, "")
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def read_yaml(path: str | Path) -> Any:
+    """Parse a YAML file; a missing file or a syntax error is a ConfigError naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: invalid YAML: {exc}") from None
+
+
+def load_pilot_config(path: str | Path | None = None, **overrides: Any) -> PilotConfig:
+    """The companion's config file (``config/companion.yaml`` shape); None gives the defaults."""
+    if path is None:
+        cfg = PilotConfig()
+    else:
+        cfg = load_mapping(PilotConfig, read_yaml(path), source=str(path))
+    return cfg.replace(**overrides) if overrides else cfg

@@ -1,0 +1,694 @@
+"""Model predictive controller of eq. 8-15 (Barreno, Parras, Zazo 2023) on PIQP.
+
+Problem (eq. 8 with the paper's N0, Q, R and boxes of Section 4.1.3, plus two additions)::
+
+    min   sum_{k=1..N} s_k^T Q s_k + sum_{k=0..N-1} u_k^T R u_k
+          + sum_{k=1..N} sum_i (rho1 sigma_{k,i} + rho2 sigma_{k,i}^2)
+    s.t.  s_{k+1} = A s_k + B u_k + c_k                    k = 0..N-1,  s_0 = state0
+          |s_{k,i}| <= state_bound_i + sigma_{k,i},  sigma >= 0   k = 1..N  (soft state box)
+          |u_{k,j}| <= input_bound_j                                 (hard input box)
+
+* ``c_k`` (``offset``, shape ``(N, 4)``) is an affine term per prediction step: zero in the paper;
+  the offset-free variant passes the estimated disturbance ``d(s)`` there.
+* The state box is softened with one slack per bound per step (an exact L1 penalty plus a small
+  quadratic): the hard box of eq. 15 is infeasible for some states even inside the initial-state
+  box (e.g. x = -9.8 m, vx = -1.9 m/s cannot brake in time), and with disturbances.  With the
+  paper's model the largest multiplier of the hard state rows (DAQP duals, over the initial-state
+  box and its corners) is about 3.0e3 in eq. 8 cost units, so ``rho1 = 1e4`` makes the penalty
+  exact: when the hard box is feasible with multipliers below ``rho1`` the slacks are zero (to
+  solver tolerance, ~1e-10) and the solution is that of eq. 15.  ``rho2 > 0`` keeps the Hessian
+  positive definite (needed by DAQP on the exported QP) and makes the slacks unique when the box
+  cannot be held.  The objective is eq. 8 itself (eq. 15 is half of it minus a constant: same
+  minimiser).
+
+Formulation chosen by measurement (PIQP 0.7, ``OPENBLAS_NUM_THREADS=1``, this 2-core machine
+shared with other jobs, 500 random states of the initial-state box, paper model, the tolerances
+below; median of update + solve)::
+
+    sparse non-condensed, stage-wise [u_k, s_k+1, sigma_k+1], KKT sparse_ldlt  0.46 ms  (used)
+    same, KKT sparse_multistage                                                0.63 ms
+    dense condensed, u + the same slacks (120 variables, 160 rows)             1.90 ms
+    dense condensed, hard state box (eq. 15: 40 variables, 80 rows)            0.34 ms
+      (cannot hold the soft box: PIQP_PRIMAL_INFEASIBLE on 18 of the 500 states)
+
+Along closed-loop runs (``benchmarks/mpc_timing.py``, 2000 states) the chosen form takes
+0.35-0.37 ms median (0.43-0.46 ms for the whole ``solve()`` call); the dense form of the same QP
+1.6-1.8 ms.  The dense solver pays ``O(n^2 m)`` per iteration for ``G^T W G`` and the slacks
+triple n, while the banded sparse KKT grows linearly (the variable order barely matters: 0.44 ms
+ordered by kind).  Pitfall seen while measuring: a ``scipy.sparse.block_diag`` of dense blocks
+stores their zeros, and PIQP's sparse KKT then treats P as dense (10 ms instead of 0.4 ms per
+solve); P here is built as a true diagonal.
+
+PIQP facts this module relies on (DESIGN §4): no warm start, no time limit, and ``update()`` with a
+changed dimension or pattern corrupts the solver silently.  Therefore:
+
+* :meth:`MpcController.set_model` builds every matrix and calls ``setup`` on a *fresh* solver; the
+  sparsity pattern is fixed (every entry of the A and B blocks is stored, zeros included), so the
+  solve time does not depend on which entries an identified model happens to zero (for the
+  paper's sparse A, B this costs ~10% against storing only its non-zeros).
+* :meth:`MpcController.solve` changes one vector only: ``state0`` and ``offset`` enter the
+  right-hand side ``b`` of the dynamics equalities (``b_0 = A s0 + c_0``, ``b_k = c_k``); shapes
+  are checked here (``ShapeError``) before anything reaches PIQP.
+* The solve is budgeted by ``max_iter`` and timed with ``time.perf_counter`` around
+  ``update + solve``; ``deadline_missed`` reports ``solve_time_s > time_budget_s`` (a solved but
+  late solution is still used: waiting is already paid for and the stale plan is worse).
+* Anything but ``PIQP_SOLVED`` (early-stopped interior-point iterates are not usable: they even
+  break the input box) falls back to the previous plan shifted by one step (``u_1..u_{N-1}``, then
+  the last one repeated), clipped to the input box; zero if there is no previous plan.  Non-finite
+  ``state0`` / ``offset`` fall back without running the solver.
+
+Tolerances: PIQP's default relative duality-gap tolerance (1e-9) is loose for ``u_0`` here: the
+objective carries the unavoidable cost of the free response (up to ~2e5 near the box edge) while
+the cost is flat along slow input directions (smallest Hessian eigenvalue ~0.2), so a few states
+out of 500 get ``u_0`` errors up to ~8e-4 against an exact active-set solver (DAQP).  Measured
+worst ``u_0`` error (400 random states / 1500 QPs with perturbed models, offsets and states
+outside the box): 4.6e-5 / 4e-6 at 1e-12, 1e-5 / 2.4e-7 at 1e-13, 7.7e-7 / 4.2e-8 at 1e-14 (the
+default here), for about one extra iteration (~30 us) per 10x and no extra fallback.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import piqp
+import scipy.sparse as sp
+
+from companion.errors import CompanionError, ConfigError, ShapeError
+from companion.nav.model import N_INPUT, N_STATE
+
+__all__ = [
+    "MpcSettings",
+    "MpcStatus",
+    "FallbackReason",
+    "MpcResult",
+    "DenseQP",
+    "MpcController",
+    "MpcNotReady",
+]
+
+#: Variables per stage of the sparse QP: ``[u_k (2), s_{k+1} (4), sigma_{k+1} (4)]``.
+_STAGE = N_INPUT + 2 * N_STATE
+_U = slice(0, N_INPUT)
+_S = slice(N_INPUT, N_INPUT + N_STATE)
+_SIG = slice(N_INPUT + N_STATE, _STAGE)
+
+
+class MpcNotReady(CompanionError, RuntimeError):
+    """:meth:`MpcController.solve` or :meth:`MpcController.export_qp` called before a model."""
+
+
+class MpcStatus(enum.StrEnum):
+    """Outcome of one :meth:`MpcController.solve`; the value is the name used in logs."""
+
+    SOLVED = "solved"
+    FALLBACK = "fallback"
+
+
+class FallbackReason(enum.StrEnum):
+    """Why a solve fell back to the shifted previous plan."""
+
+    MAX_ITER = "max_iter"
+    PRIMAL_INFEASIBLE = "primal_infeasible"
+    DUAL_INFEASIBLE = "dual_infeasible"
+    NUMERICS = "numerics"
+    UNSOLVED = "unsolved"
+    INVALID_SETTINGS = "invalid_settings"
+    NONFINITE_STATE = "nonfinite_state"
+    NONFINITE_OFFSET = "nonfinite_offset"
+    NONFINITE_SOLUTION = "nonfinite_solution"
+    INPUT_BOX_VIOLATION = "input_box_violation"
+
+
+_PIQP_REASONS: dict[str, FallbackReason] = {
+    "PIQP_MAX_ITER_REACHED": FallbackReason.MAX_ITER,
+    "PIQP_PRIMAL_INFEASIBLE": FallbackReason.PRIMAL_INFEASIBLE,
+    "PIQP_DUAL_INFEASIBLE": FallbackReason.DUAL_INFEASIBLE,
+    "PIQP_NUMERICS": FallbackReason.NUMERICS,
+    "PIQP_UNSOLVED": FallbackReason.UNSOLVED,
+    "PIQP_INVALID_SETTINGS": FallbackReason.INVALID_SETTINGS,
+}
+
+#: ``solver_status`` when PIQP was not called (non-finite inputs).
+NOT_RUN = "not_run"
+
+
+def _float_tuple(name: str, value: object, length: int) -> tuple[float, ...]:
+    try:
+        out = tuple(float(v) for v in value)  # type: ignore[union-attr]
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"MpcSettings.{name} must be {length} numbers, got {value!r}") from exc
+    if len(out) != length:
+        raise ConfigError(f"MpcSettings.{name} must have {length} values, got {len(out)}")
+    if not all(math.isfinite(v) for v in out):
+        raise ConfigError(f"MpcSettings.{name} must be finite, got {out}")
+    return out
+
+
+def _positive(name: str, value: object, *, integer: bool = False) -> float | int:
+    if isinstance(value, bool) or (integer and not isinstance(value, int | np.integer)):
+        raise ConfigError(f"MpcSettings.{name} must be a positive integer, got {value!r}")
+    try:
+        num = int(value) if integer else float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"MpcSettings.{name} must be a positive number, got {value!r}") from exc
+    if not (math.isfinite(num) and num > 0):
+        raise ConfigError(f"MpcSettings.{name} must be positive and finite, got {value!r}")
+    return num
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    """MPC configuration; defaults are the paper's (Section 4.1.3) where it gives one.
+
+    ``q_diag`` / ``r_diag`` are the diagonals of Q (eq. 35, state order x, y, vx, vy) and R;
+    ``state_bound`` / ``input_bound`` the half-widths of the symmetric boxes (m, m, m/s, m/s and
+    m/s^2).  The ``eps_*`` fields are PIQP's termination tolerances.
+    """
+
+    horizon: int = 20
+    q_diag: tuple[float, float, float, float] = (100.0, 100.0, 1.0, 1.0)
+    r_diag: tuple[float, float] = (0.1, 0.1)
+    state_bound: tuple[float, float, float, float] = (10.0, 10.0, 2.0, 2.0)
+    input_bound: tuple[float, float] = (2.0, 2.0)
+    slack_linear_penalty: float = 1.0e4
+    slack_quadratic_penalty: float = 1.0
+    max_iter: int = 50
+    time_budget_s: float = 0.05
+    eps_abs: float = 1e-8
+    eps_rel: float = 1e-9
+    eps_duality_gap_abs: float = 1e-10
+    eps_duality_gap_rel: float = 1e-14
+    #: A solved ``u`` outside the input box by more than this is treated as a solver failure;
+    #: smaller overshoot (interior-point tolerance, ~1e-9) is clipped away.
+    input_box_tolerance: float = 1e-6
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "horizon", _positive("horizon", self.horizon, integer=True))
+        set_(self, "max_iter", _positive("max_iter", self.max_iter, integer=True))
+        q = _float_tuple("q_diag", self.q_diag, N_STATE)
+        if any(v < 0 for v in q):
+            raise ConfigError(f"MpcSettings.q_diag must be non-negative, got {q}")
+        set_(self, "q_diag", q)
+        r = _float_tuple("r_diag", self.r_diag, N_INPUT)
+        if any(v <= 0 for v in r):
+            raise ConfigError(f"MpcSettings.r_diag must be positive, got {r}")
+        set_(self, "r_diag", r)
+        for name, length in (("state_bound", N_STATE), ("input_bound", N_INPUT)):
+            vals = _float_tuple(name, getattr(self, name), length)
+            if any(v <= 0 for v in vals):
+                raise ConfigError(f"MpcSettings.{name} must be positive, got {vals}")
+            set_(self, name, vals)
+        for name in (
+            "slack_linear_penalty",
+            "slack_quadratic_penalty",
+            "time_budget_s",
+            "eps_abs",
+            "eps_rel",
+            "eps_duality_gap_abs",
+            "eps_duality_gap_rel",
+            "input_box_tolerance",
+        ):
+            set_(self, name, _positive(name, getattr(self, name)))
+
+
+@dataclass(frozen=True)
+class MpcResult:
+    """One MPC decision.
+
+    ``plan_u`` is ``(N, 2)`` (``u_0..u_{N-1}``, all inside the input box) and ``u0 = plan_u[0]``.
+    ``plan_s`` is ``(N + 1, 4)``: row 0 is ``state0`` and row k the predicted ``s_k`` (the QP's
+    state variables when solved; the model rolled forward with the fallback plan otherwise; NaN
+    when ``state0`` or ``offset`` was not finite).  ``max_slack`` is the largest state-box
+    violation of the plan (the QP's slacks when solved, clipped at 0; NaN when unknown).
+    ``solve_time_s`` is the wall time of PIQP ``update + solve`` (0 when not run) and
+    ``total_time_s`` the whole :meth:`MpcController.solve` call.
+    """
+
+    found: bool
+    u0: np.ndarray
+    plan_u: np.ndarray
+    plan_s: np.ndarray
+    status: MpcStatus
+    solver_status: str
+    iterations: int
+    solve_time_s: float
+    fallback_reason: FallbackReason | None
+    deadline_missed: bool
+    max_slack: float
+    total_time_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class DenseQP:
+    """The controller's current QP, condensed (states eliminated), for reference solvers::
+
+        min 1/2 z^T P z + c^T z + constant   s.t.  h_l <= G z <= h_u,  x_l <= z <= x_u
+
+    ``z = [u_0 .. u_{N-1}, sigma_1 .. sigma_N]`` (``u_k`` 2 values, ``sigma_k`` 4 values, one per
+    state bound of step k) or ``z = u`` only when ``n_slack == 0`` (hard state box, eq. 15).
+    Infinite entries of ``h_l`` / ``h_u`` / ``x_u`` mean "no bound".  The objective value
+    (including ``constant``) is the eq. 8 cost plus the slack penalties; the minimiser is that of
+    the controller's sparse QP.  Arrays are read-only.
+    """
+
+    P: np.ndarray
+    c: np.ndarray
+    G: np.ndarray
+    h_l: np.ndarray
+    h_u: np.ndarray
+    x_l: np.ndarray
+    x_u: np.ndarray
+    horizon: int
+    n_u: int
+    n_slack: int
+    constant: float = 0.0
+    state0: np.ndarray = field(default_factory=lambda: np.zeros(N_STATE))
+    offset: np.ndarray | None = None
+
+    @property
+    def n(self) -> int:
+        return self.n_u + self.n_slack
+
+    def objective(self, z: np.ndarray) -> float:
+        z = np.asarray(z, dtype=float)
+        return float(0.5 * z @ self.P @ z + self.c @ z + self.constant)
+
+    def plan_u(self, z: np.ndarray) -> np.ndarray:
+        """``(N, 2)`` inputs of a solution ``z``."""
+        return np.asarray(z, dtype=float)[: self.n_u].reshape(self.horizon, N_INPUT)
+
+    def u0(self, z: np.ndarray) -> np.ndarray:
+        return np.asarray(z, dtype=float)[:N_INPUT].copy()
+
+    def slacks(self, z: np.ndarray) -> np.ndarray:
+        """``(N, 4)`` slacks of a solution (``(N, 0)`` for the hard QP)."""
+        per = self.n_slack // self.horizon
+        return np.asarray(z, dtype=float)[self.n_u :].reshape(self.horizon, per)
+
+    def violation(self, z: np.ndarray) -> float:
+        """Largest violation of the constraints by ``z`` (0 when feasible)."""
+        z = np.asarray(z, dtype=float)
+        gz = self.G @ z
+        parts = [gz - self.h_u, self.h_l - gz, z - self.x_u, self.x_l - z]
+        return float(max(0.0, *(np.max(p) if p.size else 0.0 for p in parts)))
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True)
+class _Condensed:
+    """Prediction matrices: ``s = Su u + Sx s0 + Sc c`` with ``s = (s_1..s_N)`` stacked."""
+
+    su: np.ndarray  # (4N, 2N)
+    sx: np.ndarray  # (4N, 4)
+    sc: np.ndarray  # (4N, 4N)
+
+
+class MpcController:
+    """Receding-horizon controller: :meth:`set_model` once per model, :meth:`solve` every step."""
+
+    def __init__(self, settings: MpcSettings | None = None) -> None:
+        self._settings = settings if settings is not None else MpcSettings()
+        st = self._settings
+        n = st.horizon
+        self._n_var = n * _STAGE
+        self._n_eq = n * N_STATE
+        self._a: np.ndarray | None = None
+        self._b: np.ndarray | None = None
+        self._solver: piqp.SparseSolver | None = None
+        self._condensed: _Condensed | None = None
+        self._prev_plan: np.ndarray | None = None
+        self._last_state0: np.ndarray | None = None
+        self._last_offset: np.ndarray | None = None
+        self._ub = np.array(st.input_bound)
+        self._sb = np.array(st.state_bound)
+        # Vectors and matrices that do not depend on the model.
+        self._p = self._hessian()
+        self._c = np.zeros(self._n_var)
+        self._c.reshape(n, _STAGE)[:, _SIG] = st.slack_linear_penalty
+        self._g, self._h_l, self._h_u = self._soft_box_rows()
+        x_l = np.full((n, _STAGE), -np.inf)
+        x_u = np.full((n, _STAGE), np.inf)
+        x_l[:, _U], x_u[:, _U] = -self._ub, self._ub
+        x_l[:, _SIG] = 0.0
+        self._x_l, self._x_u = x_l.ravel(), x_u.ravel()
+        self._b_vec = np.zeros(self._n_eq)
+
+    # ------------------------------------------------------------------ model
+    @property
+    def settings(self) -> MpcSettings:
+        """The (frozen) settings; fixed for the controller's life (they size the QP)."""
+        return self._settings
+
+    @property
+    def has_model(self) -> bool:
+        return self._solver is not None
+
+    @property
+    def model(self) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of the current ``(A, B)``."""
+        if self._a is None or self._b is None:
+            raise MpcNotReady("no model: call set_model(a, b) first")
+        return self._a.copy(), self._b.copy()
+
+    def set_model(self, a: np.ndarray, b: np.ndarray) -> None:
+        """(Re)build the QP for the model ``s' = A s + B u`` and set up a fresh PIQP solver.
+
+        Raises ``ShapeError`` for shapes other than ``(4, 4)`` / ``(4, 2)`` or non-finite
+        entries; the previous model stays in use then.
+        """
+        a = _checked("a", a, (N_STATE, N_STATE))
+        b = _checked("b", b, (N_STATE, N_INPUT))
+        aeq = self._dynamics_matrix(a, b)
+        solver = piqp.SparseSolver()
+        s = solver.settings
+        st = self.settings
+        s.verbose = False
+        s.compute_timings = False
+        s.max_iter = st.max_iter
+        s.eps_abs = st.eps_abs
+        s.eps_rel = st.eps_rel
+        s.eps_duality_gap_abs = st.eps_duality_gap_abs
+        s.eps_duality_gap_rel = st.eps_duality_gap_rel
+        s.kkt_solver = piqp.KKTSolver.sparse_ldlt
+        self._b_vec = np.zeros(self._n_eq)
+        solver.setup(
+            self._p, self._c, aeq, self._b_vec, self._g, self._h_l, self._h_u,
+            self._x_l, self._x_u,
+        )  # fmt: skip
+        self._a, self._b = a, b
+        self._solver = solver
+        self._condensed = _condense(a, b, st.horizon)
+
+    def reset(self) -> None:
+        """Forget the previous plan (start of an episode); the model is kept."""
+        self._prev_plan = None
+        self._last_state0 = None
+        self._last_offset = None
+
+    # ------------------------------------------------------------------ solve
+    def solve(
+        self,
+        state0: np.ndarray,
+        *,
+        offset: np.ndarray | None = None,
+        max_iter: int | None = None,
+    ) -> MpcResult:
+        """Plan from ``state0`` ``(4,)`` with the optional affine term ``offset`` ``(N, 4)``.
+
+        ``offset[k]`` is added to the prediction of step ``k -> k+1`` (``k = 0..N-1``).
+        ``max_iter`` overrides ``settings.max_iter`` for this call only (e.g. a caller running
+        late can shrink the budget).  Never raises for non-finite inputs (fallback instead);
+        raises ``ShapeError`` for wrong shapes and :class:`MpcNotReady` before :meth:`set_model`.
+        """
+        t_start = time.perf_counter()
+        if self._solver is None or self._a is None or self._b is None:
+            raise MpcNotReady("no model: call set_model(a, b) first")
+        iter_limit = self.settings.max_iter if max_iter is None else max_iter
+        if isinstance(iter_limit, bool) or not isinstance(iter_limit, int | np.integer):
+            raise ConfigError(f"max_iter must be a positive integer, got {max_iter!r}")
+        if iter_limit < 1:
+            raise ConfigError(f"max_iter must be a positive integer, got {max_iter!r}")
+        n = self.settings.horizon
+        s0 = _array("state0", state0, (N_STATE,))
+        off = np.zeros((n, N_STATE)) if offset is None else _array("offset", offset, (n, N_STATE))
+        self._last_state0 = self._last_offset = None
+        if not np.all(np.isfinite(s0)):
+            return self._fallback(
+                FallbackReason.NONFINITE_STATE, NOT_RUN, 0, 0.0, None, None, t_start
+            )
+        if not np.all(np.isfinite(off)):
+            return self._fallback(
+                FallbackReason.NONFINITE_OFFSET, NOT_RUN, 0, 0.0, None, None, t_start
+            )
+        self._last_state0, self._last_offset = s0.copy(), off.copy()
+        b_vec = self._b_vec
+        b_vec[:] = off.ravel()
+        b_vec[:N_STATE] += self._a @ s0
+        if b_vec.shape != (self._n_eq,):  # pragma: no cover - guarded by construction
+            raise ShapeError(f"internal: b has shape {b_vec.shape}, expected ({self._n_eq},)")
+
+        solver = self._solver
+        if solver.settings.max_iter != iter_limit:
+            solver.settings.max_iter = int(iter_limit)
+        t0 = time.perf_counter()
+        solver.update(b=b_vec)
+        status = solver.solve()
+        elapsed = time.perf_counter() - t0
+        status_name = status.name
+        result = solver.result
+        iters = int(result.info.iter)
+        if status != piqp.PIQP_SOLVED:
+            return self._fallback(_PIQP_REASONS.get(status_name, FallbackReason.UNSOLVED),
+                                  status_name, iters, elapsed, s0, off, t_start)  # fmt: skip
+        x = np.array(result.x, dtype=float).reshape(n, _STAGE)
+        if not np.all(np.isfinite(x)):
+            return self._fallback(
+                FallbackReason.NONFINITE_SOLUTION, status_name, iters, elapsed, s0, off, t_start
+            )
+        plan_u = x[:, _U].copy()
+        overshoot = np.max(np.abs(plan_u) - self._ub)
+        if overshoot > self.settings.input_box_tolerance:
+            return self._fallback(
+                FallbackReason.INPUT_BOX_VIOLATION, status_name, iters, elapsed, s0, off, t_start
+            )
+        plan_u = np.clip(plan_u, -self._ub, self._ub)
+        plan_s = np.vstack([s0, x[:, _S]])
+        max_slack = max(0.0, float(np.max(x[:, _SIG])))
+        return self._finish(
+            found=True, plan_u=plan_u, plan_s=plan_s, status=MpcStatus.SOLVED,
+            solver_status=status_name, iterations=iters, solve_time_s=elapsed, reason=None,
+            max_slack=max_slack, t_start=t_start,
+        )  # fmt: skip
+
+    def _fallback(
+        self,
+        reason: FallbackReason,
+        solver_status: str,
+        iterations: int,
+        elapsed: float,
+        s0: np.ndarray | None,
+        off: np.ndarray | None,
+        t_start: float,
+    ) -> MpcResult:
+        n = self.settings.horizon
+        if self._prev_plan is None:
+            plan_u = np.zeros((n, N_INPUT))
+        else:
+            plan_u = np.vstack([self._prev_plan[1:], self._prev_plan[-1:]])
+        plan_u = np.clip(plan_u, -self._ub, self._ub)
+        if s0 is None or off is None:
+            plan_s = np.full((n + 1, N_STATE), np.nan)
+            max_slack = math.nan
+        else:
+            plan_s = self._rollout(s0, plan_u, off)
+            excess = np.abs(plan_s[1:]) - self._sb
+            max_slack = max(0.0, float(np.max(excess))) if np.all(np.isfinite(excess)) else math.nan
+        return self._finish(
+            found=False, plan_u=plan_u, plan_s=plan_s, status=MpcStatus.FALLBACK,
+            solver_status=solver_status, iterations=iterations, solve_time_s=elapsed,
+            reason=reason, max_slack=max_slack, t_start=t_start,
+        )  # fmt: skip
+
+    def _finish(
+        self,
+        *,
+        found: bool,
+        plan_u: np.ndarray,
+        plan_s: np.ndarray,
+        status: MpcStatus,
+        solver_status: str,
+        iterations: int,
+        solve_time_s: float,
+        reason: FallbackReason | None,
+        max_slack: float,
+        t_start: float,
+    ) -> MpcResult:
+        # Last line of defence: the command is finite and inside the box, exactly.
+        plan_u = np.clip(plan_u, -self._ub, self._ub)
+        if not np.all(np.isfinite(plan_u)):  # pragma: no cover - plans are finite by construction
+            raise AssertionError("MPC produced a non-finite plan")
+        u0 = plan_u[0].copy()
+        assert np.all(np.abs(u0) <= self._ub), "u0 outside the input box"
+        self._prev_plan = plan_u.copy()
+        for arr in (u0, plan_u, plan_s):
+            arr.setflags(write=False)
+        return MpcResult(
+            found=found,
+            u0=u0,
+            plan_u=plan_u,
+            plan_s=plan_s,
+            status=status,
+            solver_status=solver_status,
+            iterations=iterations,
+            solve_time_s=solve_time_s,
+            fallback_reason=reason,
+            deadline_missed=solve_time_s > self.settings.time_budget_s,
+            max_slack=max_slack,
+            total_time_s=time.perf_counter() - t_start,
+        )
+
+    def _rollout(self, s0: np.ndarray, plan_u: np.ndarray, off: np.ndarray) -> np.ndarray:
+        assert self._a is not None and self._b is not None
+        out = np.empty((plan_u.shape[0] + 1, N_STATE))
+        out[0] = s0
+        with np.errstate(over="ignore", invalid="ignore"):
+            for k in range(plan_u.shape[0]):
+                out[k + 1] = self._a @ out[k] + self._b @ plan_u[k] + off[k]
+        return out
+
+    # ------------------------------------------------------------------ export
+    def export_qp(
+        self,
+        state0: np.ndarray | None = None,
+        *,
+        offset: np.ndarray | None = None,
+        hard_state_box: bool = False,
+    ) -> DenseQP:
+        """The condensed QP for ``state0`` / ``offset`` (default: those of the last solve).
+
+        With ``hard_state_box=True`` the slacks are dropped: that is eq. 15 of the paper (over
+        ``u`` only; it may be infeasible).
+        """
+        if self._condensed is None:
+            raise MpcNotReady("no model: call set_model(a, b) first")
+        st = self.settings
+        n = st.horizon
+        if state0 is None:
+            if self._last_state0 is None or self._last_offset is None:
+                raise MpcNotReady("no state: pass state0 or call solve() first")
+            s0, off = self._last_state0, self._last_offset
+        else:
+            s0 = _checked("state0", state0, (N_STATE,))
+            off = (np.zeros((n, N_STATE)) if offset is None
+                   else _checked("offset", offset, (n, N_STATE)))  # fmt: skip
+        cond = self._condensed
+        qb = np.tile(st.q_diag, n)
+        rb = np.tile(st.r_diag, n)
+        free = cond.sx @ s0 + cond.sc @ off.ravel()  # predicted states with u = 0
+        n_u = n * N_INPUT
+        n_sig = 0 if hard_state_box else n * N_STATE
+        h_uu = 2.0 * (cond.su.T @ (qb[:, None] * cond.su)) + np.diag(2.0 * rb)
+        p = np.zeros((n_u + n_sig, n_u + n_sig))
+        p[:n_u, :n_u] = 0.5 * (h_uu + h_uu.T)
+        c = np.zeros(n_u + n_sig)
+        c[:n_u] = 2.0 * cond.su.T @ (qb * free)
+        constant = float(free @ (qb * free))
+        w = np.tile(st.state_bound, n)
+        x_l = np.concatenate([-np.tile(st.input_bound, n), np.zeros(n_sig)])
+        x_u = np.concatenate([np.tile(st.input_bound, n), np.full(n_sig, np.inf)])
+        if hard_state_box:
+            g = cond.su
+            h_l, h_u = -w - free, w - free
+        else:
+            p[n_u:, n_u:] = np.eye(n_sig) * 2.0 * st.slack_quadratic_penalty
+            c[n_u:] = st.slack_linear_penalty
+            eye = np.eye(n_sig)
+            g = np.block([[cond.su, -eye], [-cond.su, -eye]])
+            h_u = np.concatenate([w - free, w + free])
+            h_l = np.full(2 * n_sig, -np.inf)
+        return DenseQP(
+            P=_readonly(p), c=_readonly(c), G=_readonly(g), h_l=_readonly(h_l),
+            h_u=_readonly(h_u), x_l=_readonly(x_l), x_u=_readonly(x_u), horizon=n, n_u=n_u,
+            n_slack=n_sig, constant=constant, state0=_readonly(s0), offset=_readonly(off),
+        )  # fmt: skip
+
+    # ------------------------------------------------------------------ building blocks
+    def _hessian(self) -> sp.csc_matrix:
+        st = self.settings
+        d = np.zeros((st.horizon, _STAGE))
+        d[:, _U] = 2.0 * np.array(st.r_diag)
+        d[:, _S] = 2.0 * np.array(st.q_diag)
+        d[:, _SIG] = 2.0 * st.slack_quadratic_penalty
+        idx = np.arange(self._n_var)
+        # Explicit diagonal pattern even where Q has zeros: keeps the pattern model independent.
+        return sp.csc_matrix((d.ravel(), (idx, idx)), shape=(self._n_var, self._n_var))
+
+    def _soft_box_rows(self) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray]:
+        """Rows ``s - sigma <= b`` and ``-s - sigma <= b`` per step and state component."""
+        n = self.settings.horizon
+        rows, cols, vals = [], [], []
+        r = 0
+        for k in range(n):
+            base = k * _STAGE
+            for i in range(N_STATE):
+                for sign in (1.0, -1.0):
+                    rows += [r, r]
+                    cols += [base + _S.start + i, base + _SIG.start + i]
+                    vals += [sign, -1.0]
+                    r += 1
+        g = sp.csc_matrix((vals, (rows, cols)), shape=(r, self._n_var))
+        h_u = np.repeat(np.tile(self._sb, n), 2)
+        return g, np.full(r, -np.inf), h_u
+
+    def _dynamics_matrix(self, a: np.ndarray, b: np.ndarray) -> sp.csc_matrix:
+        """``s_{k+1} - A s_k - B u_k = b_k`` (k = 0 has no ``s_0`` column: it is in ``b_0``)."""
+        n = self.settings.horizon
+        rows, cols, vals = [], [], []
+        ii, jj = np.meshgrid(np.arange(N_STATE), np.arange(N_STATE), indexing="ij")
+        iu, ju = np.meshgrid(np.arange(N_STATE), np.arange(N_INPUT), indexing="ij")
+        for k in range(n):
+            r0 = k * N_STATE
+            base = k * _STAGE
+            rows.append(r0 + np.arange(N_STATE))
+            cols.append(base + _S.start + np.arange(N_STATE))
+            vals.append(np.ones(N_STATE))
+            rows.append((r0 + iu).ravel())
+            cols.append((base + _U.start + ju).ravel())
+            vals.append(-b.ravel())
+            if k > 0:
+                prev = (k - 1) * _STAGE + _S.start
+                rows.append((r0 + ii).ravel())
+                cols.append((prev + jj).ravel())
+                vals.append(-a.ravel())
+        m = sp.coo_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(self._n_eq, self._n_var),
+        )
+        # coo -> csc keeps explicit zeros: the pattern is the same for every model.
+        return m.tocsc()
+
+
+def _condense(a: np.ndarray, b: np.ndarray, n: int) -> _Condensed:
+    """Eq. 10-12 plus the offset term: ``s_k = A^k s0 + sum_{j<k} A^{k-1-j} (B u_j + c_j)``."""
+    powers = [np.eye(N_STATE)]
+    for _ in range(n):
+        powers.append(a @ powers[-1])
+    su = np.zeros((n * N_STATE, n * N_INPUT))
+    sx = np.zeros((n * N_STATE, N_STATE))
+    sc = np.zeros((n * N_STATE, n * N_STATE))
+    for k in range(n):
+        rk = slice(k * N_STATE, (k + 1) * N_STATE)
+        sx[rk] = powers[k + 1]
+        for j in range(k + 1):
+            su[rk, j * N_INPUT : (j + 1) * N_INPUT] = powers[k - j] @ b
+            sc[rk, j * N_STATE : (j + 1) * N_STATE] = powers[k - j]
+    return _Condensed(su=su, sx=sx, sc=sc)
+
+
+def _array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
+    """``value`` as a float array of exactly ``shape`` (``ShapeError`` otherwise); may be NaN."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ShapeError(f"{name} must be a float array of shape {shape}") from exc
+    if arr.shape != shape:
+        raise ShapeError(f"{name} must have shape {shape}, got {arr.shape}")
+    return arr
+
+
+def _checked(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
+    """Like :func:`_array` and finite; returns a private copy."""
+    arr = _array(name, value, shape)
+    if not np.all(np.isfinite(arr)):
+        raise ShapeError(f"{name} must be finite")
+    return arr.copy()

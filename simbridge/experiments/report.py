@@ -1,0 +1,702 @@
+"""Report of a sweep: ``summary.json`` (data), ``tables.md`` (ours beside the paper's) and
+``figures/*.png``.
+
+The paper's numbers (Barreno, Parras, Zazo 2023, Tables 1-3) are transcribed below; every cell of
+``tables.md`` reads ``ours (paper)``.  Metric definitions and their ambiguities are documented in
+:mod:`simbridge.experiments.metrics`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from simbridge.experiments import metrics
+
+__all__ = [
+    "PAPER_TABLE1",
+    "PAPER_TABLE2",
+    "PAPER_TABLE3",
+    "build_summary",
+    "render_tables",
+    "write_report",
+    "write_figures",
+]
+
+_D = ("none", "swirl", "hcurrent", "vcurrent", "constant")
+_OS = (("T", "N"), ("P", "N"), ("P", "KF"))
+
+
+def _rows(values: Sequence[Sequence[Any]]) -> dict[tuple[str, str, str], Any]:
+    keys = [(o, s, d) for (o, s) in _OS for d in _D]
+    return dict(zip(keys, values, strict=True))
+
+
+#: Table 1: detection [swirl, hcurrent, vcurrent, constant], p error, error, time, steps gains.
+PAPER_TABLE1 = _rows(
+    [
+        ([0.04, 0.01, 0.03, 0.92], 0.00, -0.09, -0.36, 0.00),
+        ([0.94, 0.01, 0.01, 0.04], 8.44, 85.51, 44.24, 48.74),
+        ([0.00, 0.86, 0.00, 0.14], 8.60, 89.33, 15.81, 43.94),
+        ([0.00, 0.00, 0.67, 0.33], 12.09, 87.52, 29.01, 44.73),
+        ([0.00, 0.00, 0.00, 1.00], 0.00, 93.31, 34.79, 40.62),
+        ([0.00, 0.45, 0.39, 0.16], 3.19, -0.12, -11.47, 0.09),
+        ([0.94, 0.02, 0.01, 0.03], 12.59, 3.70, -5.68, 15.81),
+        ([0.00, 0.64, 0.15, 0.21], 81.88, 6.90, -2.79, 30.98),
+        ([0.00, 0.14, 0.59, 0.27], 118.96, 0.49, -3.70, 22.69),
+        ([0.00, 0.03, 0.03, 0.94], 0.51, 7.85, 10.21, 25.98),
+        ([0.00, 0.33, 0.23, 0.44], 0.54, 0.04, -6.61, 0.03),
+        ([0.93, 0.03, 0.02, 0.02], 30.37, 5.14, 0.42, 15.97),
+        ([0.02, 0.59, 0.14, 0.25], 75.99, 6.60, -1.28, 28.97),
+        ([0.00, 0.12, 0.62, 0.26], 95.53, -0.28, -11.69, 16.89),
+        ([0.00, 0.04, 0.00, 0.96], 1.19, 7.51, -25.41, -1.30),
+    ]
+)
+#: Table 2: error, time, steps gains of TCDE over T.
+PAPER_TABLE2 = _rows(
+    [
+        (-0.12, -1.42, 0.00),
+        (-10.77, -26.62, -28.85),
+        (53.07, 39.32, 41.14),
+        (57.04, 32.91, 32.56),
+        (93.31, 52.98, 40.62),
+        (-0.03, 0.38, 0.00),
+        (-7.58, -37.30, -32.00),
+        (6.38, 29.63, 29.67),
+        (2.12, 23.15, 20.16),
+        (7.86, 31.83, 25.98),
+        (0.06, 5.47, 0.00),
+        (-8.82, -37.73, -37.74),
+        (6.04, 23.72, 21.09),
+        (1.61, 3.42, 8.87),
+        (7.53, 10.39, -1.30),
+    ]
+)
+#: Table 3: cost gains T/K, TCDE/K, TFDE/K, TCDE/T, TFDE/T.
+PAPER_TABLE3 = _rows(
+    [
+        (0.00, 0.00, 0.00, 0.00, 0.00),
+        (-54.33, -149.55, -3.15, -61.70, 33.16),
+        (-46.24, -2.85, -1.92, 29.67, 30.30),
+        (-59.70, -2.99, -1.71, 35.51, 36.31),
+        (-91.37, -0.33, -0.33, 47.57, 47.57),
+        (3.60, 3.60, 3.62, -0.00, 0.02),
+        (-0.36, -12.38, 1.92, -11.98, 2.27),
+        (-2.18, 2.19, 2.36, 4.27, 4.44),
+        (-5.92, 3.26, 3.55, 8.67, 8.94),
+        (-21.40, 2.85, 2.85, 19.98, 19.98),
+        (5.93, 5.93, 5.93, -0.00, 0.00),
+        (4.80, -8.85, 9.21, -14.34, 4.64),
+        (-0.48, 5.62, 6.40, 6.07, 6.85),
+        (0.80, 5.74, 6.52, 4.98, 5.77),
+        (-15.17, 10.41, 10.41, 22.21, 22.21),
+    ]
+)
+PAPER_REACHED = 0.98  # "only a 2% of the simulations timed out"
+
+_NAMES = {
+    "none": "None",
+    "swirl": "Swirl",
+    "hcurrent": "H. Current",
+    "vcurrent": "V. Current",
+    "constant": "Constant",
+}
+
+
+# --------------------------------------------------------------------------- summary
+
+
+def _clean(value: Any) -> Any:
+    """NaN/inf to None (JSON has no NaN), recursively."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): _clean(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_clean(v) for v in value]
+    if isinstance(value, np.floating | np.integer):
+        return _clean(value.item())
+    return value
+
+
+def _box_by_disturbance(rows: Sequence[dict[str, Any]], *, mpc_only: bool) -> dict[str, Any]:
+    by = metrics.box_violations(
+        rows, by=lambda r: (r["model"], r["disturbance"]), mpc_only=mpc_only
+    )
+    return {f"{m}/{d}": v for (m, d), v in by.items()}
+
+
+def _box_section(summary: dict[str, Any], key: str, title: str) -> list[str]:
+    exp = summary["experiment"]
+    table = summary.get(key) or {}
+    if not table:
+        return []
+    out = [
+        "",
+        title,
+        "",
+        "| Model | Episodes with a violation | Mean steps outside | Share of steps "
+        "| Mean max excess | Max excess |",
+        "|---|---|---|---|---|---|",
+    ]
+    for m, b in table.items():
+        out.append(
+            f"| {m} | {_f(b['fraction'], 3)} | {_f(b['steps_mean'])} | "
+            f"{_f(b['steps_share'], 4)} | {_f(b['excess_mean'], 3)} | {_f(b['excess_max'], 3)} |"
+        )
+    out += [
+        "",
+        "By disturbance (fraction of episodes with a violation / mean max excess):",
+        "",
+        "| Model | " + " | ".join(_NAMES.get(d, d) for d in exp["disturbances"]) + " |",
+        "|---|" + "---|" * len(exp["disturbances"]),
+    ]
+    byd = summary.get(key + "_by_disturbance") or {}
+    for m in table:
+        cells = []
+        for d in exp["disturbances"]:
+            b = byd.get(f"{m}/{d}")
+            cells.append(
+                "—" if b is None else f"{_f(b['fraction'], 2)} / {_f(b['excess_mean'], 3)}"
+            )
+        out.append(f"| {m} | " + " | ".join(cells) + " |")
+    by_obs = summary.get(key + "_by_observation") or {}
+    if by_obs:
+        labels = [f"{o}/{s}" for o, s in exp["observations_short"]]
+        out += [
+            "",
+            "By observation setting (fraction of episodes with a violation / mean max excess):",
+            "",
+            "| Model | " + " | ".join(labels) + " |",
+            "|---|" + "---|" * len(labels),
+        ]
+        for m in table:
+            cells = []
+            for label in labels:
+                b = by_obs.get(f"{m}/{label}")
+                cells.append(
+                    "—" if b is None else f"{_f(b['fraction'], 2)} / {_f(b['excess_mean'], 3)}"
+                )
+            out.append(f"| {m} | " + " | ".join(cells) + " |")
+    return out
+
+
+def _mean_costs(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    out = []
+    for cell, by_model in metrics.cells(rows).items():
+        out.append(
+            {
+                "obs": cell[0],
+                "state": cell[1],
+                "disturbance": cell[2],
+                **{m: metrics.mean(r["cost"] for r in rs) for m, rs in by_model.items()},
+            }
+        )
+    return out
+
+
+def build_summary(
+    experiment: Any,
+    rows: Sequence[dict[str, Any]],
+    *,
+    wall_s: float,
+    runs: Sequence[dict[str, Any]] = (),
+) -> dict[str, Any]:
+    """summary.json: the issue's keys first, then what else we measured."""
+    t1 = metrics.table1(rows)
+    t2 = metrics.table2(rows)
+    t3 = metrics.table3(rows)
+    summary: dict[str, Any] = {
+        "table1": [
+            {
+                k: r[k]
+                for k in (
+                    "obs",
+                    "state",
+                    "disturbance",
+                    "detected",
+                    "p_error",
+                    "error_gain",
+                    "time_gain",
+                    "steps_gain",
+                )
+            }
+            for r in t1
+        ],
+        "table2": [
+            {
+                k: r[k]
+                for k in ("obs", "state", "disturbance", "error_gain", "time_gain", "steps_gain")
+            }
+            for r in t2
+        ],
+        "table3": t3,
+        "reached_fraction": metrics.reached_fraction(rows),
+        "episodes": len(rows),
+        "wall_s": wall_s,
+        # beyond the issue's keys
+        "experiment": {
+            **experiment.resolved(),
+            "observations_short": [[o.obs, o.state] for o in experiment.observations],
+        },
+        "source": experiment.source,
+        "pilot_changes": experiment.pilot_changes(),
+        "runs": list(runs),
+        "outcomes": metrics.outcome_counts(rows),
+        "our_models": metrics.extra_model_gains(rows),
+        "box_violations": metrics.box_violations(rows),
+        "box_violations_by_disturbance": _box_by_disturbance(rows, mpc_only=False),
+        "box_violations_mpc": metrics.box_violations(rows, mpc_only=True),
+        "box_violations_mpc_by_disturbance": _box_by_disturbance(rows, mpc_only=True),
+        "box_violations_mpc_by_observation": {
+            f"{m}/{o}": v
+            for (m, o), v in metrics.box_violations(
+                rows, by=lambda r: (r["model"], f"{r['obs']}/{r['state']}"), mpc_only=True
+            ).items()
+        },
+        "mean_cost": _mean_costs(rows),
+        "steps_time_paired": [
+            {k: r[k] for k in ("obs", "state", "disturbance", "time_gain", "steps_gain")}
+            for r in metrics.table1(rows, population="paired")
+        ],
+        "cells_episodes": {
+            f"{r['obs']}/{r['state']}/{r['disturbance']}": r["episodes"] for r in t1
+        },
+    }
+    return _clean(summary)
+
+
+# --------------------------------------------------------------------------- markdown
+
+
+def _f(value: Any, digits: int = 2) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "—"
+    return f"{value:.{digits}f}"
+
+
+def _vec(values: Sequence[Any] | None) -> str:
+    if values is None:
+        return "—"
+    return "[" + " ".join(_f(v) for v in values) + "]"
+
+
+def _pair(ours: str, paper: str | None) -> str:
+    return ours if paper is None else f"{ours} ({paper})"
+
+
+def _settings_lines(summary: dict[str, Any]) -> list[str]:
+    exp = summary["experiment"]
+    p = exp["pilot"]
+    changes = summary["pilot_changes"]
+    dist = exp["distributions"]
+    lines = [
+        f"- experiment file `{summary['source']}` (`{exp['name']}`), seed base {exp['seed']}, "
+        f"{exp['episodes']} initial states per disturbance",
+        f"- disturbances {', '.join(exp['disturbances'])}; (observation, estimator) "
+        f"{', '.join('(' + o + ', ' + s + ')' for o, s in exp['observations'])}; models "
+        f"{', '.join(exp['models'])}",
+        f"- partial-observation noise std {exp['noise_std']}; parameters k ~ U{dist['k_range']}, "
+        f"centres ~ N(0, {dist['center_std']}), width ~ N({dist['width_mean']}, "
+        f"{dist['width_std']}); initial states U[-{dist['position_range']}, "
+        f"{dist['position_range']}]² × U[-{dist['velocity_range']}, {dist['velocity_range']}]²",
+        f"- episode: reach radius {exp['episode']['reach_radius']} m, failure at "
+        f"{exp['episode']['fail_distance']} m, at most {exp['episode']['max_steps']} steps",
+        f"- burn-in (authors' random-control warm-up, not counted): {exp['burn_in_steps']} steps",
+        f"- exploration {p['exploration']['steps']} steps; identification every "
+        f"{p['identification']['every']} steps on at most {p['identification']['window']} samples "
+        f"(first after {p['identification']['min_samples']}), zero threshold "
+        f"{p['identification']['zero_threshold']}, ridge {p['identification']['ridge']}"
+        + (
+            f", residual model {p['identification']['residual_model']}"
+            if "residual_model" in p["identification"]
+            else ", residual eq. 22 with the estimated Â, B̂"
+        ),
+        f"- KF: R = diag({', '.join(_f(v * v, 3) for v in p['kalman']['observation_noise_std'])}), "
+        f"Q = diag({', '.join(_f(v * v, 4) for v in p['kalman']['process_noise_std'])}), "
+        f"P0 = diag({', '.join(_f(v * v, 2) for v in p['kalman']['initial_std'])})",
+        f"- MPC: N0 {p['mpc']['horizon']}, |u| <= {p['mpc']['input_bound'][0]}, state box "
+        f"{p['mpc']['state_bound']}; FDE on at most {p['fde']['max_samples']} samples, "
+        f"bounds ±{p['fde']['param_bound']}",
+        "- pilot settings changed from the companion defaults: "
+        + (", ".join(f"`{k}={v}`" for k, v in changes.items()) if changes else "none"),
+    ]
+    return lines
+
+
+def render_tables(summary: dict[str, Any]) -> str:
+    """tables.md: every cell ``ours (paper)``; NaN/undefined as —."""
+    exp = summary["experiment"]
+    paper_like = (
+        exp["distributions"]["k_range"] == [-1.5, 1.5]
+        and exp["pilot"]["mpc"]["input_bound"] == [2.0, 2.0]
+        and exp["noise_std"] == 0.1
+    )
+    out = [
+        f"# Sweep `{exp['name']}`",
+        "",
+        (exp["description"] + "\n") if exp["description"] else "",
+        f"**{summary['episodes']} episodes, wall time {summary['wall_s']:.1f} s** "
+        f"({len(summary['runs'])} run(s): "
+        + ", ".join(
+            f"{r['episodes_run']} on {r['backend']} in {r['wall_s']:.1f} s"
+            for r in summary["runs"]
+            if r
+        )
+        + ").",
+        "",
+        "Every cell reads `ours (paper)`"
+        + (
+            ""
+            if paper_like
+            else " — the paper's values are for its own settings, shown for "
+            "reference only: this experiment changes them"
+        )
+        + ". Gains are in %, higher is better "
+        "(definitions and ambiguities: `simbridge/metrics.py`). Each cell averages "
+        f"{exp['episodes']} initial states.",
+        "",
+        "## Settings that produced these tables",
+        "",
+        *_settings_lines(summary),
+        "",
+    ]
+    p1 = PAPER_TABLE1 if paper_like else {}
+    p2 = PAPER_TABLE2 if paper_like else {}
+    p3 = PAPER_TABLE3 if paper_like else {}
+
+    if summary["table1"]:
+        out += [
+            "## Table 1 — FDE (TFDE against T)",
+            "",
+            "| Obs | State | Disturbance | Detected [S, H, V, C] | p error | Error gain "
+            "| Time gain | Steps gain |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for r in summary["table1"]:
+            key = (r["obs"], r["state"], r["disturbance"])
+            pp = p1.get(key)
+            out.append(
+                f"| {r['obs']} | {r['state']} | {_NAMES.get(r['disturbance'], r['disturbance'])} | "
+                f"{_pair(_vec(r['detected']), _vec(pp[0]) if pp else None)} | "
+                f"{_pair(_f(r['p_error']), _f(pp[1]) if pp else None)} | "
+                f"{_pair(_f(r['error_gain']), _f(pp[2]) if pp else None)} | "
+                f"{_pair(_f(r['time_gain']), _f(pp[3]) if pp else None)} | "
+                f"{_pair(_f(r['steps_gain']), _f(pp[4]) if pp else None)} |"
+            )
+        out += [
+            "",
+            "p error: mean relative parameter error in % over the episodes whose last "
+            "detection is the true family (row None: mean |k̂| in m/s² over all episodes). "
+            "Steps and time gains average each model's episodes that reached the target.",
+            "",
+        ]
+    if summary["table2"]:
+        out += [
+            "## Table 2 — CDE (TCDE against T)",
+            "",
+            "| Obs | State | Disturbance | Error gain | Time gain | Steps gain |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in summary["table2"]:
+            key = (r["obs"], r["state"], r["disturbance"])
+            pp = p2.get(key)
+            out.append(
+                f"| {r['obs']} | {r['state']} | {_NAMES.get(r['disturbance'], r['disturbance'])} | "
+                + " | ".join(
+                    _pair(_f(r[k]), _f(pp[i]) if pp else None)
+                    for i, k in enumerate(("error_gain", "time_gain", "steps_gain"))
+                )
+                + " |"
+            )
+        out.append("")
+    cols3 = [c[0] for c in metrics.TABLE3_COLUMNS]
+    if summary["table3"]:
+        out += [
+            "## Table 3 — total cost gains",
+            "",
+            "| Obs | State | Disturbance | T/K | TCDE/K | TFDE/K | TCDE/T | TFDE/T |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for r in summary["table3"]:
+            key = (r["obs"], r["state"], r["disturbance"])
+            pp = p3.get(key)
+            out.append(
+                f"| {r['obs']} | {r['state']} | {_NAMES.get(r['disturbance'], r['disturbance'])} | "
+                + " | ".join(
+                    _pair(_f(r[k]), _f(pp[i]) if pp else None) for i, k in enumerate(cols3)
+                )
+                + " |"
+            )
+        out.append("")
+    if summary["our_models"]:
+        keys = [k for k in summary["our_models"][0] if k.startswith("gain_")]
+        out += [
+            "## Our models — cost gains (beyond the paper)",
+            "",
+            "`gain_A_B` = 100 (C_B − C_A) / C_B: positive when A costs less than B.",
+            "",
+            "| Obs | State | Disturbance | "
+            + " | ".join(k[5:].replace("_", "/") for k in keys)
+            + " |",
+            "|---|---|---|" + "---|" * len(keys),
+        ]
+        for r in summary["our_models"]:
+            out.append(
+                f"| {r['obs']} | {r['state']} | {_NAMES.get(r['disturbance'], r['disturbance'])} | "
+                + " | ".join(_f(r[k]) for k in keys)
+                + " |"
+            )
+        out.append("")
+    out += [
+        "## Outcomes per model",
+        "",
+        "| Model | Episodes | Reached | Failed (20 m) | Timed out "
+        "| Reached fraction (paper: 0.98 overall) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for m, o in summary["outcomes"].items():
+        out.append(
+            f"| {m} | {o['episodes']} | {o['reached']} | {o['failed']} | {o['timed_out']} | "
+            f"{_f(summary['reached_fraction'][m], 3)} |"
+        )
+    out += _box_section(
+        summary,
+        "box_violations_mpc",
+        "## True state outside the MPC's state box (|x|, |y| > 10 m or |v| > 2 m/s), MPC steps",
+    )
+    out += _box_section(
+        summary,
+        "box_violations",
+        "## The same over all counted steps (including the random exploration)",
+    )
+    out += [
+        "",
+        "## Mean total cost per model",
+        "",
+        "| Obs | State | Disturbance | " + " | ".join(exp["models"]) + " |",
+        "|---|---|---|" + "---|" * len(exp["models"]),
+    ]
+    for r in summary["mean_cost"]:
+        out.append(
+            f"| {r['obs']} | {r['state']} | {_NAMES.get(r['disturbance'], r['disturbance'])} | "
+            + " | ".join(_f(r.get(m), 0) for m in exp["models"])
+            + " |"
+        )
+    out.append("")
+    figs = summary.get("figures") or []
+    if figs:
+        out += ["## Figures", ""] + [f"![{Path(f).stem}]({f})" for f in figs] + [""]
+    return "\n".join(out)
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def write_figures(
+    experiment: Any,
+    rows: Sequence[dict[str, Any]],
+    figures_dir: Path,
+    trajectories: dict[str, dict[str, Any]] | None,
+) -> list[Path]:
+    """Per disturbance: the field with a TCDE and a TFDE trajectory (Figure 2), and the cost
+    per model (box plots per observation setting).  Returns the files written."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:  # optional extra "plots"
+        return []
+    from companion.nav.model import Disturbance
+
+    figures_dir.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    styles = {
+        "TCDE": ("tab:red", "-"),
+        "TFDE": ("tab:blue", "--"),
+        "T": ("tab:gray", ":"),
+        "K": ("black", "-."),
+        "TFDE+D": ("tab:green", "-"),
+        "TCDE+D": ("tab:orange", "-"),
+    }
+    for dist, info in (trajectories or {}).items():
+        fig, ax = plt.subplots(figsize=(5.2, 5.2))
+        results = info["models"]
+        first = next(iter(results.values()))
+        field: Disturbance = first.scenario.disturbance
+        lim = 12.0
+        g = np.linspace(-lim, lim, 21)
+        xx, yy = np.meshgrid(g, g)
+        acc = field.accel(np.column_stack([xx.ravel(), yy.ravel()]))
+        if np.any(acc):
+            ax.quiver(
+                xx,
+                yy,
+                acc[:, 0].reshape(xx.shape),
+                acc[:, 1].reshape(xx.shape),
+                color="0.25",
+                width=0.003,
+            )
+        for m, res in results.items():
+            color, ls = styles.get(m, (None, "-"))
+            st = res.states
+            outcome = "reached" if res.reached else ("failed" if res.failed else "timeout")
+            ax.plot(
+                st[:, 0],
+                st[:, 1],
+                ls,
+                color=color,
+                lw=1.6,
+                label=f"{m}: {res.steps} steps, cost {res.cost:.0f} ({outcome})",
+            )
+        s0 = first.scenario.initial_state
+        ax.plot(s0[0], s0[1], "o", color="tab:green", ms=8)
+        ax.plot(0, 0, "*", color="tab:green", ms=14)
+        ax.add_patch(
+            plt.Circle((0, 0), experiment.reach_radius_m, fill=False, color="tab:green", lw=0.8)
+        )
+        params = ", ".join(f"{k}={v:.2f}" for k, v in field.as_dict().items())
+        ax.set_title(
+            f"{_NAMES.get(dist, dist)} ({params})\n{info['setting']}, initial state "
+            f"#{info['index']}",
+            fontsize=9,
+        )
+        ax.set_xlim(-lim, lim)
+        ax.set_ylim(-lim, lim)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.legend(fontsize=7, loc="lower left")
+        fig.tight_layout()
+        path = figures_dir / f"trajectories_{dist}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+
+    models = [m.value for m in experiment.models]
+    settings = [o.label for o in experiment.observations]
+    for dist in experiment.disturbances:
+        fig, axes = plt.subplots(
+            1, len(settings), figsize=(3.2 * len(settings) + 0.6, 3.6), squeeze=False, sharey=True
+        )
+        for ax, label in zip(axes[0], settings, strict=True):
+            obs, state = label.split("/")
+            data = [
+                [
+                    r["cost"]
+                    for r in rows
+                    if r["disturbance"] == dist
+                    and r["obs"] == obs
+                    and r["state"] == state
+                    and r["model"] == m
+                ]
+                for m in models
+            ]
+            if any(data):
+                ax.boxplot([d if d else [np.nan] for d in data], showmeans=True)
+                ax.set_xticks(range(1, len(models) + 1), models, rotation=45, fontsize=8)
+                means = [np.mean(d) if d else np.nan for d in data]
+                for i, mu in enumerate(means, start=1):
+                    ax.annotate(f"{mu:.0f}", (i, mu), fontsize=6, ha="center", va="bottom")
+            ax.set_yscale("log")
+            ax.set_title(label, fontsize=9)
+        axes[0][0].set_ylabel("total cost (log)")
+        fig.suptitle(f"Cost per model — {_NAMES.get(dist, dist)} (triangle: mean)", fontsize=10)
+        fig.tight_layout()
+        path = figures_dir / f"cost_{dist}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def write_report(
+    experiment: Any,
+    rows: Sequence[dict[str, Any]],
+    out_dir: Path,
+    *,
+    wall_s: float,
+    runs: Sequence[dict[str, Any]] = (),
+    trajectories: dict[str, dict[str, Any]] | None = None,
+    figures: bool = True,
+) -> dict[str, Any]:
+    """Write summary.json, tables.md and figures/ into ``out_dir``; returns the summary."""
+    out_dir = Path(out_dir)
+    summary = build_summary(experiment, rows, wall_s=wall_s, runs=runs)
+    if figures:
+        paths = write_figures(experiment, rows, out_dir / "figures", trajectories)
+        summary["figures"] = [str(p.relative_to(out_dir)) for p in paths]
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=1), encoding="utf-8")
+    (out_dir / "tables.md").write_text(render_tables(summary), encoding="utf-8")
+    return summary
+
+
+# --------------------------------------------------------------------------- ablations
+
+
+def _cell_metrics(by_model: dict[str, list[dict[str, Any]]], disturbance: str) -> dict[str, float]:
+    def g(a: str, b: str) -> float:
+        ra, rb = by_model.get(a), by_model.get(b)
+        return metrics.cost_gain(ra, rb) if ra and rb else math.nan
+
+    def frac(model: str, pred) -> float:
+        rs = by_model.get(model) or []
+        return sum(1 for r in rs if pred(r)) / len(rs) if rs else math.nan
+
+    fde = by_model.get("TFDE") or []
+    det = metrics.detection_proportions(fde) if fde else [math.nan] * 4
+    true_share = (
+        det[metrics.FDE_ORDER.index(disturbance)] if disturbance in metrics.FDE_ORDER else math.nan
+    )
+    return {
+        "T/K": g("T", "K"),
+        "TCDE/T": g("TCDE", "T"),
+        "TFDE/T": g("TFDE", "T"),
+        "TFDE/K": g("TFDE", "K"),
+        "T reached": frac("T", lambda r: bool(r["reached"])),
+        "TFDE reached": frac("TFDE", lambda r: bool(r["reached"])),
+        "TFDE detects true": true_share,
+        "T model error": metrics.mean(r["model_error"] for r in by_model.get("T") or []),
+    }
+
+
+def ablation_table(
+    runs: dict[str, Sequence[dict[str, Any]]],
+    *,
+    max_index: int | None = None,
+    columns: Sequence[str] = (
+        "T/K",
+        "TCDE/T",
+        "TFDE/T",
+        "TFDE/K",
+        "T reached",
+        "TFDE reached",
+        "TFDE detects true",
+        "T model error",
+    ),
+) -> str:
+    """Markdown: one row per (run, cell) with Table 3's gains and diagnostics.  ``max_index``
+    keeps the initial states ``index < max_index`` (to pair a full run with a 30-state
+    ablation: the seeds are shared)."""
+    head = "| Run | Cell | " + " | ".join(columns) + " |"
+    out = [head, "|---|---|" + "---|" * len(columns)]
+    for name, rows in runs.items():
+        sel = [r for r in rows if max_index is None or int(r["index"]) < max_index]
+        for cell, by_model in metrics.cells(sel).items():
+            vals = _cell_metrics(by_model, cell[2])
+            label = f"{cell[0]}/{cell[1]} {_NAMES.get(cell[2], cell[2])}"
+            cells_txt = []
+            for c in columns:
+                v = vals[c]
+                digits = (
+                    4 if c == "T model error" else (2 if "reached" in c or "detects" in c else 1)
+                )
+                cells_txt.append(_f(v, digits))
+            out.append(f"| {name} | {label} | " + " | ".join(cells_txt) + " |")
+    return "\n".join(out)

@@ -1,0 +1,290 @@
+"""One closed-loop episode in-process: the companion's Pilot against the truth vehicle.
+
+This is the single implementation behind ``simbridge episode`` and every episode of
+``simbridge sweep``; the MAVLink lockstep run reproduces it (``wire_float32=True`` applies the
+wire's float32 quantisation to observations and commands, as MAVLink does).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from companion.nav.config import ModelKind, PilotConfig
+from companion.nav.model import PARAM_NAMES, DisturbanceKind, paper_matrices
+from companion.nav.pilot import Phase, Pilot, StepRecord
+from simbridge.errors import SimbridgeError
+from simbridge.sim.physics import TruthVehicle, stage_cost
+from simbridge.sim.scenario import Scenario, episode_streams
+
+__all__ = ["EpisodeResult", "EpisodeStepper", "run_episode", "percentiles_us", "STATE_BOX"]
+
+#: The MPC's state box |x|,|y| <= 10 m, |v| <= 2 m/s, to report how often the truth leaves it.
+STATE_BOX = np.array([10.0, 10.0, 2.0, 2.0])
+
+
+def percentiles_us(seconds: list[float] | np.ndarray) -> dict[str, float | None]:
+    """p50/p99/max of durations given in seconds, in microseconds (None when empty)."""
+    arr = np.asarray(seconds, dtype=float) * 1e6
+    if arr.size == 0:
+        return {"p50": None, "p99": None, "max": None}
+    return {
+        "p50": float(np.percentile(arr, 50)),
+        "p99": float(np.percentile(arr, 99)),
+        "max": float(arr.max()),
+    }
+
+
+@dataclass
+class EpisodeResult:
+    """Everything an episode measured; ``summary()`` is the JSON-able view."""
+
+    scenario: Scenario
+    model: ModelKind
+    state_estimator: str
+    seed: int
+    reached: bool
+    failed: bool
+    steps: int
+    cost: float
+    wall_s: float
+    model_error: float | None
+    disturbance_detected: str | None
+    disturbance_params: dict[str, float] | None
+    mpc_solve_s: list[float]
+    pilot_step_s: list[float]
+    fallbacks: dict[str, int]
+    deadline_misses: int
+    box_violation_steps: int
+    max_box_excess: float
+    states: np.ndarray  # (steps + 1, 4) true states
+    commands: np.ndarray  # (steps, 2) applied commands
+    observations: np.ndarray  # (steps, 4) what the Pilot saw
+    records: list[StepRecord] = field(default_factory=list)
+    mpc_box_violation_steps: int = 0  # box violations on the steps the MPC controlled
+    mpc_max_box_excess: float = 0.0
+    exploration_steps: int = 0  # steps with random exploration controls (counted in steps)
+    exploration_cost: float = 0.0  # their share of ``cost``
+
+    def summary(self) -> dict[str, Any]:
+        d = self.scenario.disturbance
+        return {
+            "scenario": self.scenario.name,
+            "model": self.model.value,
+            "state_estimator": self.state_estimator,
+            "observation_noise_std": self.scenario.noise_std,
+            "seed": self.seed,
+            "reached": self.reached,
+            "failed": self.failed,
+            "steps": self.steps,
+            "cost": self.cost,
+            "exploration_steps": self.exploration_steps,
+            "exploration_cost": self.exploration_cost,
+            "true_disturbance": d.kind.value,
+            "true_params": d.as_dict(),
+            "initial_state": list(self.scenario.initial_state),
+            "disturbance_detected": self.disturbance_detected,
+            "disturbance_params": self.disturbance_params,
+            "model_error": self.model_error,
+            "mpc_solve_us": percentiles_us(self.mpc_solve_s),
+            "pilot_step_us": percentiles_us(self.pilot_step_s),
+            "fallbacks": sum(self.fallbacks.values()),
+            "fallback_reasons": dict(self.fallbacks),
+            "deadline_misses": self.deadline_misses,
+            "box_violation_steps": self.box_violation_steps,
+            "max_box_excess": self.max_box_excess,
+            "mpc_box_violation_steps": self.mpc_box_violation_steps,
+            "mpc_max_box_excess": self.mpc_max_box_excess,
+            "wall_s": self.wall_s,
+        }
+
+
+def _q32(x: np.ndarray) -> np.ndarray:
+    return np.asarray(x, dtype=np.float32).astype(np.float64)
+
+
+class EpisodeStepper:
+    """One episode's loop body, split at the Pilot call: :meth:`observe` o_n, then
+    :meth:`advance` with u_n (integrate, cost, reach/fail checks, box statistics).
+
+    ``run_episode`` and the MAVLink vehicle (``simbridge.vehicle.autopilot``) both drive this, so
+    the
+    lockstep run over MAVLink follows exactly the in-process loop.  ``wire_float32`` quantises
+    observations and commands to float32 as the MAVLink wire does.
+    """
+
+    def __init__(
+        self, scenario: Scenario, *, noise_rng: np.random.Generator, wire_float32: bool = True
+    ) -> None:
+        self.scenario = scenario
+        self.truth = TruthVehicle(scenario, noise_rng=noise_rng)
+        self._quant = _q32 if wire_float32 else (lambda x: np.asarray(x, dtype=float))
+        self.n = 0
+        self.cost = 0.0
+        self.reached = False
+        self.failed = False
+        self.box_violation_steps = 0
+        self.max_box_excess = 0.0
+        self.last_box_excess = 0.0  # of the last step: > 0 when s_{n+1} left the MPC's box
+        self.states: list[np.ndarray] = [self.truth.state.copy()]
+        self.commands: list[np.ndarray] = []
+        self.observations: list[np.ndarray] = []
+        self._obs: np.ndarray | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.reached or self.failed or self.n >= self.scenario.max_steps
+
+    @property
+    def end_reason(self) -> str | None:
+        if self.reached:
+            return "reached"
+        if self.failed:
+            return "failed"
+        return "step_cap" if self.n >= self.scenario.max_steps else None
+
+    def observe(self) -> np.ndarray:
+        """o_n ``(4,)``, drawn once per step (repeated calls return the same draw)."""
+        if self._obs is None:
+            self._obs = self._quant(self.truth.observe())
+        return self._obs.copy()
+
+    def last_observation(self) -> np.ndarray:
+        """o_n while the episode runs; after its end the last observation the Pilot saw."""
+        if self.done and self.observations:
+            return self.observations[-1].copy()
+        return self.observe()
+
+    def advance(self, command: np.ndarray) -> np.ndarray:
+        """Integrate step n with ``command (2,)`` m/s^2; returns s_{n+1} ``(4,)``."""
+        if self.done:
+            raise SimbridgeError("EpisodeStepper.advance: the episode is over")
+        obs = self.observe()
+        u = self._quant(command)
+        if u.shape != (2,) or not np.all(np.isfinite(u)):
+            raise SimbridgeError(f"EpisodeStepper.advance: command must be finite (2,), got {u}")
+        s_next = self.truth.step(u)
+        self.cost += stage_cost(s_next, u)
+        self.states.append(s_next)
+        self.commands.append(u)
+        self.observations.append(obs)
+        self.last_box_excess = excess = float(np.max(np.abs(s_next) - STATE_BOX))
+        if excess > 0:
+            self.box_violation_steps += 1
+            self.max_box_excess = max(self.max_box_excess, excess)
+        self.n += 1
+        self._obs = None
+        dist = self.truth.distance_m
+        if dist < self.scenario.reach_radius_m:
+            self.reached = True
+        elif dist >= self.scenario.fail_distance_m:
+            self.failed = True
+        return s_next.copy()
+
+
+def run_episode(
+    scenario: Scenario,
+    config: PilotConfig,
+    *,
+    seed: int,
+    burn_in_steps: int = 0,
+    wire_float32: bool = False,
+    keep_records: bool = False,
+) -> EpisodeResult:
+    """Run one episode; the seed's streams give noise and exploration (scenario already drawn).
+
+    ``burn_in_steps`` > 0 is the authors' random-control warm-up: that many exploration steps
+    from the initial state feed the estimators, then the vehicle is put back at its initial
+    state and the counted episode starts (burn-in cost and steps are not counted).
+    """
+    streams = episode_streams(seed)
+    stepper = EpisodeStepper(scenario, noise_rng=streams.noise, wire_float32=wire_float32)
+    vehicle = stepper.truth
+    if burn_in_steps > 0:
+        from dataclasses import replace
+
+        config = config.replace(exploration=replace(config.exploration, steps=burn_in_steps))
+    pilot = Pilot(config, rng=streams.exploration)
+    quant = _q32 if wire_float32 else (lambda x: np.asarray(x, dtype=float))
+
+    if burn_in_steps > 0:
+        for _ in range(burn_in_steps):
+            u, _rec = pilot.step(quant(vehicle.observe()))
+            vehicle.step(quant(u))
+        pilot.restart()
+        vehicle.reset()
+
+    t0 = time.perf_counter()
+    records: list[StepRecord] = []
+    mpc_solve_s: list[float] = []
+    pilot_step_s: list[float] = []
+    fallbacks: dict[str, int] = {}
+    deadline_misses = 0
+    exploration_steps = 0
+    exploration_cost = 0.0
+    mpc_box_steps, mpc_max_excess = 0, 0.0
+    while not stepper.done:
+        u, rec = pilot.step(stepper.observe())
+        pilot_step_s.append(rec.timing_s["total"])
+        if rec.mpc is not None:
+            mpc_solve_s.append(rec.mpc.solve_time_s)
+            if rec.mpc.fallback_reason:
+                fallbacks[rec.mpc.fallback_reason] = fallbacks.get(rec.mpc.fallback_reason, 0) + 1
+        deadline_misses += int(rec.deadline_missed)
+        if keep_records:
+            records.append(rec)
+        cost_before = stepper.cost
+        stepper.advance(u)
+        if rec.phase == Phase.EXPLORATION:
+            exploration_steps += 1
+            exploration_cost += stepper.cost - cost_before
+        elif stepper.last_box_excess > 0:  # the MPC's own steps, not the random exploration
+            mpc_box_steps += 1
+            mpc_max_excess = max(mpc_max_excess, stepper.last_box_excess)
+    wall_s = time.perf_counter() - t0
+
+    model_error = None
+    if pilot.a is not None and config.model.estimates_transition:
+        a_true, b_true = paper_matrices(scenario.dt_s, scenario.friction_per_s)
+        model_error = float(np.sum((a_true - pilot.a) ** 2) + np.sum((b_true - pilot.b) ** 2))
+    detected: str | None = None
+    params: dict[str, float] | None = None
+    if config.model.disturbance_estimator is not None:
+        if pilot.disturbance is None:
+            detected = DisturbanceKind.NONE.value
+        else:
+            detected = pilot.disturbance.kind.value
+            params = dict(
+                zip(PARAM_NAMES[pilot.disturbance.kind], pilot.disturbance.params, strict=True)
+            )
+    return EpisodeResult(
+        scenario=scenario,
+        model=config.model,
+        state_estimator=config.state_estimator.value,
+        seed=seed,
+        reached=stepper.reached,
+        failed=stepper.failed,
+        steps=stepper.n,
+        cost=stepper.cost,
+        wall_s=wall_s,
+        model_error=model_error,
+        disturbance_detected=detected,
+        disturbance_params=params,
+        mpc_solve_s=mpc_solve_s,
+        pilot_step_s=pilot_step_s,
+        fallbacks=fallbacks,
+        deadline_misses=deadline_misses,
+        box_violation_steps=stepper.box_violation_steps,
+        max_box_excess=stepper.max_box_excess,
+        states=np.array(stepper.states),
+        commands=np.array(stepper.commands).reshape(-1, 2),
+        observations=np.array(stepper.observations).reshape(-1, 4),
+        records=records,
+        mpc_box_violation_steps=mpc_box_steps,
+        mpc_max_box_excess=mpc_max_excess,
+        exploration_steps=exploration_steps,
+        exploration_cost=exploration_cost,
+    )

@@ -1,0 +1,329 @@
+"""Scenario files: the disturbed AUV one episode runs in.
+
+Shape (``config/scenarios/<type>.yaml``)::
+
+    disturbance: {type: swirl, k: 1.2, x0: 2.0, y0: -3.0}
+    initial_state: [7.0, 6.0, 0.0, -0.5]
+    observation: {noise_std: 0.1}      # 0 means total observation
+    dynamics: {dt: 0.1, friction: 0.5}                           # optional
+    episode: {reach_radius: 1.0, fail_distance: 20.0, max_steps: 500}  # optional
+
+Types and keys: none; constant (k, alpha); hcurrent (k, y0, width); vcurrent (k, x0, width);
+swirl (k, x0, y0).  A parameter or the initial state left out is sampled with the seed from the
+paper's distributions (Section 4.1.1: k ~ U[-1.5, 1.5], x0, y0 ~ N(0, 3), alpha ~ U[0, 2π),
+width ~ N(5, 1)); initial states follow the authors' code: U[-10, 10]^2 x U[-2, 2]^2.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from companion.nav.model import PARAM_NAMES, Disturbance, DisturbanceKind
+from simbridge.errors import ScenarioError
+
+__all__ = [
+    "Distributions",
+    "ScenarioSpec",
+    "Scenario",
+    "EpisodeStreams",
+    "episode_streams",
+    "load_scenario",
+    "parse_scenario",
+    "scenario_names",
+    "observation_noise",
+    "DEFAULT_SCENARIO",
+]
+
+REPO_CONFIG = Path(__file__).resolve().parents[2] / "config"
+
+#: The embedded default scenario (used when no file is found by name): a swirl.
+DEFAULT_SCENARIO: dict[str, Any] = {
+    "disturbance": {"type": "swirl", "k": 1.2, "x0": 2.0, "y0": -3.0},
+    "initial_state": [7.0, 6.0, 0.0, -0.5],
+    "observation": {"noise_std": 0.1},
+}
+
+
+@dataclass(frozen=True)
+class Distributions:
+    """Where unspecified scenario values are drawn from (defaults: the paper, Section 4.1.1)."""
+
+    k_range: tuple[float, float] = (-1.5, 1.5)
+    center_std: float = 3.0
+    width_mean: float = 5.0
+    width_std: float = 1.0
+    width_min: float = 0.5
+    position_range: float = 10.0
+    velocity_range: float = 2.0
+
+    def __post_init__(self) -> None:
+        lo, hi = self.k_range
+        if not lo <= hi:
+            raise ScenarioError(
+                f"k_range: expected [low, high] with low <= high, got {self.k_range}"
+            )
+        for name in ("center_std", "width_std", "position_range", "velocity_range"):
+            if getattr(self, name) < 0:
+                raise ScenarioError(f"{name}: expected >= 0, got {getattr(self, name)}")
+        if not self.width_min > 0:
+            raise ScenarioError(f"width_min: expected > 0, got {self.width_min}")
+
+
+@dataclass(frozen=True)
+class EpisodeStreams:
+    """Independent random streams of one seed (common random numbers across models)."""
+
+    scenario: np.random.Generator
+    initial: np.random.Generator
+    noise: np.random.Generator
+    exploration: np.random.Generator
+
+
+def episode_streams(seed: int) -> EpisodeStreams:
+    """Four independent generators spawned from ``SeedSequence(seed)``."""
+    if seed < 0:
+        raise ScenarioError(f"seed: expected an integer >= 0, got {seed}")
+    children = np.random.SeedSequence(seed).spawn(4)
+    return EpisodeStreams(*(np.random.default_rng(c) for c in children))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A fully specified episode environment."""
+
+    disturbance: Disturbance
+    initial_state: tuple[float, float, float, float]
+    noise_std: float = 0.0
+    dt_s: float = 0.1
+    friction_per_s: float = 0.5
+    reach_radius_m: float = 1.0
+    fail_distance_m: float = 20.0
+    max_steps: int = 500
+    name: str = "scenario"
+
+    def with_noise(self, noise_std: float) -> Scenario:
+        from dataclasses import replace
+
+        return replace(self, noise_std=float(noise_std))
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "disturbance": {"type": self.disturbance.kind.value, **self.disturbance.as_dict()},
+            "initial_state": list(self.initial_state),
+            "observation": {"noise_std": self.noise_std},
+            "dynamics": {"dt": self.dt_s, "friction": self.friction_per_s},
+            "episode": {
+                "reach_radius": self.reach_radius_m,
+                "fail_distance": self.fail_distance_m,
+                "max_steps": self.max_steps,
+            },
+        }
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """A scenario as written in a file: parameters may be missing (None), to be sampled."""
+
+    kind: DisturbanceKind
+    params: dict[str, float | None]
+    initial_state: tuple[float, ...] | None
+    noise_std: float | None
+    dt_s: float = 0.1
+    friction_per_s: float = 0.5
+    reach_radius_m: float = 1.0
+    fail_distance_m: float = 20.0
+    max_steps: int = 500
+    name: str = "scenario"
+    distributions: Distributions = field(default_factory=Distributions)
+
+    def resolve(self, streams: EpisodeStreams, *, noise_std: float | None = None) -> Scenario:
+        """Fill in what the file left out, from the seed's scenario and initial streams.
+
+        All values are drawn in a fixed order whether or not the file sets them, so that two
+        specs differing in one key still share every other draw.
+        """
+        dist = self.distributions
+        rng = streams.scenario
+        drawn = {
+            "k": rng.uniform(*dist.k_range),
+            "alpha": rng.uniform(0.0, 2.0 * math.pi),
+            "x0": rng.normal(0.0, dist.center_std),
+            "y0": rng.normal(0.0, dist.center_std),
+            "width": max(dist.width_min, rng.normal(dist.width_mean, dist.width_std)),
+        }
+        values = {
+            name: (drawn[name] if self.params.get(name) is None else self.params[name])
+            for name in PARAM_NAMES[self.kind]
+        }
+        disturbance = Disturbance.from_dict(self.kind, values)  # type: ignore[arg-type]
+        rng0 = streams.initial
+        while True:
+            pos = rng0.uniform(-dist.position_range, dist.position_range, size=2)
+            vel = rng0.uniform(-dist.velocity_range, dist.velocity_range, size=2)
+            if np.hypot(*pos) > self.reach_radius_m:
+                break
+        s0 = self.initial_state if self.initial_state is not None else (*pos, *vel)
+        noise = noise_std if noise_std is not None else self.noise_std
+        return Scenario(
+            disturbance=disturbance,
+            initial_state=tuple(float(v) for v in s0),  # type: ignore[arg-type]
+            noise_std=float(noise if noise is not None else 0.0),
+            dt_s=self.dt_s,
+            friction_per_s=self.friction_per_s,
+            reach_radius_m=self.reach_radius_m,
+            fail_distance_m=self.fail_distance_m,
+            max_steps=self.max_steps,
+            name=self.name,
+        )
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+def _number(value: Any, where: str, *, positive: bool = False, nonneg: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ScenarioError(f"{where}: expected a finite number, got {value!r}")
+    if positive and not value > 0:
+        raise ScenarioError(f"{where}: expected a number > 0, got {value!r}")
+    if nonneg and value < 0:
+        raise ScenarioError(f"{where}: expected a number >= 0, got {value!r}")
+    return float(value)
+
+
+def _mapping(value: Any, where: str, allowed: tuple[str, ...]) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ScenarioError(f"{where}: expected a mapping, got {value!r}")
+    for key in value:
+        if key not in allowed:
+            raise ScenarioError(
+                f"{where}.{key}: unknown key (expected one of: {', '.join(allowed)})"
+            )
+    return value
+
+
+def parse_scenario(
+    data: Any, *, source: str, distributions: Distributions | None = None
+) -> ScenarioSpec:
+    """Validate a scenario mapping; every error names ``source`` and the offending key."""
+    try:
+        return _parse(data, source, distributions or Distributions())
+    except ScenarioError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+
+
+def _parse(data: Any, source: str, distributions: Distributions) -> ScenarioSpec:
+    top = _mapping(
+        data, "scenario", ("disturbance", "initial_state", "observation", "dynamics", "episode")
+    )
+    if "disturbance" not in top:
+        raise ScenarioError("disturbance: missing (expected e.g. {type: swirl, k: 1.2, ...})")
+    dist = top["disturbance"]
+    if not isinstance(dist, dict) or "type" not in dist:
+        raise ScenarioError(
+            f"disturbance.type: missing (expected one of: "
+            f"{', '.join(k.value for k in DisturbanceKind)})"
+        )
+    try:
+        kind = DisturbanceKind(dist["type"])
+    except ValueError:
+        raise ScenarioError(
+            f"disturbance.type: expected one of {', '.join(k.value for k in DisturbanceKind)},"
+            f" got {dist['type']!r}"
+        ) from None
+    names = PARAM_NAMES[kind]
+    _mapping(dist, "disturbance", ("type", *names))
+    params: dict[str, float | None] = {}
+    for name in names:
+        if dist.get(name) is None:
+            params[name] = None
+            continue
+        params[name] = _number(dist[name], f"disturbance.{name}", positive=(name == "width"))
+    s0 = top.get("initial_state")
+    initial: tuple[float, ...] | None = None
+    if s0 is not None:
+        if not isinstance(s0, list) or len(s0) != 4:
+            raise ScenarioError(
+                f"initial_state: expected a list of 4 numbers [x, y, vx, vy], got {s0!r}"
+            )
+        initial = tuple(_number(v, f"initial_state[{i}]") for i, v in enumerate(s0))
+    noise_std: float | None = None
+    if top.get("observation") is not None:
+        obs = _mapping(top["observation"], "observation", ("noise_std",))
+        if obs.get("noise_std") is not None:
+            noise_std = _number(obs["noise_std"], "observation.noise_std", nonneg=True)
+    dyn = _mapping(top.get("dynamics") or {}, "dynamics", ("dt", "friction"))
+    ep = _mapping(
+        top.get("episode") or {}, "episode", ("reach_radius", "fail_distance", "max_steps")
+    )
+    max_steps = ep.get("max_steps", 500)
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
+        raise ScenarioError(f"episode.max_steps: expected an integer >= 1, got {max_steps!r}")
+    reach = _number(ep.get("reach_radius", 1.0), "episode.reach_radius", positive=True)
+    fail = _number(ep.get("fail_distance", 20.0), "episode.fail_distance", positive=True)
+    if not fail > reach:
+        raise ScenarioError(f"episode.fail_distance: expected > reach_radius ({reach}), got {fail}")
+    if initial is not None and math.hypot(initial[0], initial[1]) >= fail:
+        raise ScenarioError(f"initial_state: starts at or beyond fail_distance ({fail} m)")
+    return ScenarioSpec(
+        kind=kind,
+        params=params,
+        initial_state=initial,
+        noise_std=noise_std,
+        dt_s=_number(dyn.get("dt", 0.1), "dynamics.dt", positive=True),
+        friction_per_s=_number(dyn.get("friction", 0.5), "dynamics.friction", nonneg=True),
+        reach_radius_m=reach,
+        fail_distance_m=fail,
+        max_steps=max_steps,
+        name=Path(source).stem,
+        distributions=distributions,
+    )
+
+
+def observation_noise(spec: ScenarioSpec, mode: str | None) -> float | None:
+    """The ``--observation`` flag: ``total`` is no noise, ``partial`` the file's ``noise_std``
+    (0.1 if the file sets none or 0), ``None`` leaves it to the file."""
+    if mode is None:
+        return None
+    if mode == "total":
+        return 0.0
+    if mode == "partial":
+        return spec.noise_std if spec.noise_std else 0.1
+    raise ScenarioError(f"observation: expected total or partial, got {mode!r}")
+
+
+def scenario_names() -> list[str]:
+    """Names of the scenarios shipped in ``config/scenarios``."""
+    folder = REPO_CONFIG / "scenarios"
+    return sorted(p.stem for p in folder.glob("*.yaml")) if folder.is_dir() else []
+
+
+def load_scenario(name_or_file: str | None) -> ScenarioSpec:
+    """A scenario by file path or by name (``config/scenarios/<name>.yaml`` in the working
+    directory, then in the repository); ``None`` or ``"default"`` gives the embedded default."""
+    if name_or_file in (None, "default"):
+        return parse_scenario(DEFAULT_SCENARIO, source="default")
+    assert name_or_file is not None
+    candidates = [Path(name_or_file)]
+    if not name_or_file.endswith((".yaml", ".yml")):
+        candidates += [
+            Path("config/scenarios") / f"{name_or_file}.yaml",
+            REPO_CONFIG / "scenarios" / f"{name_or_file}.yaml",
+        ]
+    for path in candidates:
+        if path.is_file():
+            try:
+                data = yaml.safe_load(path.read_text(encoding="utf-8"))
+            except (OSError, yaml.YAMLError) as exc:
+                raise ScenarioError(f"{path}: cannot read scenario: {exc}") from None
+            spec = parse_scenario(data, source=str(path))
+            return spec
+    known = ", ".join(scenario_names()) or "(none found)"
+    raise ScenarioError(
+        f"scenario {name_or_file!r}: no such file, and not a known name (known: {known})"
+    )

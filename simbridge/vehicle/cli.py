@@ -1,0 +1,461 @@
+"""``simbridge run`` (the MAVLink vehicle), ``simbridge demo`` (vehicle + companion as two
+processes, one lockstep episode) and ``simbridge bench-loop`` (loop figures over UDP loopback).
+
+Registered into :mod:`simbridge.cli` through :func:`register`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from simbridge.errors import SimbridgeError
+
+__all__ = ["register", "free_udp_port", "run_pair", "format_run"]
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+# --------------------------------------------------------------------------- run
+
+
+def _add_run(sub: Any) -> None:
+    p = sub.add_parser("run", help="be the MAVLink vehicle (ArduSub-like) for a companion")
+    p.add_argument(
+        "--scenario", default="default", help="scenario name or YAML file (default: embedded swirl)"
+    )
+    p.add_argument(
+        "--out",
+        action="append",
+        default=None,
+        metavar="udpout:HOST:PORT",
+        help="where to send (repeatable; default udpout:127.0.0.1:14550); commands "
+        "are accepted from any of them",
+    )
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="integrate step n only after the setpoint echoing state n (deterministic)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="episode seed (scenario, noise)")
+    p.add_argument(
+        "--observation",
+        choices=["total", "partial"],
+        default=None,
+        help="total: no noise; partial: the file's noise_std (0.1 if unset)",
+    )
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        default=None,
+        help="MAVLink 2 signing: 64 hex characters, or a passphrase (SHA-256)",
+    )
+    p.add_argument("--log-dir", default="logs", help="where the truth MCAP goes (default logs/)")
+    p.add_argument("--no-log", action="store_true", help="do not write a truth log")
+    p.add_argument("--summary-json", metavar="FILE", default=None, help="write the summary here")
+    p.add_argument(
+        "--setpoint-timeout",
+        type=float,
+        default=1.0,
+        help="s without a valid setpoint before zero thrust (default 1.0)",
+    )
+    p.add_argument(
+        "--heartbeat-timeout",
+        type=float,
+        default=5.0,
+        help="s without a companion heartbeat before disarming (default 5.0)",
+    )
+    p.add_argument(
+        "--gcs-sysid",
+        type=int,
+        default=255,
+        help="ground station system id accepted besides our own (default 255)",
+    )
+    p.add_argument(
+        "--linger",
+        type=float,
+        default=0.3,
+        help="s to keep answering after the episode ends (default 0.3)",
+    )
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+
+def _truth_recorder(
+    args: argparse.Namespace,
+    *,
+    metadata: dict[str, str],
+    attachments: dict[str, bytes],
+    scenario: Any,
+) -> tuple[Any, Path | None]:
+    if args.no_log:
+        return None, None
+    from simbridge.vehicle.truthlog import TruthRecorder, truth_log_path
+
+    path = truth_log_path(args.log_dir)  # DIR/simbridge-<UTC time>.mcap (issue item 2)
+    recorder = TruthRecorder(
+        path,
+        metadata=metadata,
+        attachments=attachments,
+        disturbance=scenario.disturbance,
+        reach_radius_m=scenario.reach_radius_m,
+    )
+    return recorder, path
+
+
+def _run(args: argparse.Namespace) -> int:
+    import yaml
+
+    from companion.mavlink.link import MavlinkLink, load_signing_key
+    from companion.mavlink.transport import open_transport, parse_endpoint
+    from simbridge.sim.scenario import episode_streams, load_scenario, observation_noise
+    from simbridge.vehicle.autopilot import EpisodeStepper, Vehicle, VehicleSettings
+
+    spec = load_scenario(args.scenario)
+    noise = observation_noise(spec, args.observation)
+    streams = episode_streams(args.seed)
+    scenario = spec.resolve(streams, noise_std=noise)
+    settings = VehicleSettings(
+        lockstep=args.lockstep,
+        setpoint_timeout_s=args.setpoint_timeout,
+        heartbeat_timeout_s=args.heartbeat_timeout,
+        gcs_system_id=args.gcs_sysid,
+        linger_s=args.linger,
+    )
+    endpoints = [parse_endpoint(o) for o in (args.out or ["udpout:127.0.0.1:14550"])]
+    if any(e.kind != "udpout" for e in endpoints):
+        raise SimbridgeError("--out: only udpout:HOST:PORT endpoints are supported")
+    key = load_signing_key(args.signing_key) if args.signing_key else None
+    link = MavlinkLink(
+        open_transport(endpoints),
+        system_id=settings.system_id,
+        component_id=settings.component_id,
+        signing_key=key,
+        signing_link_id=0,
+    )
+    epoch_us = int(time.time() * 1000) * 1000
+    metadata = {
+        "role": "simbridge",
+        "scenario": scenario.name,
+        "seed": str(args.seed),
+        "mode": "lockstep" if args.lockstep else "realtime",
+        "epoch_unix_us": str(epoch_us),
+        "reach_radius_m": str(scenario.reach_radius_m),
+        "outputs": ", ".join(map(str, endpoints)),
+        "signing": "on" if key else "off",
+    }
+    attachments = {"scenario.yaml": yaml.safe_dump(scenario.as_dict()).encode("utf-8")}
+    recorder, log_path = _truth_recorder(
+        args, metadata=metadata, attachments=attachments, scenario=scenario
+    )
+    vehicle = Vehicle(
+        link,
+        EpisodeStepper(scenario, noise_rng=streams.noise),
+        settings=settings,
+        recorder=recorder,
+        epoch_unix_us=epoch_us,
+    )
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, _frame: vehicle.request_stop(signal.Signals(signum).name))
+    print(
+        f"simbridge: vehicle {scenario.name} seed {args.seed} "
+        f"({metadata['mode']}, signing {metadata['signing']}) -> {metadata['outputs']}",
+        flush=True,
+    )
+    summary = vehicle.run()
+    summary |= {
+        "seed": args.seed,
+        "noise_std": scenario.noise_std,
+        "log_file": str(log_path) if log_path else None,
+    }
+    if args.summary_json:
+        Path(args.summary_json).write_text(json.dumps(summary), encoding="utf-8")
+    if args.json:
+        print(json.dumps({k: v for k, v in summary.items() if k not in ("states", "commands")}))
+    else:
+        print(format_run(summary), flush=True)
+    return 0
+
+
+def format_run(s: dict[str, Any]) -> str:
+    outcome = (
+        "reached the target"
+        if s["reached"]
+        else "FAILED"
+        if s["failed"]
+        else f"stopped ({s['end_reason']})"
+    )
+    link = s["link"]
+    rate = f", {s['steps_per_s']:.0f} steps/s" if s.get("steps_per_s") else ""
+    return "\n".join(
+        [
+            f"run {s['scenario']} ({s['mode']}): {outcome} after {s['steps']} steps, "
+            f"cost {s['cost']:.1f}",
+            f"  setpoints applied {s['setpoints_applied']}, late {s['late_setpoints']}, missing "
+            f"{s['missing_setpoints']}, ignored {s['setpoints_ignored']}; failsafes "
+            f"{s['failsafes']} {s['failsafe_counts']}",
+            f"  link: received {link['received']}, bad data {link['bad_data']}, unknown ids "
+            f"{link['unknown_id']}, rejected signature {link['rejected_signature']}, foreign "
+            f"{link['ignored_foreign']}, rejected setpoints {link['rejected_setpoint']}",
+            f"  wall {s['wall_s']:.2f} s{rate}; truth log {s.get('log_file') or '-'}",
+        ]
+    )
+
+
+# --------------------------------------------------------------------------- two processes
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port on ``host`` nobody is bound to right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def _child_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    return env
+
+
+def _stop(proc: subprocess.Popen[bytes], timeout_s: float = 5.0) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def run_pair(
+    *,
+    scenario: str,
+    seed: int,
+    workdir: Path,
+    lockstep: bool = True,
+    log_dir: str | None = None,
+    config: str | None = None,
+    signing_key: str | None = None,
+    timeout_s: float = 300.0,
+    extra_vehicle: list[str] | None = None,
+    extra_companion: list[str] | None = None,
+) -> dict[str, Any]:
+    """Start the companion then the vehicle on a free loopback port, wait for the episode,
+    stop the companion; returns both summaries and the output files."""
+    port = free_udp_port()
+    workdir.mkdir(parents=True, exist_ok=True)
+    vjson, cjson = workdir / "vehicle.json", workdir / "companion.json"
+    logs = ["--log-dir", log_dir] if log_dir else ["--no-log"]
+    key = ["--signing-key", signing_key] if signing_key else []
+    ccmd = [
+        sys.executable,
+        "-m",
+        "companion.cli",
+        "--udp",
+        f"127.0.0.1:{port}",
+        "--seed",
+        str(seed),
+        "--summary-json",
+        str(cjson),
+        *logs,
+        *key,
+        *(["--config", config] if config else []),
+        *(extra_companion or []),
+    ]
+    vcmd = [
+        sys.executable,
+        "-m",
+        "simbridge.cli",
+        "run",
+        "--scenario",
+        scenario,
+        "--seed",
+        str(seed),
+        "--out",
+        f"udpout:127.0.0.1:{port}",
+        "--summary-json",
+        str(vjson),
+        *logs,
+        *key,
+        *(["--lockstep"] if lockstep else []),
+        *(extra_vehicle or []),
+    ]
+    env = _child_env()
+    with open(workdir / "companion.log", "wb") as cout, open(workdir / "vehicle.log", "wb") as vout:
+        comp = subprocess.Popen(ccmd, stdout=cout, stderr=subprocess.STDOUT, env=env)
+        veh = None
+        try:
+            veh = subprocess.Popen(vcmd, stdout=vout, stderr=subprocess.STDOUT, env=env)
+            try:
+                veh.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                _stop(veh)
+        finally:
+            if veh is not None:
+                _stop(veh)
+            _stop(comp)
+    out: dict[str, Any] = {
+        "port": port,
+        "vehicle_log": str(workdir / "vehicle.log"),
+        "companion_log": str(workdir / "companion.log"),
+    }
+    for name, path in (("vehicle", vjson), ("companion", cjson)):
+        if not path.is_file():
+            raise SimbridgeError(f"the {name} wrote no summary; see {out[name + '_log']}")
+        out[name] = json.loads(path.read_text(encoding="utf-8"))
+    return out
+
+
+def _add_demo(sub: Any) -> None:
+    p = sub.add_parser("demo", help="vehicle (lockstep) + companion as two processes, one episode")
+    p.add_argument(
+        "--scenario", default="default", help="scenario name or YAML file (default: embedded swirl)"
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", default=None, help="companion YAML (default: built-in)")
+    p.add_argument("--log-dir", default="logs", help="MCAP logs of both sides (default logs/)")
+    p.add_argument("--timeout", type=float, default=300.0, help="give up after this many s")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _demo(args: argparse.Namespace) -> int:
+    with tempfile.TemporaryDirectory(prefix="simbridge-demo-") as tmp:
+        res = run_pair(
+            scenario=args.scenario,
+            seed=args.seed,
+            workdir=Path(tmp),
+            log_dir=args.log_dir,
+            config=args.config,
+            timeout_s=args.timeout,
+        )
+        v, c = res["vehicle"], res["companion"]
+        if not v["reached"]:
+            sys.stderr.write(Path(res["companion_log"]).read_text(errors="replace")[-3000:])
+            sys.stderr.write(Path(res["vehicle_log"]).read_text(errors="replace")[-3000:])
+    summary = {
+        "scenario": v["scenario"],
+        "seed": args.seed,
+        "port": res["port"],
+        "reached": v["reached"],
+        "steps": v["steps"],
+        "cost": v["cost"],
+        "mpc_solve_us": c["mpc_solve_us"],
+        "latency_us": c["latency_us"],
+        "deadline_misses": c["deadline_misses"],
+        "steps_per_s": v["steps_per_s"],
+        "setpoints_applied": v["setpoints_applied"],
+        "failsafes": v["failsafes"],
+        "log_files": [f for f in (v.get("log_file"), c.get("log_file")) if f],
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        m, lat = c["mpc_solve_us"], c["latency_us"]
+        outcome = "reached the target" if v["reached"] else f"did NOT reach ({v['end_reason']})"
+        port = res["port"]
+        print(
+            "\n".join(
+                [
+                    f"demo {v['scenario']} seed {args.seed}: lockstep over UDP 127.0.0.1:{port}",
+                    f"  outcome          : {outcome} after {v['steps']} steps, "
+                    f"cost {v['cost']:.1f}",
+                    f"  MPC solve        : p50 {_us(m['p50'])}, p99 {_us(m['p99'])}",
+                    f"  obs -> setpoint  : p50 {_us(lat['p50'])}, p99 {_us(lat['p99'])}",
+                    f"  deadline misses {c['deadline_misses']}, setpoints applied "
+                    f"{v['setpoints_applied']}, failsafes {v['failsafes']}, "
+                    f"{v['steps_per_s'] or 0:.0f} steps/s",
+                    f"  logs             : {', '.join(summary['log_files']) or '(none)'}",
+                ]
+            )
+        )
+    return 0 if v["reached"] else 1
+
+
+def _us(value: float | None) -> str:
+    return "-" if value is None else f"{value:.0f} µs"
+
+
+def _add_bench(sub: Any) -> None:
+    p = sub.add_parser("bench-loop", help="lockstep steps/s and companion latency over UDP")
+    p.add_argument("--scenario", default="default")
+    p.add_argument("--seeds", type=int, default=3, help="episodes, seeds 0..N-1 (default 3)")
+    p.add_argument("--config", default=None, help="companion YAML (default: built-in, TFDE)")
+    p.add_argument("--log-dir", default=None, help="also write MCAP logs (default: no logs)")
+    p.add_argument("--json", action="store_true")
+
+
+def _bench(args: argparse.Namespace) -> int:
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="simbridge-bench-") as tmp:
+        for seed in range(args.seeds):
+            res = run_pair(
+                scenario=args.scenario,
+                seed=seed,
+                workdir=Path(tmp) / str(seed),
+                log_dir=args.log_dir,
+                config=args.config,
+            )
+            v, c = res["vehicle"], res["companion"]
+            rows.append(
+                {
+                    "seed": seed,
+                    "steps": v["steps"],
+                    "reached": v["reached"],
+                    "steps_per_s": v["steps_per_s"],
+                    "latency_us": c["latency_us"],
+                    "mpc_solve_us": c["mpc_solve_us"],
+                    "pilot_step_us": c["pilot_step_us"],
+                    "deadline_misses": c["deadline_misses"],
+                }
+            )
+    steps = sum(r["steps"] for r in rows)
+    wall = sum(r["steps"] / r["steps_per_s"] for r in rows if r["steps_per_s"])
+    result = {
+        "scenario": args.scenario,
+        "episodes": len(rows),
+        "steps": steps,
+        "steps_per_s": steps / wall if wall else None,
+        "latency_p50_us_median": float(np.median([r["latency_us"]["p50"] for r in rows])),
+        "latency_p99_us_worst": float(max(r["latency_us"]["p99"] for r in rows)),
+        "deadline_misses": sum(r["deadline_misses"] for r in rows),
+        "runs": rows,
+    }
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for r in rows:
+            outcome = "reached" if r["reached"] else "not reached"
+            print(
+                f"seed {r['seed']}: {r['steps']} steps ({outcome}), "
+                f"{r['steps_per_s']:.0f} steps/s, latency p50 {_us(r['latency_us']['p50'])} "
+                f"p99 {_us(r['latency_us']['p99'])}, Pilot p99 {_us(r['pilot_step_us']['p99'])}"
+            )
+        print(
+            f"lockstep over UDP loopback: {result['steps_per_s']:.0f} steps/s over {steps} steps;"
+            f" latency p50 {_us(result['latency_p50_us_median'])} (median of runs), p99 "
+            f"{_us(result['latency_p99_us_worst'])} (worst run); deadline misses "
+            f"{result['deadline_misses']}"
+        )
+    return 0
+
+
+def register(sub: Any, handlers: dict[str, Handler]) -> None:
+    """Add ``run``, ``demo`` and ``bench-loop`` to the ``simbridge`` parser."""
+    _add_run(sub)
+    handlers["run"] = _run
+    _add_demo(sub)
+    handlers["demo"] = _demo
+    _add_bench(sub)
+    handlers["bench-loop"] = _bench

@@ -1,0 +1,151 @@
+"""``companion inspect``: write → inspect round trip, truth alignment, unfinished files, CLI."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from companion.log.inspect import main, read_log, summarize
+from companion.log.recorder import McapRecorder
+from companion.nav.config import ModelKind, PilotConfig, StateEstimatorKind
+from simbridge.sim.episode import run_episode
+from simbridge.sim.physics import stage_cost
+from simbridge.sim.scenario import episode_streams, load_scenario
+from simbridge.vehicle.truthlog import TruthRecorder
+
+EPOCH_NS = 1_750_000_000_000_000_000
+DT_NS = 100_000_000
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """A real in-process episode logged by both recorders, as the MAVLink run would."""
+    scenario = load_scenario("swirl").resolve(episode_streams(3))
+    result = run_episode(scenario, PilotConfig(model=ModelKind.TFDE,
+                                               state_estimator=StateEstimatorKind.KF),
+                         seed=3, keep_records=True)
+    folder = tmp_path_factory.mktemp("run")
+    log_path, truth_path = folder / "companion.mcap", folder / "simbridge.mcap"
+    rec = McapRecorder(log_path, metadata={"reach_radius_m": "1.0"}, attachments={},
+                       writer="thread")
+    truth = TruthRecorder(truth_path, metadata={}, attachments={},
+                          disturbance=scenario.disturbance, writer="thread")
+    for n, r in enumerate(result.records):
+        t_ns = EPOCH_NS + n * DT_NS
+        rec.record_step(r, log_time_ns=t_ns)
+        truth.record(n, log_time_ns=t_ns, state=result.states[n],
+                     field_accel=scenario.disturbance.accel(result.states[n][:2]),
+                     command=result.commands[n], noise=result.observations[n] - result.states[n])
+    n = len(result.records)  # the terminal state, as the vehicle records it
+    truth.record(n, log_time_ns=EPOCH_NS + n * DT_NS, state=result.states[n],
+                 field_accel=np.zeros(2), command=np.zeros(2), noise=np.zeros(4))
+    rec.log_event("info", "vehicle: episode over: reached the target after 154 steps",
+                  log_time_ns=EPOCH_NS + n * DT_NS)
+    rec.close()
+    truth.close()
+    return result, log_path, truth_path
+
+
+def test_round_trip_summary_matches_the_records(run):
+    result, log_path, _ = run
+    records = result.records
+    s = summarize(read_log(log_path))
+    assert s["finished"] and not s["recovered_by_linear_scan"]
+    assert s["steps"] == len(records) and s["missing_steps"] == 0
+    assert s["duration_s"] == pytest.approx((len(records) - 1) * 0.1)
+    solves = [r.mpc.solve_time_s * 1e6 for r in records if r.mpc is not None]
+    assert s["mpc_solves"] == len(solves)
+    assert s["mpc_solve_us"]["p50"] == pytest.approx(np.percentile(solves, 50))
+    assert s["mpc_solve_us"]["p99"] == pytest.approx(np.percentile(solves, 99))
+    assert s["mpc_solve_us"]["max"] == pytest.approx(max(solves))
+    reasons = Counter(r.mpc.fallback_reason.value for r in records
+                      if r.mpc is not None and r.mpc.fallback_reason)
+    assert s["fallback_reasons"] == dict(reasons) and s["fallbacks"] == sum(reasons.values())
+    assert s["deadline_misses"] == sum(r.deadline_missed for r in records)
+    assert s["phases"] == dict(Counter(r.phase for r in records))
+    # cost on the estimate: consecutive pairs (s_hat_{n+1}, u_n)
+    expected = sum(stage_cost(records[k + 1].state_estimate, records[k].command)
+                   for k in range(len(records) - 1))
+    assert s["cost_source"] == "estimate" and s["cost"] == pytest.approx(expected)
+    kinds = []
+    for r in records:
+        kind = "none" if r.disturbance is None else r.disturbance.kind.value
+        if not kinds or kinds[-1] != kind:
+            kinds.append(kind)
+    assert [t["kind"] for t in s["disturbance_family"]] == kinds
+    assert s["reached"] is True and s["reached_source"] == "event"
+    assert s["dropped"] == 0
+
+
+def test_with_truth_the_cost_and_outcome_are_the_episodes(run):
+    result, log_path, truth_path = run
+    s = summarize(read_log(log_path), read_log(truth_path))
+    assert s["cost_source"] == "truth"
+    assert s["cost"] == pytest.approx(result.cost, rel=1e-12)
+    assert s["reached"] == result.reached and s["reached_source"] == "truth"
+    t = s["truth"]
+    assert t["steps"] == len(result.records) + 1
+    assert t["matched_estimates"] == len(result.records)
+    errors = [np.hypot(*(r.state_estimate[:2] - result.states[k][:2]))
+              for k, r in enumerate(result.records)]
+    assert t["estimate_error_rms_m"] == pytest.approx(float(np.sqrt(np.mean(np.square(errors)))))
+
+
+def test_cli_json_text_and_plot(run, capsys, tmp_path):
+    _, log_path, truth_path = run
+    out_png = tmp_path / "plot.png"
+    assert main([str(log_path), "--json", "--truth", str(truth_path),
+                 "--plot", str(out_png)]) == 0
+    s = json.loads(capsys.readouterr().out)
+    for key in ("steps", "mpc_solve_us", "fallbacks", "deadline_misses", "duration_s",
+                "reached", "cost", "disturbance_family", "dropped", "fallback_reasons"):
+        assert key in s
+    assert set(s["mpc_solve_us"]) >= {"p50", "p99"}
+    assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main([str(log_path)]) == 0
+    text = capsys.readouterr().out
+    for word in ("steps", "duration", "reached", "cost", "MPC solve", "p99", "deadline misses",
+                 "fallbacks", "disturbance", "dropped records", "on the state estimate"):
+        assert word in text
+
+
+def test_unfinished_files_are_read_up_to_the_last_complete_chunk(run, tmp_path):
+    result, log_path, _ = run
+    data = log_path.read_bytes()
+    full = summarize(read_log(log_path))["steps"]
+    previous = -1
+    for fraction in (0.05, 0.3, 0.6, 0.9, 0.999):
+        cut = tmp_path / f"cut{fraction}.mcap"
+        cut.write_bytes(data[: int(len(data) * fraction)])
+        log = read_log(cut)
+        s = summarize(log)
+        assert not log.finished and log.recovered and log.read_error
+        assert s["missing_steps"] == 0 and previous <= s["steps"] <= full
+        previous = s["steps"]
+    assert previous == full  # only the summary section was cut
+
+
+def test_a_live_file_with_small_chunks(run, tmp_path):
+    result, _, _ = run
+    path = tmp_path / "chunks.mcap"
+    rec = McapRecorder(path, metadata={}, attachments={}, writer="thread", chunk_size=8192)
+    for n, r in enumerate(result.records):
+        rec.record_step(r, log_time_ns=EPOCH_NS + n * DT_NS)
+    rec.close()
+    data = path.read_bytes()
+    cut = tmp_path / "half.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    s = summarize(read_log(cut))
+    assert 0 < s["steps"] < len(result.records) and s["missing_steps"] == 0
+    assert s["first_step"] == 0
+
+
+def test_errors(tmp_path, capsys):
+    assert main([str(tmp_path / "missing.mcap")]) == 1
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    assert main([str(bad)]) == 1
+    assert "not an MCAP file" in capsys.readouterr().err

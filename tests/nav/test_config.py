@@ -1,0 +1,64 @@
+"""Config files: defaults are the paper's, bad keys/types/values are rejected by name."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from companion.errors import ConfigError
+from companion.nav.config import ModelKind, PilotConfig, StateEstimatorKind, load_pilot_config
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_defaults_are_the_papers_section_4_1():
+    cfg = PilotConfig()
+    assert cfg.dt_s == 0.1 and cfg.known_friction_per_s == 0.5
+    assert cfg.mpc.horizon == 20
+    assert tuple(cfg.mpc.q_diag) == (100, 100, 1, 1) and tuple(cfg.mpc.r_diag) == (0.1, 0.1)
+    assert tuple(cfg.mpc.state_bound) == (10, 10, 2, 2) and tuple(cfg.mpc.input_bound) == (2, 2)
+    assert cfg.identification.every == 5 and cfg.identification.zero_threshold == 0.01
+
+
+def test_shipped_companion_yaml_loads_and_matches_defaults():
+    cfg = load_pilot_config(REPO / "config" / "companion.yaml")
+    assert cfg.model is ModelKind.TFDE and cfg.state_estimator is StateEstimatorKind.KF
+    assert cfg == PilotConfig(model=ModelKind.TFDE, state_estimator=StateEstimatorKind.KF)
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("modle: TFDE\n", "modle: unknown key"),
+        ("model: TXDE\n", "model: expected one of"),
+        ("dt_s: fast\n", "dt_s: expected a number"),
+        ("dt_s: -0.1\n", "dt_s: expected a positive"),
+        ("identification: {every: 0}\n", "identification.every: expected an integer >= 1"),
+        ("identification: {evry: 5}\n", "identification.evry: unknown key"),
+        ("identification: {every: 2.5}\n", "identification.every: expected an integer"),
+        ("mpc: {horizon: 0}\n", "horizon"),
+        ("kalman: {initial_std: [1, 1, 1]}\n", "kalman.initial_std: expected 4 positive"),
+        ("exploration: 5\n", "exploration: expected a mapping"),
+        ("- a\n- b\n", "expected a mapping at the top level"),
+        ("model: [unclosed\n", "invalid YAML"),
+    ],
+)
+def test_bad_config_names_file_and_key(tmp_path, text, needle):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as exc:
+        load_pilot_config(path)
+    assert str(path) in str(exc.value)
+    assert needle in str(exc.value)
+
+
+def test_missing_file_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_pilot_config(tmp_path / "nope.yaml")
+
+
+def test_config_is_frozen():
+    cfg = PilotConfig()
+    with pytest.raises(AttributeError):
+        cfg.dt_s = 0.2  # type: ignore[misc]

@@ -1,0 +1,129 @@
+"""Closed-loop episodes in-process: the Pilot against the truth vehicle."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from companion.nav.config import ModelKind, PilotConfig, StateEstimatorKind
+from companion.nav.model import DisturbanceKind
+from simbridge.cli import main as simbridge_main
+from simbridge.sim.episode import run_episode
+from simbridge.sim.scenario import episode_streams, load_scenario
+
+DISTURBED = ["constant", "hcurrent", "vcurrent", "swirl"]
+
+
+def _run(name, model, *, seed=0, noise=0.0, estimator=StateEstimatorKind.NONE, **kw):
+    spec = load_scenario(name)
+    scenario = spec.resolve(episode_streams(seed), noise_std=noise)
+    cfg = PilotConfig(model=model, state_estimator=estimator)
+    return run_episode(scenario, cfg, seed=seed, **kw)
+
+
+def _relative_errors(true: dict, estimated: dict) -> dict:
+    out = {}
+    for key, value in true.items():
+        est = estimated[key]
+        if key == "alpha":
+            diff = math.remainder(est - value, 2 * math.pi)
+            out[key] = abs(diff) / (2 * math.pi)
+        else:
+            out[key] = abs(est - value) / max(abs(value), 1e-9)
+    return out
+
+
+@pytest.mark.parametrize("name", DISTURBED)
+def test_tfde_total_observation_reaches_detects_and_recovers(name):
+    result = _run(name, ModelKind.TFDE)
+    summary = result.summary()
+    assert summary["reached"], summary
+    assert summary["disturbance_detected"] == name
+    errors = _relative_errors(summary["true_params"], summary["disturbance_params"])
+    assert max(errors.values()) < 0.10, errors
+
+
+@pytest.mark.parametrize("model", list(ModelKind))
+def test_every_model_reaches_the_target_without_noise(model):
+    assert _run("constant", model).reached
+
+
+def test_same_seed_same_trajectory_and_commands():
+    a = _run("swirl", ModelKind.TFDE, seed=3, noise=0.1, estimator=StateEstimatorKind.KF)
+    b = _run("swirl", ModelKind.TFDE, seed=3, noise=0.1, estimator=StateEstimatorKind.KF)
+    np.testing.assert_array_equal(a.states, b.states)
+    np.testing.assert_array_equal(a.commands, b.commands)
+    c = _run("swirl", ModelKind.TFDE, seed=4, noise=0.1, estimator=StateEstimatorKind.KF)
+    assert not np.array_equal(a.observations[:5], c.observations[:5])
+
+
+def test_common_random_numbers_across_models():
+    k = _run("hcurrent", ModelKind.K, seed=5, noise=0.1)
+    t = _run("hcurrent", ModelKind.T, seed=5, noise=0.1)
+    assert k.scenario == t.scenario
+    # Exploration controls and observation noise are the same draws for every model.
+    e = PilotConfig().exploration.steps
+    np.testing.assert_array_equal(k.commands[:e], t.commands[:e])
+    np.testing.assert_array_equal(k.observations[:e], t.observations[:e])
+
+
+def test_known_model_reports_no_detection_and_no_model_error():
+    s = _run("none", ModelKind.K).summary()
+    assert s["disturbance_detected"] is None and s["model_error"] is None
+    assert s["true_disturbance"] == DisturbanceKind.NONE.value
+
+
+def test_burn_in_is_not_counted():
+    plain = _run("constant", ModelKind.TFDE, seed=1)
+    burned = _run("constant", ModelKind.TFDE, seed=1, burn_in_steps=100)
+    assert burned.reached
+    np.testing.assert_array_equal(burned.states[0], plain.states[0])
+    assert burned.steps < plain.steps  # no exploration inside the counted episode
+
+
+def test_cli_episode_json_has_the_issue_keys(capsys):
+    code = simbridge_main(
+        [
+            "episode",
+            "--scenario",
+            "swirl",
+            "--model",
+            "TFDE",
+            "--observation",
+            "partial",
+            "--state-estimator",
+            "kf",
+            "--seed",
+            "2",
+            "--json",
+        ]
+    )
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in (
+        "reached",
+        "steps",
+        "cost",
+        "disturbance_detected",
+        "disturbance_params",
+        "model_error",
+        "mpc_solve_us",
+        "fallbacks",
+        "deadline_misses",
+    ):
+        assert key in out
+    assert set(out["mpc_solve_us"]) >= {"p50", "p99"}
+    assert out["observation_noise_std"] == 0.1
+
+
+def test_cli_episode_readable_and_errors(capsys, tmp_path):
+    assert simbridge_main(["episode", "--scenario", "constant", "--model", "K"]) == 0
+    assert "reached the target" in capsys.readouterr().out
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("disturbance: {type: swirl, q: 1}\n")
+    assert simbridge_main(["episode", "--scenario", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "disturbance.q: unknown key" in err and str(bad) in err

@@ -1,0 +1,112 @@
+"""Scenario files: the documented shape, seeded sampling, rejection of bad files by key."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from companion.nav.model import DisturbanceKind
+from simbridge.errors import ScenarioError
+from simbridge.sim.scenario import episode_streams, load_scenario, parse_scenario, scenario_names
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_every_type_has_a_shipped_scenario_file():
+    assert set(scenario_names()) >= {k.value for k in DisturbanceKind}
+    for name in scenario_names():
+        spec = load_scenario(name)
+        assert spec.kind.value == name
+        assert spec.initial_state is not None
+
+
+def test_issue_example_parses_exactly():
+    spec = parse_scenario(
+        {
+            "disturbance": {"type": "swirl", "k": 1.2, "x0": 2.0, "y0": -3.0},
+            "initial_state": [7.0, 6.0, 0.0, -0.5],
+            "observation": {"noise_std": 0.1},
+        },
+        source="x.yaml",
+    )
+    sc = spec.resolve(episode_streams(0))
+    assert sc.disturbance.as_dict() == {"k": 1.2, "x0": 2.0, "y0": -3.0}
+    assert sc.initial_state == (7.0, 6.0, 0.0, -0.5) and sc.noise_std == 0.1
+    assert (sc.reach_radius_m, sc.fail_distance_m, sc.max_steps) == (1.0, 20.0, 500)
+
+
+def test_missing_values_are_sampled_with_the_seed_and_shared_across_specs():
+    spec = parse_scenario({"disturbance": {"type": "hcurrent"}}, source="h.yaml")
+    a = spec.resolve(episode_streams(7))
+    b = spec.resolve(episode_streams(7))
+    c = spec.resolve(episode_streams(8))
+    assert a == b and a != c
+    k, _y0, width = a.disturbance.params
+    assert -1.5 <= k <= 1.5 and width > 0
+    assert all(abs(v) <= 10 for v in a.initial_state[:2])
+    assert all(abs(v) <= 2 for v in a.initial_state[2:])
+    # A partly specified spec shares the other draws (common random numbers).
+    part = parse_scenario({"disturbance": {"type": "hcurrent", "k": 1.0}}, source="h.yaml")
+    pa = part.resolve(episode_streams(7))
+    assert (
+        pa.disturbance.params[1:] == a.disturbance.params[1:]
+        and pa.initial_state == a.initial_state
+    )
+
+
+def test_sampling_distributions_look_like_the_papers():
+    spec = parse_scenario({"disturbance": {"type": "vcurrent"}}, source="v.yaml")
+    draws = np.array([spec.resolve(episode_streams(s)).disturbance.params for s in range(400)])
+    assert abs(draws[:, 1].std() - 3.0) < 0.4 and abs(draws[:, 2].mean() - 5.0) < 0.2
+
+
+@pytest.mark.parametrize(
+    ("data", "needle"),
+    [
+        (
+            {"disturbance": {"type": "swirl", "k": 1, "x0": 0, "y0": 0, "w": 1}},
+            "disturbance.w: unknown key",
+        ),
+        ({"disturbance": {"type": "whirlpool"}}, "disturbance.type: expected one of"),
+        (
+            {"disturbance": {"type": "swirl", "k": "strong"}},
+            "disturbance.k: expected a finite number",
+        ),
+        (
+            {"disturbance": {"type": "hcurrent", "width": -1}},
+            "disturbance.width: expected a number > 0",
+        ),
+        (
+            {"disturbance": {"type": "none"}, "initial_state": [1, 2, 3]},
+            "initial_state: expected a list of 4",
+        ),
+        (
+            {"disturbance": {"type": "none"}, "observation": {"noise_std": -0.1}},
+            "observation.noise_std",
+        ),
+        ({"disturbance": {"type": "none"}, "episode": {"max_steps": 0}}, "episode.max_steps"),
+        ({"disturbance": {"type": "none"}, "dynamics": {"dt": 0}}, "dynamics.dt"),
+        ({"disturbance": {"type": "none"}, "extra": 1}, "scenario.extra: unknown key"),
+        ({"initial_state": [1, 2, 3, 4]}, "disturbance: missing"),
+    ],
+)
+def test_bad_scenarios_name_the_key(tmp_path, data, needle):
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(str(path))
+    assert str(path) in str(exc.value) and needle in str(exc.value)
+
+
+def test_unknown_name_lists_known_names():
+    with pytest.raises(ScenarioError, match="known: .*swirl"):
+        load_scenario("atlantis")
+
+
+def test_default_scenario_is_embedded():
+    spec = load_scenario(None)
+    assert spec.kind is DisturbanceKind.SWIRL and math.isclose(spec.params["k"], 1.2)

@@ -1,0 +1,591 @@
+"""simbridge.vehicle.autopilot and companion.runner in-process over memory links, fake clock."""
+
+from __future__ import annotations
+
+import math
+import sys
+import types
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from companion.errors import HandshakeTimeout
+from companion.mavlink.link import MavlinkLink
+from companion.mavlink.messages import (
+    MAV,
+    AutopilotVersion,
+    CommandAck,
+    CommandLong,
+    Heartbeat,
+    LocalPositionNed,
+    Odometry,
+    PositionTargetLocalNed,
+    SetpointLocalNed,
+    StatusText,
+)
+from companion.mavlink.transport import MemoryTransport
+from companion.runner import LinkSettings, Runner, RunnerState, exploration_rng
+from simbridge.sim.scenario import episode_streams, load_scenario, parse_scenario
+from simbridge.vehicle.autopilot import MODE_GUIDED, EpisodeStepper, Vehicle, VehicleSettings
+
+KEY = bytes(range(32))
+
+
+class FakeClock:
+    """Monotonic seconds that move only when told (or by ``auto_s`` on every read)."""
+
+    def __init__(self, auto_s: float = 0.0) -> None:
+        self.t = 1000.0
+        self.auto_s = auto_s
+
+    def __call__(self) -> float:
+        self.t += self.auto_s
+        return self.t
+
+
+class StubPilot:
+    def __init__(self, command=(0.5, -0.25)) -> None:
+        self.command = np.array(command, dtype=float)
+        self.observations: list[np.ndarray] = []
+        self.restarts = 0
+
+    def step(self, obs):
+        self.observations.append(obs.copy())
+        rec = SimpleNamespace(
+            state_estimate=obs, timing_s={"total": 1e-4}, mpc=None, deadline_missed=False
+        )
+        return self.command.copy(), rec
+
+    def restart(self) -> None:
+        self.restarts += 1
+
+
+def scenario(**episode):
+    data = {
+        "disturbance": {"type": "none"},
+        "initial_state": [3.0, 2.0, 0.5, 0.0],
+        "observation": {"noise_std": 0.0},
+    }
+    if episode:
+        data["episode"] = episode
+    return parse_scenario(data, source="test").resolve(episode_streams(0))
+
+
+def _connect(a: MemoryTransport, b: MemoryTransport) -> None:
+    a.other, b.other = b, a
+
+
+class Loop:
+    """A vehicle and (optionally) a runner on one fake clock."""
+
+    def __init__(
+        self,
+        *,
+        sc=None,
+        lockstep=True,
+        pilot=None,
+        key=None,
+        seed=0,
+        vehicle_settings=None,
+        link_settings=None,
+        runner=True,
+    ):
+        self.clock = FakeClock()
+        self.key = key
+        self.events: list[str] = []
+        self.va = MemoryTransport("vehicle")
+        self.vlink = MavlinkLink(self.va, 1, 1, signing_key=key, clock=self.clock)
+        sc = sc if sc is not None else scenario(max_steps=10_000, reach_radius=1e-6)
+        vs = vehicle_settings or VehicleSettings(lockstep=lockstep)
+        stepper = EpisodeStepper(sc, noise_rng=episode_streams(seed).noise)
+        self.vehicle = Vehicle(
+            self.vlink,
+            stepper,
+            settings=vs,
+            clock=self.clock,
+            say=lambda lvl, text: self.events.append(text),
+        )
+        self.link_settings = link_settings or LinkSettings()
+        self.runner = None
+        self.pilot = pilot or StubPilot()
+        if runner:
+            self.runner = self.new_runner(self.pilot)
+
+    def new_runner(self, pilot):
+        transport = MemoryTransport("companion")
+        _connect(self.va, transport)
+        link = MavlinkLink(
+            transport, 1, 191, signing_key=self.key, signing_link_id=1, clock=self.clock
+        )
+        self.runner = Runner(
+            link,
+            pilot,
+            dt_s=0.1,
+            settings=self.link_settings,
+            clock=self.clock,
+            say=lambda lvl, text: self.events.append(text),
+        )
+        return self.runner
+
+    def run(self, seconds, *, dt=0.01, vehicle=True, runner=True, until=None):
+        end = self.clock.t + seconds
+        while self.clock.t < end:
+            if vehicle:
+                self.vehicle.poll(0.0)
+            if runner and self.runner is not None:
+                self.runner.poll(0.0)
+            if until is not None and until():
+                return True
+            self.clock.t += dt
+        return False
+
+
+class FakeCompanion:
+    """Hand-written MAVLink from system 1 / component 191 straight into a vehicle."""
+
+    def __init__(self, loop: Loop, *, sysid=1, compid=191, key=None):
+        self.loop = loop
+        self.transport = MemoryTransport("fake")
+        _connect(loop.va, self.transport)
+        self.link = MavlinkLink(self.transport, sysid, compid, signing_key=key, clock=loop.clock)
+
+    def send(self, *messages):
+        self.link.send(*messages)
+        self.loop.vehicle.poll(0.0)
+        return self.link.recv()
+
+    def command(self, command, *params):
+        p = (tuple(float(x) for x in params) + (0.0,) * 7)[:7]
+        return self.send(CommandLong(command, p, 1, 1))
+
+    def guided_and_armed(self):
+        self.command(MAV.MAV_CMD_DO_SET_MODE, 1, MODE_GUIDED)
+        self.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+    def setpoint(self, t_ms=0, *, accel=(0.5, 0.5, 0.0), velocity=None, frame=1, mask=None):
+        if velocity is not None:
+            sp = SetpointLocalNed(t_ms, 1, 1, frame, mask or 0x0DC7, velocity_m_s=velocity)
+        else:
+            sp = SetpointLocalNed(t_ms, 1, 1, frame, mask or 0x0C3F, accel_m_s2=accel)
+        return self.send(sp)
+
+
+def acks(inbound):
+    return [
+        (i.message.command, i.message.result) for i in inbound if isinstance(i.message, CommandAck)
+    ]
+
+
+def of_type(inbound, cls):
+    return [i.message for i in inbound if isinstance(i.message, cls)]
+
+
+# --------------------------------------------------------------------------- determinism
+
+
+def test_episode_stepper_follows_run_episode_exactly():
+    from companion.nav.config import load_pilot_config
+    from companion.nav.pilot import Pilot
+    from simbridge.sim.episode import run_episode
+
+    seed = 0
+    sc = load_scenario("swirl").resolve(episode_streams(seed))
+    config = load_pilot_config(None)
+    ref = run_episode(sc, config, seed=seed, wire_float32=True)
+    streams = episode_streams(seed)
+    stepper = EpisodeStepper(sc, noise_rng=streams.noise)
+    pilot = Pilot(config, rng=streams.exploration)
+    while not stepper.done:
+        u, _ = pilot.step(stepper.observe())
+        stepper.advance(u)
+    assert stepper.n == ref.steps and stepper.reached == ref.reached
+    np.testing.assert_array_equal(np.array(stepper.states), ref.states)
+    assert stepper.cost == ref.cost
+
+
+def test_lockstep_over_a_signed_memory_link_equals_run_episode():
+    from companion.nav.config import load_pilot_config
+    from companion.nav.pilot import Pilot
+    from simbridge.sim.episode import run_episode
+
+    seed = 3
+    sc = load_scenario("swirl").resolve(episode_streams(seed))
+    config = load_pilot_config(None)
+    ref = run_episode(sc, config, seed=seed, wire_float32=True)
+    loop = Loop(sc=sc, key=KEY, seed=seed, pilot=Pilot(config, rng=exploration_rng(seed)))
+    assert loop.run(30.0, dt=0.001, until=lambda: loop.vehicle.stepper.done)
+    s = loop.vehicle.summary()
+    np.testing.assert_array_equal(np.array(s["states"]), ref.states)
+    assert s["steps"] == ref.steps and s["reached"] == ref.reached
+    assert s["setpoints_applied"] == ref.steps
+    assert s["late_setpoints"] == s["missing_setpoints"] == s["failsafes"] == 0
+    assert loop.runner.steps == ref.steps
+
+
+def test_exploration_rng_is_the_episode_exploration_stream():
+    a = exploration_rng(42).uniform(-2, 2, size=(5, 2))
+    b = episode_streams(42).exploration.uniform(-2, 2, size=(5, 2))
+    np.testing.assert_array_equal(a, b)
+
+
+# --------------------------------------------------------------------------- vehicle
+
+
+def test_every_command_long_is_acknowledged():
+    loop = Loop(runner=False)
+    fc = FakeCompanion(loop)
+    assert acks(fc.command(12345)) == [(12345, MAV.MAV_RESULT_UNSUPPORTED)]
+    assert acks(fc.command(MAV.MAV_CMD_DO_SET_MODE, 1, 99)) == [(176, MAV.MAV_RESULT_DENIED)]
+    assert acks(fc.command(MAV.MAV_CMD_DO_SET_MODE, math.nan, 4)) == [(176, MAV.MAV_RESULT_DENIED)]
+    assert acks(fc.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1e5)) == [
+        (511, MAV.MAV_RESULT_DENIED)
+    ]
+    got = fc.command(MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert acks(got) == [(512, MAV.MAV_RESULT_ACCEPTED)] and of_type(got, AutopilotVersion)
+    got = fc.command(MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    assert of_type(got, LocalPositionNed)[0].time_boot_ms == 0
+    assert acks(fc.command(MAV.MAV_CMD_DO_SET_MODE, 1, MODE_GUIDED)) == [(176, 0)]
+    got = fc.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert acks(got) == [(400, 0)]
+    hb = of_type(got, Heartbeat)[-1]
+    assert hb.armed and hb.custom_mode == MODE_GUIDED and hb.type == MAV.MAV_TYPE_SUBMARINE
+    assert hb.autopilot == MAV.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert loop.vehicle.handler_errors == 0
+
+
+def test_message_interval_disables_and_restores_a_stream():
+    loop = Loop(runner=False)
+    fc = FakeCompanion(loop)
+    assert acks(fc.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_ODOMETRY, -1)) == [
+        (511, 0)
+    ]
+    loop.clock.t += 0.2
+    assert not of_type(fc.send(), Odometry)
+    fc.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_ODOMETRY, 0)
+    loop.clock.t += 0.2
+    assert of_type(fc.send(), Odometry)
+
+
+def test_invalid_setpoints_are_rejected_and_never_applied():
+    loop = Loop(runner=False)
+    fc = FakeCompanion(loop)
+    fc.guided_and_armed()
+    for accel in (
+        (math.nan, 0.0, 0.0),
+        (math.inf, 0.0, 0.0),
+        (0.0, -25.0, 0.0),
+        (0.0, 0.0, math.nan),
+    ):
+        fc.setpoint(0, accel=accel)
+    fc.setpoint(0, frame=MAV.MAV_FRAME_BODY_NED)
+    fc.setpoint(0, mask=0x0FFF)
+    fc.setpoint(0, velocity=(math.nan, 0.0, 0.0))
+    fc.setpoint(0, velocity=(11.0, 0.0, 0.0))
+    fc.setpoint(500)  # a future state, in lockstep
+    v = loop.vehicle
+    assert v.link.counters.rejected_setpoint == 9
+    assert v.stepper.n == 0 and v.setpoints_applied == 0
+    got = fc.setpoint(0, accel=(5.0, -0.5, 0.0))  # valid, saturated to the actuator limit
+    assert v.stepper.n == 1
+    np.testing.assert_array_equal(v.stepper.commands[-1], [2.0, -0.5])
+    echo = of_type(got, PositionTargetLocalNed)[0]
+    assert echo.time_boot_ms == 0 and echo.accel_m_s2[0] == 5.0
+    assert of_type(got, LocalPositionNed)[0].time_boot_ms == 100
+    assert v.handler_errors == 0
+
+
+def test_velocity_setpoints_use_a_deadbeat_loop():
+    loop = Loop(runner=False)
+    fc = FakeCompanion(loop)
+    fc.guided_and_armed()
+    fc.setpoint(0, velocity=(0.6, 0.1, 0.0))
+    v0 = loop.vehicle.stepper.states[0][2:]
+    expected = np.clip((np.array([0.6, 0.1]) - v0) / 0.1, -2.0, 2.0)
+    np.testing.assert_allclose(loop.vehicle.stepper.commands[-1], expected, atol=1e-6)
+
+
+def test_setpoints_are_ignored_unless_armed_in_guided():
+    loop = Loop(runner=False)
+    fc = FakeCompanion(loop)
+    fc.setpoint(0)
+    fc.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)  # armed but MANUAL
+    fc.setpoint(0)
+    assert loop.vehicle.setpoints_ignored == 2 and loop.vehicle.stepper.n == 0
+
+
+def test_foreign_systems_are_ignored_and_the_gcs_is_answered():
+    loop = Loop(runner=False)
+    stranger = FakeCompanion(loop, sysid=7)
+    assert acks(stranger.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)) == []
+    assert not loop.vehicle.armed and loop.vlink.counters.ignored_foreign == 1
+    gcs = FakeCompanion(loop, sysid=255, compid=190)
+    assert acks(gcs.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)) == [(400, 0)]
+    assert loop.vehicle.armed
+
+
+def test_unsigned_commands_are_rejected_with_signing():
+    loop = Loop(runner=False, key=KEY)
+    plain = FakeCompanion(loop)
+    plain.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    wrong = FakeCompanion(loop, key=bytes(32))
+    wrong.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert not loop.vehicle.armed
+    c = loop.vlink.counters
+    assert c.rejected_unsigned == 1 and c.rejected_bad_signature == 1
+
+
+def test_realtime_counts_late_and_missing_setpoints():
+    loop = Loop(lockstep=False, runner=False)
+    fc = FakeCompanion(loop)
+    fc.guided_and_armed()
+    fc.setpoint(0)
+    loop.clock.t += 0.1
+    fc.send()  # tick: step 0 integrated with the on-time setpoint
+    loop.clock.t += 0.1
+    fc.send()  # tick: no answer for state 1 -> missing, latest setpoint applies
+    fc.setpoint(100)  # an answer to state 1, now that state 2 is current -> late
+    v = loop.vehicle
+    assert v.stepper.n == 2 and v.setpoints_applied == 2
+    assert v.missing_setpoints == 1 and v.late_setpoints == 1
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.lists(
+        st.one_of(
+            st.binary(max_size=200),
+            st.tuples(
+                st.integers(0, 1000),
+                st.lists(
+                    st.floats(allow_nan=True, allow_infinity=True, width=32), min_size=7, max_size=7
+                ),
+            ),
+            st.tuples(
+                st.integers(0, 2**16 - 1),
+                st.integers(0, 20),
+                st.floats(allow_nan=True, allow_infinity=True, width=32),
+            ),
+        ),
+        max_size=20,
+    )
+)
+def test_the_vehicle_survives_anything(items):
+    loop = Loop(runner=False)
+    fc = FakeCompanion(loop)
+    fc.guided_and_armed()
+    for item in items:
+        if isinstance(item, bytes):
+            loop.va.inject(item)
+            loop.vehicle.poll(0.0)
+        elif len(item) == 2:
+            fc.send(CommandLong(item[0], tuple(item[1]), 1, 1))
+        else:
+            mask, frame, value = item
+            fc.send(
+                SetpointLocalNed(0, 1, 1, frame, mask, (value,) * 3, (value,) * 3, (value,) * 3)
+            )
+    assert loop.vehicle.handler_errors == 0
+    assert all(np.all(np.isfinite(s)) for s in loop.vehicle.stepper.states)
+
+
+# --------------------------------------------------------------------------- failsafes
+
+
+def test_failsafes_then_a_new_companion_resumes_control():
+    loop = Loop(lockstep=False)
+    assert loop.run(3.0, until=lambda: loop.vehicle.setpoints_applied >= 10)
+    v = loop.vehicle
+    # the companion dies: nothing from it any more
+    assert loop.run(1.2, runner=False, until=lambda: v.failsafe)
+    assert v.armed and v._system_status() == MAV.MAV_STATE_CRITICAL
+    assert any("no setpoint" in e for e in loop.events)
+    applied = v.setpoints_applied
+    assert loop.run(5.0, runner=False, until=lambda: not v.armed)
+    assert any("heartbeat" in e and "disarmed" in e for e in loop.events)
+    assert v.failsafe_counts == {"setpoint": 1, "heartbeat": 1}
+    assert 8 <= v.missing_setpoints <= 12  # the second of silence before the failsafe
+    # a new companion process
+    loop.new_runner(StubPilot())
+    assert loop.run(3.0, until=lambda: v.setpoints_applied >= applied + 10)
+    assert v.armed and not v.failsafe and v._system_status() == MAV.MAV_STATE_ACTIVE
+
+
+def test_runner_velocity_mode_sends_estimate_plus_accel_times_dt():
+    from companion.runner import SetpointMode
+
+    loop = Loop(
+        pilot=StubPilot((1.0, -1.0)),
+        link_settings=LinkSettings(setpoint_mode=SetpointMode.VELOCITY),
+    )
+    assert loop.run(1.0, until=lambda: loop.vehicle.stepper.n >= 3)
+    v = loop.vehicle.stepper
+    obs0 = v.observations[0]
+    expected = obs0[2:] + np.array([1.0, -1.0]) * 0.1  # v̂ + a·dt (v̂ = o_n for the stub)
+    np.testing.assert_allclose(
+        v.commands[0], np.clip((expected - v.states[0][2:]) / 0.1, -2, 2), atol=1e-5
+    )
+    assert loop.vlink.counters.rejected_setpoint == 0
+
+
+def test_runner_link_loss_then_handshake_again_and_pilot_restart():
+    loop = Loop(lockstep=False)
+    r = loop.runner
+    assert loop.run(2.0, until=lambda: r.steps >= 5)
+    assert loop.run(1.5, vehicle=False, until=lambda: r.state is RunnerState.WAITING)
+    assert r.link_losses == 1 and any("link lost" in e for e in loop.events)
+    steps = r.steps
+    assert loop.run(3.0, until=lambda: r.steps >= steps + 5)
+    assert r.handshakes == 2 and loop.pilot.restarts == 1
+
+
+def test_runner_gives_a_clear_handshake_timeout():
+    clock = FakeClock()
+    a, b = MemoryTransport.pair()
+    vehicle = MavlinkLink(a, 1, 1, clock=clock)
+    runner = Runner(
+        MavlinkLink(b, 1, 191, clock=clock),
+        StubPilot(),
+        dt_s=0.1,
+        settings=LinkSettings(ack_timeout_s=0.1, retries=2, max_handshake_failures=1),
+        clock=clock,
+        say=lambda *_: None,
+    )
+    vehicle.send(Heartbeat(12, 3))  # a vehicle that never acknowledges
+    with pytest.raises(HandshakeTimeout, match="stream interval after 2 tries"):
+        for _ in range(100):
+            vehicle.send(LocalPositionNed(0, 1.0, 1.0))
+            runner.poll(0.0)
+            clock.t += 0.05
+
+
+def test_runner_steps_once_per_observation():
+    loop = Loop()
+    r = loop.runner
+    assert loop.run(1.0, until=lambda: r.state is RunnerState.ACTIVE)
+    vehicle_side = MavlinkLink(MemoryTransport(), 1, 1)  # frames as the vehicle would send
+    before = len(loop.pilot.observations)
+    obs = LocalPositionNed(777_000, 1.0, 2.0, 0.0, 0.1, 0.2, 0.0)
+    for _ in range(3):
+        r.link.transport.inject(
+            vehicle_side.encode(obs, Odometry(777_000_000, (1, 2, 0), (0.1, 0.2, 0)))
+        )
+        r.poll(0.0)
+    assert len(loop.pilot.observations) == before + 1
+    assert r.setpoints_resent >= 2
+
+
+def test_runner_pauses_when_the_operator_disarms_and_resumes_on_rearm():
+    loop = Loop(lockstep=False)
+    r = loop.runner
+    assert loop.run(2.0, until=lambda: r.steps >= 3)
+    gcs = MavlinkLink(MemoryTransport(), 255, 190)
+    loop.va.inject(gcs.encode(CommandLong(400, (0.0,) * 7, 1, 1)))  # operator disarms
+    assert loop.run(1.5, until=lambda: r.state is RunnerState.PAUSED)
+    steps = r.steps
+    loop.run(0.5)
+    assert r.steps == steps  # no stepping while paused
+    loop.va.inject(gcs.encode(CommandLong(400, (1.0,) + (0.0,) * 6, 1, 1)))  # and re-arms
+    assert loop.run(2.0, until=lambda: r.steps >= steps + 3)
+    assert loop.pilot.restarts == 1 and r.handshakes == 1
+
+
+def test_runner_notices_a_restarted_vehicle():
+    loop = Loop(lockstep=False)
+    r = loop.runner
+    assert loop.run(2.0, until=lambda: r.steps >= 5)
+    restarted = Loop(lockstep=False, runner=False)
+    restarted.clock = loop.clock
+    new = Vehicle(
+        MavlinkLink(restarted.va, 1, 1, clock=loop.clock),
+        EpisodeStepper(scenario(max_steps=10_000), noise_rng=np.random.default_rng(0)),
+        settings=VehicleSettings(),
+        clock=loop.clock,
+        say=lambda *_: None,
+    )
+    _connect(restarted.va, r.link.transport)
+    loop.vehicle = new
+    assert loop.run(3.0, until=lambda: r.vehicle_restarts == 1 and r.state is RunnerState.ACTIVE)
+    assert loop.run(2.0, until=lambda: new.setpoints_applied >= 3)
+
+
+def test_runner_ignores_spoofed_telemetry_with_signing():
+    loop = Loop(key=KEY)
+    r = loop.runner
+    assert loop.run(1.0, until=lambda: r.steps >= 1)
+    spoofer = MavlinkLink(MemoryTransport(), 1, 1)  # unsigned, claims to be the vehicle
+    r.link.transport.inject(spoofer.encode(LocalPositionNed(999_000, 50.0, 50.0)))
+    other = MavlinkLink(MemoryTransport(), 2, 1, signing_key=KEY)  # another system
+    r.link.transport.inject(other.encode(LocalPositionNed(999_000, 50.0, 50.0)))
+    r.poll(0.0)
+    assert all(abs(o[0]) < 20 for o in loop.pilot.observations)
+    c = r.link.counters
+    assert c.rejected_unsigned == 1 and c.ignored_foreign == 1
+
+
+def test_shutdown_disarms_the_vehicle():
+    loop = Loop()
+    r = loop.runner
+    assert loop.run(1.0, until=lambda: r.steps >= 2)
+    loop.clock.auto_s = 0.01  # _disarm waits on the clock; nobody answers in this thread
+    r.shutdown()
+    loop.clock.auto_s = 0.0
+    loop.vehicle.poll(0.0)
+    assert not loop.vehicle.armed
+    assert any("disarmed" in e for e in loop.events)
+
+
+def test_statustext_on_events_and_summary_keys():
+    loop = Loop()
+    got = []
+    loop.run(1.0, until=lambda: loop.runner.steps >= 2)
+    for data in loop.va.sent:
+        got += MavlinkLink(MemoryTransport(), 255, 190)._mav.parse_buffer(data) or []
+    texts = [m.text for m in got if m.get_type() == "STATUSTEXT"]
+    assert "armed" in texts and "mode GUIDED" in texts
+    s = loop.vehicle.summary()
+    for key in ("reached", "steps", "cost", "setpoints_applied", "late_setpoints", "failsafes"):
+        assert key in s
+    for key in (
+        "received",
+        "bad_data",
+        "rejected_signature",
+        "ignored_foreign",
+        "rejected_setpoint",
+    ):
+        assert key in s["link"]
+    assert isinstance(StatusText(0, "x"), StatusText)
+
+
+# --------------------------------------------------------------------------- CLIs
+
+
+def test_simbridge_registers_run_demo_and_bench_loop():
+    from simbridge.cli import build_parser
+
+    parser, handlers = build_parser()
+    assert {"run", "demo", "bench-loop"} <= set(handlers)
+    args = parser.parse_args(
+        ["run", "--out", "udpout:127.0.0.1:1", "--out", "udpout:127.0.0.1:2", "--lockstep"]
+    )
+    assert args.out == ["udpout:127.0.0.1:1", "udpout:127.0.0.1:2"] and args.lockstep
+
+
+def test_companion_inspect_dispatches_to_its_module(monkeypatch):
+    from companion import cli
+
+    seen = []
+    fake = types.ModuleType("companion.log.inspect")
+    fake.main = lambda argv: seen.append(argv) or 7
+    monkeypatch.setitem(sys.modules, "companion.log.inspect", fake)
+    assert cli.main(["inspect", "log.mcap", "--json"]) == 7
+    assert seen == [["log.mcap", "--json"]]
+
+
+def test_companion_parser_defaults():
+    from companion.cli import build_parser
+
+    args = build_parser().parse_args([])
+    assert args.udp is None and args.setpoint == "accel" and args.log_dir == "logs"
