@@ -2,7 +2,7 @@
 # 5 disturbances x 100 initial states x 3 (observation, state estimator) x 4 models = 6,000
 # episodes.  Common random numbers: one seed per (disturbance, initial state) gives every model
 # and every observation setting the same disturbance parameters, initial state, observation
-# noise and exploration controls (see simbridge/sweep.py).
+# noise and exploration controls (see simbridge/experiments/tasks.py).
 # Run: simbridge sweep config/experiments/paper.yaml --out runs/paper
 name: paper
 description: >

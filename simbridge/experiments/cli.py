@@ -63,7 +63,8 @@ def register(
 
 def sweep_main(args: argparse.Namespace) -> int:
     from simbridge.errors import ExperimentError
-    from simbridge.experiments.sweep import load_experiment, run_sweep
+    from simbridge.experiments.spec import load_experiment
+    from simbridge.experiments.sweep import run_sweep
 
     if args.scheduler is not None and args.workers is not None:
         raise ExperimentError("--workers and --scheduler exclude each other (Dask sizes itself)")

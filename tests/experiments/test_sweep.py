@@ -13,16 +13,10 @@ import yaml
 
 from simbridge.cli import main as simbridge_main
 from simbridge.errors import ExperimentError
-from simbridge.experiments.sweep import (
-    COLUMN_NAMES,
-    TIMING_COLUMNS,
-    Progress,
-    expand,
-    load_experiment,
-    parse_experiment,
-    read_rows,
-    run_sweep,
-)
+from simbridge.experiments.progress import Progress
+from simbridge.experiments.spec import load_experiment, parse_experiment
+from simbridge.experiments.sweep import run_sweep
+from simbridge.experiments.tasks import COLUMN_NAMES, TIMING_COLUMNS, expand, read_rows
 
 REPO = Path(__file__).resolve().parents[2]
 EXPERIMENTS = REPO / "config" / "experiments"
