@@ -132,51 +132,32 @@ def run_bench(*, seeds: int = 4, slsqp_every: int = 10) -> dict[str, Any]:
     seed_range = range(seeds)
     out: dict[str, Any] = {"machine": _machine(), "versions": _versions()}
     out.update(_mpc_comparison(seed_range, slsqp_every))
-    pilot: dict[str, Any] = {}
-    pilot_cpu: dict[str, Any] = {}
-    updates: dict[str, list[float]] = {
-        "TFDE": [], "TCDE": [], "TFDE_step": [], "TCDE_step": [], "TFDE_cpu": [], "FDE": []
+    records = {
+        model: [rec for ep in _episodes(model, seeds=seed_range, noise=0.1, estimator="kf")
+                for rec in ep.records]
+        for model in ("K", "TFDE", "TCDE")
     }  # fmt: skip
-    for model in ("K", "TFDE", "TCDE"):
-        step_s: list[float] = []
-        step_cpu_s: list[float] = []
-        for ep in _episodes(model, seeds=seed_range, noise=0.1, estimator="kf"):
-            step_s.extend(rec.timing_s["total"] for rec in ep.records)
-            step_cpu_s.extend(rec.timing_s["total_cpu"] for rec in ep.records)
-            updates["FDE"].extend(
-                rec.timing_s["fde"]
-                for rec in ep.records
-                if rec.disturbance_update and model == "TFDE"
-            )
-            updates["TFDE_cpu"].extend(
-                rec.timing_s["disturbance_fit_cpu"]
-                for rec in ep.records
-                if rec.disturbance_update and model == "TFDE"
-            )
-            if model in updates:
-                updates[model].extend(
-                    rec.timing_s["disturbance_fit"] for rec in ep.records if rec.disturbance_update
-                )
-                updates[model + "_step"].extend(
-                    rec.timing_s["identify"] for rec in ep.records if rec.disturbance_update
-                )
-        if model != "TCDE":
-            pilot[model] = _pct(step_s, 1e6)
-            pilot_cpu[model] = _pct(step_cpu_s, 1e6)
-    out["pilot_step_us"] = pilot
+
+    def timing(model: str, key: str, scale: float, *, updates_only: bool = True) -> dict:
+        """Percentiles of ``timing_s[key]`` over a model's steps (its re-estimation steps)."""
+        recs = records[model]
+        return _pct(
+            [r.timing_s[key] for r in recs if r.disturbance_update or not updates_only], scale
+        )
+
+    out["pilot_step_us"] = {m: timing(m, "total", 1e6, updates_only=False) for m in ("K", "TFDE")}
     # CPU time of the calling thread: what the step costs, without the waits for a core that
     # a loaded machine adds to the wall-clock figures.
-    out["pilot_step_cpu_us"] = pilot_cpu
-    out["fde_update_cpu_ms"] = _pct(updates["TFDE_cpu"], 1e3)
-    # The FDE of Algorithm 1 (fits of the four families, warm-started, selection) ...
-    out["fde_update_ms"] = _pct(updates["FDE"], 1e3)
-    # ... and our default's whole disturbance update: that FDE seeding the joint refinement.
-    out["disturbance_update_ms"] = _pct(updates["TFDE"], 1e3)
-    out["cde_update_ms"] = _pct(updates["TCDE"], 1e3)
-    out["reestimation_step_ms"] = {
-        "TFDE": _pct(updates["TFDE_step"], 1e3),
-        "TCDE": _pct(updates["TCDE_step"], 1e3),
+    out["pilot_step_cpu_us"] = {
+        m: timing(m, "total_cpu", 1e6, updates_only=False) for m in ("K", "TFDE")
     }
+    out["fde_update_cpu_ms"] = timing("TFDE", "disturbance_fit_cpu", 1e3)
+    # The FDE of Algorithm 1 (fits of the four families, warm-started, selection) ...
+    out["fde_update_ms"] = timing("TFDE", "fde", 1e3)
+    # ... and our default's whole disturbance update: that FDE seeding the joint refinement.
+    out["disturbance_update_ms"] = timing("TFDE", "disturbance_fit", 1e3)
+    out["cde_update_ms"] = timing("TCDE", "disturbance_fit", 1e3)
+    out["reestimation_step_ms"] = {m: timing(m, "identify", 1e3) for m in ("TFDE", "TCDE")}
     out["wall_s"] = round(time.perf_counter() - t_start, 1)
     return out
 

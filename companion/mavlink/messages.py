@@ -15,6 +15,7 @@ GLOBAL_POSITION_INT carry latitude/longitude: :func:`local_to_global_deg` and
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -252,140 +253,131 @@ def _t3(a: Any, b: Any, c: Any) -> tuple[float, float, float]:
     return (float(a), float(b), float(c))
 
 
+def _text(raw: Any) -> str:
+    return raw.decode("utf-8", "replace") if isinstance(raw, bytes) else str(raw)
+
+
+def _sim_state_args(msg: SimState) -> tuple[Any, ...]:
+    lat, lon = local_to_global_deg(msg.x_m, msg.y_m)
+    return (
+        1.0, 0.0, 0.0, 0.0,                         # q1..q4: level, heading north
+        0.0, 0.0, 0.0,                              # roll, pitch, yaw
+        msg.xacc_m_s2, msg.yacc_m_s2, 0.0, *_ZERO3,  # accelerations, gyros
+        lat, lon, 0.0, 0.0, 0.0,                    # position, alt, std devs
+        msg.vx_m_s, msg.vy_m_s, 0.0,                # vn, ve, vd
+        int(round(lat * 1e7)), int(round(lon * 1e7)),
+    )
+
+
+def _sim_state(w: Any) -> SimState:
+    north, east = global_to_local_m(w.lat, w.lon)
+    return SimState(north, east, w.vn, w.ve, w.xacc, w.yacc)
+
+
+@dataclass(frozen=True, slots=True)
+class _Codec:
+    """One message type: its dialect name (``heartbeat`` -> ``mav.heartbeat_encode`` and
+    ``MAVLINK_MSG_ID_HEARTBEAT``), our dataclass -> the encoder's positional arguments (the
+    XML's field order), and the parsed dialect message -> our dataclass."""
+
+    wire: str
+    kind: type | None  # None: decoded into another type and never sent (COMMAND_INT)
+    args: Callable[[Any], tuple[Any, ...]] | None
+    decode: Callable[[Any], Message]
+
+
+_ZERO3 = (0.0, 0.0, 0.0)
+
+# fmt: off
+_CODECS: tuple[_Codec, ...] = (
+    _Codec("heartbeat", Heartbeat,
+           lambda m: (m.type, m.autopilot, m.base_mode, m.custom_mode, m.system_status),
+           lambda w: Heartbeat(w.type, w.autopilot, w.base_mode, w.custom_mode,
+                               w.system_status)),
+    _Codec("local_position_ned", LocalPositionNed,
+           lambda m: (m.time_boot_ms, m.x_m, m.y_m, m.z_m, m.vx_m_s, m.vy_m_s, m.vz_m_s),
+           lambda w: LocalPositionNed(w.time_boot_ms, w.x, w.y, w.z, w.vx, w.vy, w.vz)),
+    _Codec("set_position_target_local_ned", SetpointLocalNed,
+           lambda m: (m.time_boot_ms, m.target_system, m.target_component, m.frame, m.type_mask,
+                      *m.position_m, *m.velocity_m_s, *m.accel_m_s2, 0.0, 0.0),
+           lambda w: SetpointLocalNed(w.time_boot_ms, w.target_system, w.target_component,
+                                      w.coordinate_frame, w.type_mask, _t3(w.x, w.y, w.z),
+                                      _t3(w.vx, w.vy, w.vz), _t3(w.afx, w.afy, w.afz))),
+    _Codec("position_target_local_ned", PositionTargetLocalNed,
+           lambda m: (m.time_boot_ms, m.frame, m.type_mask,
+                      *m.position_m, *m.velocity_m_s, *m.accel_m_s2, 0.0, 0.0),
+           lambda w: PositionTargetLocalNed(w.time_boot_ms, w.coordinate_frame, w.type_mask,
+                                            _t3(w.x, w.y, w.z), _t3(w.vx, w.vy, w.vz),
+                                            _t3(w.afx, w.afy, w.afz))),
+    _Codec("command_long", CommandLong,
+           lambda m: (m.target_system, m.target_component, m.command, m.confirmation, *m.params),
+           lambda w: CommandLong(w.command, (w.param1, w.param2, w.param3, w.param4, w.param5,
+                                             w.param6, w.param7),
+                                 w.target_system, w.target_component, w.confirmation)),
+    _Codec("command_int", None, None,
+           lambda w: CommandLong(w.command, (w.param1, w.param2, w.param3, w.param4,
+                                             float(w.x), float(w.y), w.z),
+                                 w.target_system, w.target_component, 0)),
+    _Codec("command_ack", CommandAck,
+           lambda m: (m.command, m.result, 0, 0, m.target_system, m.target_component),
+           lambda w: CommandAck(w.command, w.result, w.target_system, w.target_component)),
+    _Codec("odometry", Odometry,
+           lambda m: (m.time_usec, MAV.MAV_FRAME_LOCAL_NED, MAV.MAV_FRAME_LOCAL_NED,
+                      *m.position_m, [1.0, 0.0, 0.0, 0.0], *m.velocity_m_s, *_ZERO3,
+                      list(m.pose_covariance), list(m.velocity_covariance), 0,
+                      MAV.MAV_ESTIMATOR_TYPE_NAIVE, 100),
+           lambda w: Odometry(w.time_usec, _t3(w.x, w.y, w.z), _t3(w.vx, w.vy, w.vz),
+                              tuple(w.pose_covariance), tuple(w.velocity_covariance))),
+    _Codec("sim_state", SimState, _sim_state_args, _sim_state),
+    _Codec("system_time", SystemTime,
+           lambda m: (m.time_unix_usec, m.time_boot_ms),
+           lambda w: SystemTime(w.time_unix_usec, w.time_boot_ms)),
+    _Codec("sys_status", SysStatus,
+           lambda m: (m.sensors_present, m.sensors_enabled, m.sensors_health, m.load_permille,
+                      m.voltage_battery_mv, -1, m.battery_remaining_pct, m.drop_rate_comm,
+                      min(m.errors_comm, 65535), 0, 0, 0, 0),
+           lambda w: SysStatus(w.onboard_control_sensors_present,
+                               w.onboard_control_sensors_enabled,
+                               w.onboard_control_sensors_health, w.load, w.voltage_battery,
+                               w.battery_remaining, w.drop_rate_comm, w.errors_comm)),
+    _Codec("statustext", StatusText,
+           lambda m: (m.severity, m.text.encode("utf-8")[:50]),
+           lambda w: StatusText(w.severity, _text(w.text))),
+    _Codec("attitude", Attitude,
+           lambda m: (m.time_boot_ms, m.roll_rad, m.pitch_rad, m.yaw_rad, *_ZERO3),
+           lambda w: Attitude(w.time_boot_ms, w.roll, w.pitch, w.yaw)),
+    _Codec("global_position_int", GlobalPositionInt,
+           lambda m: (m.time_boot_ms, m.lat_e7, m.lon_e7, m.alt_mm, m.relative_alt_mm,
+                      m.vx_cm_s, m.vy_cm_s, 0, m.heading_cdeg),
+           lambda w: GlobalPositionInt(w.time_boot_ms, w.lat, w.lon, w.alt, w.relative_alt,
+                                       w.vx, w.vy, w.hdg)),
+    _Codec("set_mode", SetMode,
+           lambda m: (m.target_system, m.base_mode, m.custom_mode),
+           lambda w: SetMode(w.target_system, w.base_mode, w.custom_mode)),
+    _Codec("autopilot_version", AutopilotVersion,
+           lambda m: (m.capabilities, m.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                      0, 0, 0),
+           lambda w: AutopilotVersion(w.capabilities, w.flight_sw_version)),
+)
+# fmt: on
+
+_DECODERS: dict[int, Callable[[Any], Message]] = {
+    getattr(MAV, f"MAVLINK_MSG_ID_{c.wire.upper()}"): c.decode for c in _CODECS
+}
+_ENCODERS: dict[type, _Codec] = {c.kind: c for c in _CODECS if c.kind is not None}
+
+
 def decode(m: Any) -> Message:
     """A parsed dialect message -> our dataclass (:class:`Other` when we do not model it)."""
     mid = m.get_msgId()
-    if mid == MAV.MAVLINK_MSG_ID_HEARTBEAT:
-        return Heartbeat(m.type, m.autopilot, m.base_mode, m.custom_mode, m.system_status)
-    if mid == MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-        return LocalPositionNed(m.time_boot_ms, m.x, m.y, m.z, m.vx, m.vy, m.vz)
-    if mid == MAV.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
-        return SetpointLocalNed(
-            m.time_boot_ms,
-            m.target_system,
-            m.target_component,
-            m.coordinate_frame,
-            m.type_mask,
-            _t3(m.x, m.y, m.z),
-            _t3(m.vx, m.vy, m.vz),
-            _t3(m.afx, m.afy, m.afz),
-        )
-    if mid == MAV.MAVLINK_MSG_ID_COMMAND_LONG:
-        params = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
-        return CommandLong(m.command, params, m.target_system, m.target_component, m.confirmation)
-    if mid == MAV.MAVLINK_MSG_ID_COMMAND_INT:
-        params = (m.param1, m.param2, m.param3, m.param4, float(m.x), float(m.y), m.z)
-        return CommandLong(m.command, params, m.target_system, m.target_component, 0)
-    if mid == MAV.MAVLINK_MSG_ID_COMMAND_ACK:
-        return CommandAck(m.command, m.result, m.target_system, m.target_component)
-    if mid == MAV.MAVLINK_MSG_ID_ODOMETRY:
-        return Odometry(
-            m.time_usec,
-            _t3(m.x, m.y, m.z),
-            _t3(m.vx, m.vy, m.vz),
-            tuple(m.pose_covariance),
-            tuple(m.velocity_covariance),
-        )
-    if mid == MAV.MAVLINK_MSG_ID_SYSTEM_TIME:
-        return SystemTime(m.time_unix_usec, m.time_boot_ms)
-    if mid == MAV.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
-        return PositionTargetLocalNed(
-            m.time_boot_ms,
-            m.coordinate_frame,
-            m.type_mask,
-            _t3(m.x, m.y, m.z),
-            _t3(m.vx, m.vy, m.vz),
-            _t3(m.afx, m.afy, m.afz),
-        )
-    if mid == MAV.MAVLINK_MSG_ID_SET_MODE:
-        return SetMode(m.target_system, m.base_mode, m.custom_mode)
-    if mid == MAV.MAVLINK_MSG_ID_SIM_STATE:
-        north, east = global_to_local_m(m.lat, m.lon)
-        return SimState(north, east, m.vn, m.ve, m.xacc, m.yacc)
-    if mid == MAV.MAVLINK_MSG_ID_STATUSTEXT:
-        text = m.text.decode("utf-8", "replace") if isinstance(m.text, bytes) else str(m.text)
-        return StatusText(m.severity, text)
-    if mid == MAV.MAVLINK_MSG_ID_SYS_STATUS:
-        return SysStatus(
-            m.onboard_control_sensors_present,
-            m.onboard_control_sensors_enabled,
-            m.onboard_control_sensors_health,
-            m.load,
-            m.voltage_battery,
-            m.battery_remaining,
-            m.drop_rate_comm,
-            m.errors_comm,
-        )
-    if mid == MAV.MAVLINK_MSG_ID_ATTITUDE:
-        return Attitude(m.time_boot_ms, m.roll, m.pitch, m.yaw)
-    if mid == MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-        return GlobalPositionInt(
-            m.time_boot_ms, m.lat, m.lon, m.alt, m.relative_alt, m.vx, m.vy, m.hdg
-        )
-    if mid == MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-        return AutopilotVersion(m.capabilities, m.flight_sw_version)
-    return Other(m.get_type(), mid)
+    decoder = _DECODERS.get(mid)
+    return Other(m.get_type(), mid) if decoder is None else decoder(m)
 
 
-# fmt: off
-def encode(mav: Any, msg: Message) -> Any:  # noqa: C901 - one branch per message type
+def encode(mav: Any, msg: Message) -> Any:
     """Our dataclass -> the dialect's message object of ``mav`` (positional order of the XML);
     :class:`LinkError` for a message we do not send (:class:`Other`)."""
-    zero3 = (0.0, 0.0, 0.0)
-    if isinstance(msg, Heartbeat):
-        return mav.heartbeat_encode(msg.type, msg.autopilot, msg.base_mode, msg.custom_mode,
-                                    msg.system_status)
-    if isinstance(msg, LocalPositionNed):
-        return mav.local_position_ned_encode(msg.time_boot_ms, msg.x_m, msg.y_m, msg.z_m,
-                                             msg.vx_m_s, msg.vy_m_s, msg.vz_m_s)
-    if isinstance(msg, SetpointLocalNed):
-        return mav.set_position_target_local_ned_encode(
-            msg.time_boot_ms, msg.target_system, msg.target_component, msg.frame, msg.type_mask,
-            *msg.position_m, *msg.velocity_m_s, *msg.accel_m_s2, 0.0, 0.0)
-    if isinstance(msg, PositionTargetLocalNed):
-        return mav.position_target_local_ned_encode(
-            msg.time_boot_ms, msg.frame, msg.type_mask,
-            *msg.position_m, *msg.velocity_m_s, *msg.accel_m_s2, 0.0, 0.0)
-    if isinstance(msg, CommandLong):
-        return mav.command_long_encode(msg.target_system, msg.target_component, msg.command,
-                                       msg.confirmation, *msg.params)
-    if isinstance(msg, CommandAck):
-        return mav.command_ack_encode(msg.command, msg.result, 0, 0, msg.target_system,
-                                      msg.target_component)
-    if isinstance(msg, Odometry):
-        return mav.odometry_encode(
-            msg.time_usec, MAV.MAV_FRAME_LOCAL_NED, MAV.MAV_FRAME_LOCAL_NED, *msg.position_m,
-            [1.0, 0.0, 0.0, 0.0], *msg.velocity_m_s, *zero3, list(msg.pose_covariance),
-            list(msg.velocity_covariance), 0, MAV.MAV_ESTIMATOR_TYPE_NAIVE, 100)
-    if isinstance(msg, SimState):
-        lat, lon = local_to_global_deg(msg.x_m, msg.y_m)
-        return mav.sim_state_encode(
-            1.0, 0.0, 0.0, 0.0,                       # q1..q4: level, heading north
-            0.0, 0.0, 0.0,                            # roll, pitch, yaw
-            msg.xacc_m_s2, msg.yacc_m_s2, 0.0, *zero3,  # accelerations, gyros
-            lat, lon, 0.0, 0.0, 0.0,                  # position, alt, std devs
-            msg.vx_m_s, msg.vy_m_s, 0.0,              # vn, ve, vd
-            int(round(lat * 1e7)), int(round(lon * 1e7)))
-    if isinstance(msg, SystemTime):
-        return mav.system_time_encode(msg.time_unix_usec, msg.time_boot_ms)
-    if isinstance(msg, SysStatus):
-        return mav.sys_status_encode(
-            msg.sensors_present, msg.sensors_enabled, msg.sensors_health, msg.load_permille,
-            msg.voltage_battery_mv, -1, msg.battery_remaining_pct, msg.drop_rate_comm,
-            min(msg.errors_comm, 65535), 0, 0, 0, 0)
-    if isinstance(msg, StatusText):
-        return mav.statustext_encode(msg.severity, msg.text.encode("utf-8")[:50])
-    if isinstance(msg, Attitude):
-        return mav.attitude_encode(msg.time_boot_ms, msg.roll_rad, msg.pitch_rad, msg.yaw_rad,
-                                   *zero3)
-    if isinstance(msg, GlobalPositionInt):
-        return mav.global_position_int_encode(
-            msg.time_boot_ms, msg.lat_e7, msg.lon_e7, msg.alt_mm, msg.relative_alt_mm,
-            msg.vx_cm_s, msg.vy_cm_s, 0, msg.heading_cdeg)
-    if isinstance(msg, SetMode):
-        return mav.set_mode_encode(msg.target_system, msg.base_mode, msg.custom_mode)
-    if isinstance(msg, AutopilotVersion):
-        return mav.autopilot_version_encode(msg.capabilities, msg.flight_sw_version, 0, 0, 0,
-                                            [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
-    raise LinkError(f"cannot send {type(msg).__name__}: not a message we encode")
-# fmt: on
+    codec = _ENCODERS.get(type(msg))
+    if codec is None or codec.args is None:
+        raise LinkError(f"cannot send {type(msg).__name__}: not a message we encode")
+    return getattr(mav, f"{codec.wire}_encode")(*codec.args(msg))

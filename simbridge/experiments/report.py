@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -329,6 +329,38 @@ def _settings_lines(summary: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _paired(
+    row: dict[str, Any], paper: Sequence[Any] | None, keys: Sequence[str], *, first: int = 0
+) -> list[str]:
+    """``ours (paper)`` cells for ``keys``; the paper's values start at ``paper[first]``."""
+    return [
+        _pair(_f(row[k]), _f(paper[first + i]) if paper else None) for i, k in enumerate(keys)
+    ]
+
+
+def _cell_table(
+    title: str,
+    headers: Sequence[str],
+    rows: Sequence[dict[str, Any]],
+    cells: Callable[[dict[str, Any], Sequence[Any] | None], list[str]],
+    *,
+    paper: dict[tuple[str, str, str], Sequence[Any]] | None = None,
+) -> list[str]:
+    """A markdown table, one line per (obs, state, disturbance) cell: those three columns, then
+    ``cells(row, paper_row)`` (``paper_row`` is None where the paper has no value)."""
+    out = [
+        title,
+        "",
+        "| Obs | State | Disturbance | " + " | ".join(headers) + " |",
+        "|---|---|---|" + "---|" * len(headers),
+    ]
+    for r in rows:
+        pp = (paper or {}).get((r["obs"], r["state"], r["disturbance"]))
+        name = _NAMES.get(r["disturbance"], r["disturbance"])
+        out.append(f"| {r['obs']} | {r['state']} | {name} | " + " | ".join(cells(r, pp)) + " |")
+    return out + [""]
+
+
 def render_tables(summary: dict[str, Any]) -> str:
     """tables.md: every cell ``ours (paper)``; NaN/undefined as —."""
     exp = summary["experiment"]
@@ -371,88 +403,48 @@ def render_tables(summary: dict[str, Any]) -> str:
     p3 = PAPER_TABLE3 if paper_like else {}
 
     if summary["table1"]:
-        out += [
+        out += _cell_table(
             "## Table 1 — FDE (TFDE against T)",
-            "",
-            "| Obs | State | Disturbance | Detected [S, H, V, C] | p error | Error gain "
-            "| Time gain | Steps gain |",
-            "|---|---|---|---|---|---|---|---|",
-        ]
-        for r in summary["table1"]:
-            key = (r["obs"], r["state"], r["disturbance"])
-            pp = p1.get(key)
-            out.append(
-                f"| {r['obs']} | {r['state']} | {_NAMES.get(r['disturbance'], r['disturbance'])} | "
-                f"{_pair(_vec(r['detected']), _vec(pp[0]) if pp else None)} | "
-                f"{_pair(_f(r['p_error']), _f(pp[1]) if pp else None)} | "
-                f"{_pair(_f(r['error_gain']), _f(pp[2]) if pp else None)} | "
-                f"{_pair(_f(r['time_gain']), _f(pp[3]) if pp else None)} | "
-                f"{_pair(_f(r['steps_gain']), _f(pp[4]) if pp else None)} |"
-            )
+            ["Detected [S, H, V, C]", "p error", "Error gain", "Time gain", "Steps gain"],
+            summary["table1"],
+            lambda r, pp: [
+                _pair(_vec(r["detected"]), _vec(pp[0]) if pp else None),
+                *_paired(r, pp, ("p_error", "error_gain", "time_gain", "steps_gain"), first=1),
+            ],
+            paper=p1,
+        )
         out += [
-            "",
             "p error: mean relative parameter error in % over the episodes whose last "
             "detection is the true family (row None: mean |k̂| in m/s² over all episodes). "
             "Steps and time gains average each model's episodes that reached the target.",
             "",
         ]
     if summary["table2"]:
-        out += [
+        out += _cell_table(
             "## Table 2 — CDE (TCDE against T)",
-            "",
-            "| Obs | State | Disturbance | Error gain | Time gain | Steps gain |",
-            "|---|---|---|---|---|---|",
-        ]
-        for r in summary["table2"]:
-            key = (r["obs"], r["state"], r["disturbance"])
-            pp = p2.get(key)
-            out.append(
-                f"| {r['obs']} | {r['state']} | {_NAMES.get(r['disturbance'], r['disturbance'])} | "
-                + " | ".join(
-                    _pair(_f(r[k]), _f(pp[i]) if pp else None)
-                    for i, k in enumerate(("error_gain", "time_gain", "steps_gain"))
-                )
-                + " |"
-            )
-        out.append("")
-    cols3 = [c[0] for c in metrics.TABLE3_COLUMNS]
+            ["Error gain", "Time gain", "Steps gain"],
+            summary["table2"],
+            lambda r, pp: _paired(r, pp, ("error_gain", "time_gain", "steps_gain")),
+            paper=p2,
+        )
     if summary["table3"]:
-        out += [
+        cols3 = [c[0] for c in metrics.TABLE3_COLUMNS]
+        out += _cell_table(
             "## Table 3 — total cost gains",
-            "",
-            "| Obs | State | Disturbance | T/K | TCDE/K | TFDE/K | TCDE/T | TFDE/T |",
-            "|---|---|---|---|---|---|---|---|",
-        ]
-        for r in summary["table3"]:
-            key = (r["obs"], r["state"], r["disturbance"])
-            pp = p3.get(key)
-            out.append(
-                f"| {r['obs']} | {r['state']} | {_NAMES.get(r['disturbance'], r['disturbance'])} | "
-                + " | ".join(
-                    _pair(_f(r[k]), _f(pp[i]) if pp else None) for i, k in enumerate(cols3)
-                )
-                + " |"
-            )
-        out.append("")
+            ["T/K", "TCDE/K", "TFDE/K", "TCDE/T", "TFDE/T"],
+            summary["table3"],
+            lambda r, pp: _paired(r, pp, cols3),
+            paper=p3,
+        )
     if summary["our_models"]:
         keys = [k for k in summary["our_models"][0] if k.startswith("gain_")]
-        out += [
-            "## Our models — cost gains (beyond the paper)",
-            "",
+        out += _cell_table(
+            "## Our models — cost gains (beyond the paper)\n\n"
             "`gain_A_B` = 100 (C_B − C_A) / C_B: positive when A costs less than B.",
-            "",
-            "| Obs | State | Disturbance | "
-            + " | ".join(k[5:].replace("_", "/") for k in keys)
-            + " |",
-            "|---|---|---|" + "---|" * len(keys),
-        ]
-        for r in summary["our_models"]:
-            out.append(
-                f"| {r['obs']} | {r['state']} | {_NAMES.get(r['disturbance'], r['disturbance'])} | "
-                + " | ".join(_f(r[k]) for k in keys)
-                + " |"
-            )
-        out.append("")
+            [k[5:].replace("_", "/") for k in keys],
+            summary["our_models"],
+            lambda r, _pp: [_f(r[k]) for k in keys],
+        )
     out += [
         "## Outcomes per model",
         "",
@@ -475,20 +467,13 @@ def render_tables(summary: dict[str, Any]) -> str:
         "box_violations",
         "## The same over all counted steps (including the random exploration)",
     )
-    out += [
-        "",
-        "## Mean total cost per model",
-        "",
-        "| Obs | State | Disturbance | " + " | ".join(exp["models"]) + " |",
-        "|---|---|---|" + "---|" * len(exp["models"]),
-    ]
-    for r in summary["mean_cost"]:
-        out.append(
-            f"| {r['obs']} | {r['state']} | {_NAMES.get(r['disturbance'], r['disturbance'])} | "
-            + " | ".join(_f(r.get(m), 0) for m in exp["models"])
-            + " |"
-        )
     out.append("")
+    out += _cell_table(
+        "## Mean total cost per model",
+        exp["models"],
+        summary["mean_cost"],
+        lambda r, _pp: [_f(r.get(m), 0) for m in exp["models"]],
+    )
     figs = summary.get("figures") or []
     if figs:
         out += ["## Figures", ""] + [f"![{Path(f).stem}]({f})" for f in figs] + [""]
