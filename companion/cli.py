@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-# Before numpy is imported anywhere: many small BLAS calls get slower with threads (DESIGN §4).
+# Before numpy is imported anywhere: many small BLAS calls get slower with threads.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 

@@ -12,7 +12,7 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 
-# Before numpy is imported anywhere: many small BLAS calls get slower with threads (DESIGN §4).
+# Before numpy is imported anywhere: many small BLAS calls get slower with threads.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 

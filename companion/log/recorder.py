@@ -1,4 +1,4 @@
-"""Every Pilot step to MCAP, off the control path (DESIGN §6).
+"""Every Pilot step to MCAP, off the control path (docs/architecture.md §5).
 
 ``McapRecorder(path, metadata=..., attachments=...)`` writes one companion log::
 

@@ -21,25 +21,15 @@ Problem (eq. 8 with the paper's N0, Q, R and boxes of Section 4.1.3, plus two ad
   cannot be held.  The objective is eq. 8 itself (eq. 15 is half of it minus a constant: same
   minimiser).
 
-Formulation chosen by measurement (PIQP 0.7, ``OPENBLAS_NUM_THREADS=1``, this 2-core machine
-shared with other jobs, 500 random states of the initial-state box, paper model, the tolerances
-below; median of update + solve)::
+Formulation: the sparse non-condensed QP, stage-wise variables ``[u_k, s_k+1, sigma_k+1]``
+with PIQP's ``sparse_ldlt`` KKT solver, chosen by measurement against the multistage KKT and the
+dense condensed forms (``docs/performance.md``, ``benchmarks/mpc_timing.py``).  The dense solver
+pays ``O(n^2 m)`` per iteration for ``G^T W G`` and the slacks triple n, while the banded sparse
+KKT grows linearly in the horizon; the dense condensed form with the hard box of eq. 15 cannot
+hold the soft box at all.  P is built as a true diagonal: a ``scipy.sparse.block_diag`` of dense
+blocks stores their zeros, and PIQP's sparse KKT then treats P as dense (over 20x slower).
 
-    sparse non-condensed, stage-wise [u_k, s_k+1, sigma_k+1], KKT sparse_ldlt  0.46 ms  (used)
-    same, KKT sparse_multistage                                                0.63 ms
-    dense condensed, u + the same slacks (120 variables, 160 rows)             1.90 ms
-    dense condensed, hard state box (eq. 15: 40 variables, 80 rows)            0.34 ms
-      (cannot hold the soft box: PIQP_PRIMAL_INFEASIBLE on 18 of the 500 states)
-
-Along closed-loop runs (``benchmarks/mpc_timing.py``, 2000 states) the chosen form takes
-0.35-0.37 ms median (0.43-0.46 ms for the whole ``solve()`` call); the dense form of the same QP
-1.6-1.8 ms.  The dense solver pays ``O(n^2 m)`` per iteration for ``G^T W G`` and the slacks
-triple n, while the banded sparse KKT grows linearly (the variable order barely matters: 0.44 ms
-ordered by kind).  Pitfall seen while measuring: a ``scipy.sparse.block_diag`` of dense blocks
-stores their zeros, and PIQP's sparse KKT then treats P as dense (10 ms instead of 0.4 ms per
-solve); P here is built as a true diagonal.
-
-PIQP facts this module relies on (DESIGN §4): no warm start, no time limit, and ``update()`` with a
+PIQP facts this module relies on: no warm start, no time limit, and ``update()`` with a
 changed dimension or pattern corrupts the solver silently.  Therefore:
 
 * :meth:`MpcController.set_model` builds every matrix and calls ``setup`` on a *fresh* solver; the
@@ -60,10 +50,8 @@ changed dimension or pattern corrupts the solver silently.  Therefore:
 Tolerances: PIQP's default relative duality-gap tolerance (1e-9) is loose for ``u_0`` here: the
 objective carries the unavoidable cost of the free response (up to ~2e5 near the box edge) while
 the cost is flat along slow input directions (smallest Hessian eigenvalue ~0.2), so a few states
-out of 500 get ``u_0`` errors up to ~8e-4 against an exact active-set solver (DAQP).  Measured
-worst ``u_0`` error (400 random states / 1500 QPs with perturbed models, offsets and states
-outside the box): 4.6e-5 / 4e-6 at 1e-12, 1e-5 / 2.4e-7 at 1e-13, 7.7e-7 / 4.2e-8 at 1e-14 (the
-default here), for about one extra iteration (~30 us) per 10x and no extra fallback.
+get ``u_0`` errors near 1e-3 against an exact active-set solver (DAQP).  The default here is
+1e-14, about one extra iteration per 10x (the measurement is in ``docs/performance.md``).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The Pilot: one step of the paper's pipeline, observation in, command out, no I/O.
 
-``Pilot.step(observation)`` at step n (DESIGN §3):
+``Pilot.step(observation)`` at step n (docs/architecture.md §3):
 
 1. state estimate ŝ_n: the KF (predict with the current model and u_{n-1}, update with o_n), or
    ŝ_n = o_n for the none-estimator and while there is no model yet;

@@ -3,7 +3,7 @@
 #   * identification.disturbance_fit: joint  - min over (A, B, p) at once (variable projection),
 #   * identification.samples: observation    - least squares on raw observations (no KF lock-in),
 #   * kalman.predict_with_disturbance: true  - the KF prior includes dt * d̂(ŝ) for TCDE/TFDE,
-# and TCDE+D / TFDE+D put the estimated field into the MPC prediction (DESIGN §4).
+# and TCDE+D / TFDE+D put the estimated field into the MPC prediction.
 extends: paper.yaml
 name: ours
 description: >

@@ -1,5 +1,5 @@
 # The paper's grid with the settings of the authors' public code (jparras/mpc_linear) that the
-# paper does not state (DESIGN §3):
+# paper does not state:
 #   * initial states uniform in [-10,10]^2 x [-2,2]^2 and failure at 20 m (also our defaults);
 #   * a 500-step random-control burn-in from the same initial state that pre-fills the
 #     estimators' sample window and is counted neither in cost nor in steps;

@@ -1,4 +1,4 @@
-# The paper's grid and settings plus our own models (beyond the paper, DESIGN §4): the estimated
+# The paper's grid and settings plus our own models (beyond the paper, docs/architecture.md): the estimated
 # disturbance inside the MPC prediction (an affine term evaluated along the previous plan,
 # offset-free style), on top of CDE (TCDE+D) and FDE (TFDE+D).  Cost gains against K, T and the
 # base model appear in tables.md under "Our models".

@@ -1,8 +1,8 @@
 """The MAVLink vehicle endpoint: the truth AUV of :mod:`simbridge.sim.physics` with an ArduSub face.
 
-What the companion sees (DESIGN §5): sysid 1 / compid 1, HEARTBEAT 1 Hz as a submarine (type 12,
-autopilot 3), disarmed in MANUAL (19) at start, GUIDED is 4.  Per step: LOCAL_POSITION_NED and
-ODOMETRY from the observation o_n (float32 on the wire, ``time_boot_ms = n·dt``) and SIM_STATE
+What the companion sees (docs/architecture.md §4): sysid 1 / compid 1, HEARTBEAT 1 Hz as a submarine
+(type 12, autopilot 3), disarmed in MANUAL (19) at start, GUIDED is 4.  Per step: LOCAL_POSITION_NED
+and ODOMETRY from the observation o_n (float32 on the wire, ``time_boot_ms = n·dt``) and SIM_STATE
 with the truth s_n; every ``telemetry_period_s``: SYS_STATUS, SYSTEM_TIME, ATTITUDE,
 GLOBAL_POSITION_INT.  COMMAND_LONG (and COMMAND_INT) always get a COMMAND_ACK.
 

@@ -1,4 +1,5 @@
-"""simbridge's truth log: DIR/simbridge-<UTC time>.mcap beside the companion's log (DESIGN §6).
+"""simbridge's truth log: DIR/simbridge-<UTC time>.mcap beside the companion's log
+(docs/architecture.md §5).
 
 The same writer machinery as ``companion.log.recorder`` (``companion.log.writer``: bounded queue,
 drops counted and logged, a writer process or thread, a flush about once a second, summary and

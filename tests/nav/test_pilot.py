@@ -1,4 +1,4 @@
-"""The Pilot's step contract (DESIGN §3) with the real estimators and MPC."""
+"""The Pilot's step contract (docs/architecture.md §3) with the real estimators and MPC."""
 
 from __future__ import annotations
 

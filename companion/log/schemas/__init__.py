@@ -9,7 +9,7 @@ Every message of a companion or simbridge log is JSON with one of these schemas:
   is allowed. The version is part of the name: change a schema, bump its ``vN``.
 
 ``strict_schema`` makes every declared property required (Foxglove's schemas leave some optional,
-e.g. ``timestamp.sec``; DESIGN §6 wants every field filled) and ``validator`` builds a
+e.g. ``timestamp.sec``; every field is filled) and ``validator`` builds a
 ``jsonschema`` validator of the strict form (``jsonschema`` is a test dependency, imported lazily).
 """
 

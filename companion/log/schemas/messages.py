@@ -1,4 +1,5 @@
-"""Builders of the Foxglove messages the logs write, every schema field filled (DESIGN §6).
+"""Builders of the Foxglove messages the logs write, every schema field filled
+(docs/architecture.md §5).
 
 Frames: ``ned`` is the paper's plane as MAVLink LOCAL_POSITION_NED (x north, y east, z down;
 z = 0), ``map`` an ENU display frame (z up) with the static transform ``map -> ned``; vehicles
