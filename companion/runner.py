@@ -20,6 +20,9 @@ States (:class:`RunnerState`)::
   its identification window links across the gap.
 
 The loop is ``poll(timeout_s)`` on an injectable clock and link, so tests drive it in-process.
+
+Size: one module on purpose. The runner is one state machine (waiting, handshake, active,
+paused on link loss) over one link and one Pilot; split up, each state would reach into the others.
 """
 
 from __future__ import annotations

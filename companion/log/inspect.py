@@ -23,6 +23,9 @@ What is reported and how it is computed:
 * ``disturbance_family``: the family in use each time it changes (step, time, parameters).
 * ``dropped``: records the recorder dropped (its final stats when finished, else the last
   counter in ``/companion/timing``).
+
+Size: the reader (indexed, and a linear scan for cut-off files), the summary and the plots all
+work on the one :class:`LogData` this module defines.
 """
 
 from __future__ import annotations

@@ -37,6 +37,9 @@ that many when the child was killed).  What was flushed before (``stats["written
 readable by a linear scan (``companion inspect``).  ``close()`` then returns at once, does not
 raise and logs one summary warning.  A log directory that cannot be created, or a file that
 cannot be created or written at the start, raises :class:`RecorderError` naming it.
+
+Size: the writer's two modes (a child process, or a thread for tests and short tools) share
+their queue, counters and failure reporting, which are most of this module.
 """
 
 from __future__ import annotations

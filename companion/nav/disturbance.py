@@ -51,6 +51,10 @@ Canonical parameter forms (what the fits return)
     * currents ``(k, c0, width)``: ``width > 0`` (the field only depends on ``width^2``), ``k``
       keeps its sign (the current's direction);
     * swirl ``(k, x0, y0)``: unique as is (``k``'s sign is the sense of rotation).
+
+Size: one module on purpose. It holds eq. 22-31 and Algorithms 1-2 with the fused
+objective/gradient kernels of the FDE; the kernels must stay beside the public objective they are
+tested against.
 """
 
 from __future__ import annotations

@@ -52,6 +52,10 @@ objective carries the unavoidable cost of the free response (up to ~2e5 near the
 the cost is flat along slow input directions (smallest Hessian eigenvalue ~0.2), so a few states
 get ``u_0`` errors near 1e-3 against an exact active-set solver (DAQP).  The default here is
 1e-14, about one extra iteration per 10x (the measurement is in ``docs/performance.md``).
+
+Size: one module on purpose. The QP's variable layout, its assembly and the solve share the
+index arithmetic of the stage-ordered form; split up, a change of the layout would have to be
+made in several files at once.
 """
 
 from __future__ import annotations

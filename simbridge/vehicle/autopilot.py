@@ -25,6 +25,10 @@ valid ones are applied only while armed in GUIDED, saturated at the actuator lim
 POSITION_TARGET_LOCAL_NED.  Failsafes: no valid setpoint for ``setpoint_timeout_s`` -> zero
 thrust, system_status CRITICAL, STATUSTEXT; no companion heartbeat for ``heartbeat_timeout_s``
 -> disarm.
+
+Size: one module on purpose. The vehicle is one state machine (modes, arming, failsafes,
+streams, lockstep and real-time stepping) over one set of fields; split up, each part would reach
+into the others' state.
 """
 
 from __future__ import annotations
