@@ -1,0 +1,738 @@
+"""Trajectory-level identification of the kinematics and the field: output error by variable
+projection, and a calibrated choice among none / constant / currents / swirl.
+
+Why: the paper's pipeline fits A, B by least squares on one-step samples (eq. 19) and the field on
+one-step residuals (eq. 22).  With observation noise σ on both ends of a 0.1 s step, a velocity
+difference carries about 1.4 σ of noise while a field of 1 m/s^2 moves it by 0.1 m/s, and least
+squares on noisy regressors is biased.  The positions carry far more: a field integrates twice
+into them.  So we fit the whole window at once.
+
+Model, per axis i ∈ {x, y} and per chained segment of the window (its own initial state)::
+
+    p_{n+1} = p_n + Δ v_n                          (the one thing we know: position integrates)
+    v_{n+1} = a_i v_n + b_i u_{n,i} + Δ f_i(o_n)    (friction a_i, actuator gain b_i)
+    o_n     = s_n + e_n,   e_n ~ N(0, σ² I4)        (no process noise)
+
+Kinematic structure: ``isotropic`` (a_x = a_y, b_x = b_y: the paper's eq. 34 shape, 2 unknowns)
+or ``diagonal`` (4 unknowns).  The velocity blocks are not coupled: with a free 2x2 coupling the
+closed loop lets the couplings and the feedback absorb most of a field (measured: the likelihood
+ratio of a true swirl against "no field" drops about 5-40x), and the full 24-entry A, B of eq. 19
+absorbs the linear part of a current.  A small x-y coupling in the truth is left in the residual
+(tested: it degrades the fit gracefully, it does not break it).
+
+The field f(o_n) is evaluated at the *observed* positions: with σ = 0.1 m against field length
+scales of metres the error is second order, and it makes the simulated trajectory linear in the
+initial states, the gains b and the field's magnitude (k, or the constant field's two
+components).  Output error ``min Σ ||o_n - s_n||²`` is then the maximum-likelihood criterion
+(white observation noise, no process noise), and by variable projection (Golub-Pereyra) the
+linear parameters are solved in closed form for every value of the nonlinear ones, η = (a, θ):
+1-2 frictions plus the field's centre and width (0-2 values).  η is found by Levenberg-Marquardt
+on the projected residual with Kaufman's Jacobian, built from analytic derivatives: the
+trajectory's sensitivity to a friction is the friction filter applied to the velocity, and to θ
+the filtered :func:`companion.nav.model.field_jacobian`.  Every response is a first-order filter
+run by ``scipy.signal.lfilter`` over all columns at once: no Python loop over time.  Cold starts
+scan a coarse θ grid in one vectorised pass (a rank-one projection per grid point); warm starts
+begin from the previous update's η.
+
+Selection.  With N scalar observations and residual sums of squares RSS_f, the statistic of a
+field family against "no field" is ``LR_f = N log(RSS_none / RSS_f)`` (the likelihood ratio with σ
+profiled out; scale-free).  The field families are not nested regularly in "none" (θ is
+undefined at k = 0), so the threshold ``threshold`` is calibrated by simulation on closed-loop
+no-field windows, not read from a χ² table (``docs/identification.md``).  The constant field is
+the limit of a far swirl and of a wide current, so a three-parameter family replaces it only when
+it beats it by ``simpler_margin`` in LR.  A fit whose field is implausible (|k| above
+``max_field_m_s2``, a current narrower than ``min_width_m``) is not selected.
+
+Non-convergence and ill-posed windows are results (``found=False`` and a reason), never
+exceptions; malformed arrays raise :class:`ShapeError`.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.signal import lfilter
+
+from companion.errors import ConfigError, ShapeError
+from companion.nav.disturbance import DisturbanceEstimate, FamilyFit, canonical_params
+from companion.nav.model import (
+    FDE_FAMILIES,
+    N_INPUT,
+    N_STATE,
+    DisturbanceKind,
+    field_accel,
+    field_jacobian,
+)
+
+__all__ = [
+    "Kinematics",
+    "TrajectoryOptions",
+    "TrajectoryFit",
+    "TrajectoryEstimate",
+    "split_segments",
+    "fit_trajectory",
+    "simulate",
+]
+
+K = DisturbanceKind
+_N_THETA = {K.NONE: 0, K.CONSTANT: 0, K.HCURRENT: 2, K.VCURRENT: 2, K.SWIRL: 2}
+_THREE = (K.SWIRL, K.HCURRENT, K.VCURRENT)
+
+
+class Kinematics(enum.StrEnum):
+    """Which velocity blocks of A, B the fit estimates (position rows are fixed)."""
+
+    ISOTROPIC = "isotropic"  # a_x = a_y, b_x = b_y (the paper's eq. 34 shape)
+    DIAGONAL = "diagonal"  # a_x, a_y, b_x, b_y
+
+
+@dataclass(frozen=True)
+class TrajectoryOptions:
+    """Settings of :func:`fit_trajectory` (validated on construction; errors name the field)."""
+
+    kinematics: Kinematics = Kinematics.ISOTROPIC
+    #: Field families compared with "none" (a subset of swirl, hcurrent, vcurrent, constant).
+    families: tuple[DisturbanceKind, ...] = FDE_FAMILIES
+    #: LR statistic a field needs against "none" (calibrated: docs/identification.md).
+    threshold: float = 12.0
+    #: LR a three-parameter family needs beyond the constant field to replace it.
+    simpler_margin: float = 2.0
+    max_samples: int = 300
+    min_samples: int = 10
+    max_iter_cold: int = 30
+    max_iter_warm: int = 8
+    #: Compare every family on every k-th update; between them re-fit only "none" and the
+    #: family in use (1: always compare all).
+    full_every: int = 1
+    max_field_m_s2: float = 3.0
+    min_width_m: float = 0.5
+    max_width_m: float = 20.0
+    #: A swirl's centre within this distance (m) of the window's positions (a far swirl is
+    #: locally a constant field), a current's centre within ``max_current_offset_m``.
+    max_distance_m: float = 50.0
+    max_current_offset_m: float = 10.0
+    #: Grid candidates refined by Levenberg-Marquardt on a full update (local minima).
+    grid_starts: int = 3
+    #: RSS floor per scalar observation, (m)^2: total observation has a zero residual.
+    noise_floor_m: float = 1e-6
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kinematics", Kinematics(self.kinematics))
+        fams = tuple(K(f) for f in self.families)
+        object.__setattr__(self, "families", fams)
+        bad = [f.value for f in fams if f not in FDE_FAMILIES]
+        if bad or len(set(fams)) != len(fams):
+            raise ConfigError(
+                f"families: expected distinct names among "
+                f"{[f.value for f in FDE_FAMILIES]}, got {[f.value for f in fams]}"
+            )
+        for name in ("threshold", "simpler_margin"):
+            if not (getattr(self, name) >= 0 and math.isfinite(getattr(self, name))):
+                raise ConfigError(f"{name}: expected a number >= 0, got {getattr(self, name)}")
+        for name in (
+            "max_samples",
+            "min_samples",
+            "max_iter_cold",
+            "max_iter_warm",
+            "full_every",
+            "grid_starts",
+        ):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name}: expected an integer >= 1, got {getattr(self, name)}")
+        if self.min_samples < 4:
+            raise ConfigError(f"min_samples: expected >= 4, got {self.min_samples}")
+        for name in (
+            "max_field_m_s2",
+            "min_width_m",
+            "max_width_m",
+            "max_distance_m",
+            "max_current_offset_m",
+            "noise_floor_m",
+        ):
+            if not (getattr(self, name) > 0 and math.isfinite(getattr(self, name))):
+                raise ConfigError(f"{name}: expected a positive number, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class TrajectoryFit:
+    """One family's output-error fit over the window.
+
+    ``params`` are canonical (order of ``PARAM_NAMES[kind]``; empty for none); ``friction``
+    ``(2,)`` and ``gain`` ``(2,)`` are the velocity diagonals of A and B (per axis, equal when
+    isotropic); ``rss`` is the residual sum of squares over all scalar observations (m² and
+    (m/s)² alike); ``statistic`` the LR against "none"; ``plausible`` whether the field passes
+    the plausibility limits."""
+
+    kind: DisturbanceKind
+    params: tuple[float, ...]
+    friction: tuple[float, float]
+    gain: tuple[float, float]
+    rss: float
+    statistic: float
+    iterations: int
+    plausible: bool
+    #: The nonlinear parameters η = (frictions..., θ...) for the next warm start.
+    eta: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class TrajectoryEstimate:
+    """Result of :func:`fit_trajectory`.  When ``found``: ``selected`` is the family in use
+    (possibly NONE), ``a`` ``(4, 4)`` and ``b`` ``(4, 2)`` its kinematics."""
+
+    found: bool
+    selected: TrajectoryFit | None
+    fits: tuple[TrajectoryFit, ...]
+    a: np.ndarray | None
+    b: np.ndarray | None
+    n_samples: int
+    n_segments: int
+    noise_std: float
+    full_update: bool
+    update_index: int
+    elapsed_s: float
+    reason: str
+    meta: dict[str, float] = field(default_factory=dict)
+
+    def fit(self, kind: DisturbanceKind) -> TrajectoryFit | None:
+        for f in self.fits:
+            if f.kind is kind:
+                return f
+        return None
+
+    def as_disturbance_estimate(self) -> DisturbanceEstimate:
+        """The same result in the shape the log and the metrics read (objective = RSS)."""
+        fits = tuple(
+            FamilyFit(f.kind, f.params, f.rss, f.iterations, True)
+            for f in self.fits
+            if f.kind is not K.NONE
+        )
+        selected = None
+        if self.selected is not None:
+            s = self.selected
+            selected = FamilyFit(s.kind, s.params, s.rss, s.iterations, True)
+        return DisturbanceEstimate(
+            self.found, selected, fits, self.n_samples, self.elapsed_s, self.reason
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# Windows and responses
+# --------------------------------------------------------------------------------------------
+
+
+def split_segments(
+    state: np.ndarray, control: np.ndarray, next_state: np.ndarray
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Maximal chained runs of the window (``next_state[i] == state[i+1]``) as
+    ``(observations (L, 4), controls (L-1, 2))`` with L = samples + 1."""
+    s, u, s_next = (np.asarray(x, dtype=float) for x in (state, control, next_state))
+    if s.ndim != 2 or s.shape[1] != N_STATE or u.shape != (s.shape[0], N_INPUT):
+        raise ShapeError(
+            f"expected state (M, 4), control (M, 2), next_state (M, 4); got {s.shape}, "
+            f"{u.shape}, {s_next.shape}"
+        )
+    if s_next.shape != s.shape:
+        raise ShapeError(f"next_state must have shape {s.shape}, got {s_next.shape}")
+    m = s.shape[0]
+    if m == 0:
+        return []
+    breaks = np.flatnonzero(np.any(s_next[:-1] != s[1:], axis=1)) + 1
+    out = []
+    for lo, hi in zip(np.r_[0, breaks], np.r_[breaks, m], strict=True):
+        out.append((np.vstack([s[lo:hi], s_next[hi - 1 : hi]]), u[lo:hi]))
+    return out
+
+
+def _velocity_response(w: np.ndarray, a: float) -> np.ndarray:
+    """v with v_0 = 0, v_{n+1} = a v_n + w_n, for inputs ``w (L, ...)`` (the last row unused):
+    one first-order filter over every column at once."""
+    return lfilter([0.0, 1.0], [1.0, -a], w, axis=0)
+
+
+def _position_response(v: np.ndarray, dt_s: float) -> np.ndarray:
+    """p with p_0 = 0, p_{n+1} = p_n + dt v_n (a shifted running sum)."""
+    p = np.empty_like(v)
+    p[0] = 0.0
+    np.cumsum(v[:-1], axis=0, out=p[1:])
+    p[1:] *= dt_s
+    return p
+
+
+def simulate(
+    observations: np.ndarray,
+    controls: np.ndarray,
+    *,
+    initial_state: np.ndarray,
+    friction: tuple[float, float],
+    gain: tuple[float, float],
+    kind: DisturbanceKind,
+    params: tuple[float, ...],
+    dt_s: float,
+) -> np.ndarray:
+    """The model's trajectory ``(L, 4)`` of one segment, the field evaluated at the observed
+    positions ``observations[:-1, :2]`` (the model the fit uses; a reference for tests)."""
+    obs = np.asarray(observations, dtype=float)
+    u = np.asarray(controls, dtype=float)
+    n = u.shape[0]
+    out = np.zeros((n + 1, N_STATE))
+    out[0] = initial_state
+    accel = field_accel(kind, np.asarray(params, dtype=float), obs[:n, :2])
+    for j in range(n):
+        out[j + 1, :2] = out[j, :2] + dt_s * out[j, 2:]
+        out[j + 1, 2:] = np.asarray(friction) * out[j, 2:] + np.asarray(gain) * u[j] + dt_s * (
+            accel[j]
+        )
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# The variable-projection problem of one family
+# --------------------------------------------------------------------------------------------
+
+
+class _Problem:
+    """Output error of one window for one family: columns, projection, residual and Kaufman
+    Jacobian as functions of η.  Rows: per segment, [x positions, y positions, x velocities,
+    y velocities], each of length L_j."""
+
+    def __init__(
+        self,
+        segments: list[tuple[np.ndarray, np.ndarray]],
+        kind: DisturbanceKind,
+        kinematics: Kinematics,
+        dt_s: float,
+    ) -> None:
+        self.segments = segments
+        self.kind = kind
+        self.iso = kinematics is Kinematics.ISOTROPIC
+        self.dt = dt_s
+        self.n_a = 1 if self.iso else 2
+        self.n_theta = _N_THETA[kind]
+        self.lengths = [obs.shape[0] for obs, _ in segments]
+        self.offsets = np.cumsum([0, *(4 * n for n in self.lengths)])
+        self.n_rows = int(self.offsets[-1])
+        self.y = np.concatenate([obs[:, [0, 1, 2, 3]].T.ravel() for obs, _ in segments])
+        self.n_seg = len(segments)
+        n_b = 1 if self.iso else 2
+        n_field = {K.NONE: 0, K.CONSTANT: 2}.get(kind, 1)
+        self.n_lin = 4 * self.n_seg + n_b + n_field
+        self.col_b = 4 * self.n_seg
+        self.col_field = self.col_b + n_b
+
+    # -- building blocks ------------------------------------------------------------------
+
+    def _axis_friction(self, eta: np.ndarray) -> tuple[float, float]:
+        return (float(eta[0]), float(eta[0])) if self.iso else (float(eta[0]), float(eta[1]))
+
+    def theta(self, eta: np.ndarray) -> np.ndarray:
+        return np.asarray(eta[self.n_a :], dtype=float)
+
+    def _field_shape(self, pos: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """Unit-magnitude field g(pos; θ) ``(n, 2)`` (k = 1)."""
+        return field_accel(self.kind, np.r_[1.0, theta], pos)
+
+    def _filter(self, w: np.ndarray, a: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+        """Velocity and position responses to inputs ``w (L, 2, c)`` (axis 1: x, y), each axis
+        with its own friction; one filter call when the frictions are equal."""
+        if a[0] == a[1]:
+            v = _velocity_response(w, a[0])
+        else:
+            v = np.stack([_velocity_response(w[:, i], a[i]) for i in (0, 1)], axis=1)
+        return v, _position_response(v, self.dt)
+
+    def columns(self, eta: np.ndarray) -> np.ndarray:
+        """Design matrix ``(rows, n_lin)`` for η: per segment the initial positions and
+        velocities, then the gains, then the field's magnitude (k, or cx and cy)."""
+        a = self._axis_friction(eta)
+        theta = self.theta(eta)
+        c = np.zeros((self.n_rows, self.n_lin))
+        n_b = self.col_field - self.col_b
+        n_f = self.n_lin - self.col_field
+        for j, (obs, u) in enumerate(self.segments):
+            n_len = obs.shape[0]
+            r0 = self.offsets[j]
+            rows = c[r0 : r0 + 4 * n_len].reshape(4, n_len, self.n_lin)
+            # initial positions: constant 1 on that axis' position rows
+            rows[0, :, 4 * j] = 1.0
+            rows[1, :, 4 * j + 1] = 1.0
+            # initial velocities: a^n on the velocity rows, its running sum on the positions
+            for axis in (0, 1):
+                v0 = a[axis] ** np.arange(n_len)
+                rows[2 + axis, :, 4 * j + 2 + axis] = v0
+                rows[axis, :, 4 * j + 2 + axis] = _position_response(v0, self.dt)
+            # inputs: the gains' (u on its axis) and the field's (dt g, or dt per axis)
+            w = np.zeros((n_len, 2, n_b + n_f))
+            if self.iso:
+                w[:-1, :, 0] = u
+            else:
+                w[:-1, 0, 0] = u[:, 0]
+                w[:-1, 1, 1] = u[:, 1]
+            if self.kind in _THREE:
+                w[:-1, :, n_b] = self.dt * self._field_shape(obs[:-1, :2], theta)
+            elif self.kind is K.CONSTANT:
+                w[:-1, 0, n_b] = self.dt
+                w[:-1, 1, n_b + 1] = self.dt
+            v_in, p_in = self._filter(w, a)
+            cols = slice(self.col_b, self.n_lin)
+            rows[0, :, cols] = p_in[:, 0]
+            rows[1, :, cols] = p_in[:, 1]
+            rows[2, :, cols] = v_in[:, 0]
+            rows[3, :, cols] = v_in[:, 1]
+        return c
+
+    def trajectory_derivatives(
+        self, eta: np.ndarray, beta: np.ndarray, fitted: np.ndarray
+    ) -> np.ndarray:
+        """∂(C(η) β)/∂η ``(rows, len(η))`` at the fitted trajectory ``fitted = C(η) β``:
+        analytic sensitivities.  A friction's is its filter applied to the fitted velocity
+        (differentiate ``v_{n+1} = a v_n + w_n``); θ's is the filtered
+        :func:`companion.nav.model.field_jacobian` at the fitted k."""
+        a = self._axis_friction(eta)
+        theta = self.theta(eta)
+        out = np.zeros((self.n_rows, len(eta)))
+        k = float(beta[self.col_field]) if self.kind in _THREE else 0.0
+        n_eta = len(eta)
+        for j, (obs, _u) in enumerate(self.segments):
+            n_len = obs.shape[0]
+            r0 = self.offsets[j]
+            seg = fitted[r0 : r0 + 4 * n_len].reshape(4, n_len)
+            w = np.zeros((n_len, 2, n_eta))
+            # friction inputs: the fitted velocity of the axis (both axes share it if isotropic)
+            w[:, 0, 0] = seg[2]
+            w[:, 1, 0 if self.iso else 1] = seg[3]
+            if self.kind in _THREE:
+                jac = field_jacobian(self.kind, np.r_[k, theta], obs[:-1, :2])[:, :, 1:]
+                w[:-1, :, self.n_a :] = self.dt * jac
+            dv, dp = self._filter(w, a)
+            rows = out[r0 : r0 + 4 * n_len].reshape(4, n_len, n_eta)
+            rows[0], rows[1], rows[2], rows[3] = dp[:, 0], dp[:, 1], dv[:, 0], dv[:, 1]
+        return out
+
+    def solve(self, eta: np.ndarray, *, jacobian: bool) -> tuple[float, np.ndarray, Any, Any]:
+        """RSS, β, and (when asked) the projected residual and Kaufman's Jacobian."""
+        c = self.columns(eta)
+        q, r = np.linalg.qr(c, mode="reduced")
+        diag = np.abs(np.diag(r))
+        if not np.all(np.isfinite(r)) or diag.min(initial=np.inf) <= 1e-10 * max(diag.max(), 1.0):
+            return math.inf, np.zeros(self.n_lin), None, None
+        qty = q.T @ self.y
+        beta = np.linalg.solve(r, qty)
+        resid = self.y - q @ qty
+        rss = float(resid @ resid)
+        if not jacobian:
+            return rss, beta, None, None
+        d = self.trajectory_derivatives(eta, beta, c @ beta)
+        jac = -(d - q @ (q.T @ d))
+        return rss, beta, resid, jac
+
+    # -- parameters -----------------------------------------------------------------------
+
+    def bounds(self, opts: TrajectoryOptions) -> tuple[np.ndarray, np.ndarray]:
+        # frictions a = 1 - k_f dt with a drag k_f between 0 and 5/s: a vehicle does not
+        # gain speed by itself (a > 1 is an unphysical local minimum of the fit)
+        lo = [0.5] * self.n_a
+        hi = [1.0] * self.n_a
+        if self.n_theta:
+            pos = np.vstack([obs[:, :2] for obs, _ in self.segments])
+            pmin, pmax = pos.min(axis=0), pos.max(axis=0)
+            d = opts.max_distance_m
+            if self.kind is K.SWIRL:
+                lo += [pmin[0] - d, pmin[1] - d]
+                hi += [pmax[0] + d, pmax[1] + d]
+            else:  # a current's centre near the data: a far one is a ramp of huge k
+                coord = 1 if self.kind is K.HCURRENT else 0
+                near = opts.max_current_offset_m
+                lo += [pmin[coord] - near, opts.min_width_m * 0.5]
+                hi += [pmax[coord] + near, opts.max_width_m]
+        return np.asarray(lo), np.asarray(hi)
+
+    def params(self, eta: np.ndarray, beta: np.ndarray) -> tuple[float, ...]:
+        if self.kind is K.NONE:
+            return ()
+        if self.kind is K.CONSTANT:
+            cx, cy = beta[self.col_field], beta[self.col_field + 1]
+            return canonical_params(K.CONSTANT, (math.hypot(cx, cy), math.atan2(cy, cx)))
+        return canonical_params(self.kind, (float(beta[self.col_field]), *self.theta(eta)))
+
+    def gains(self, beta: np.ndarray) -> tuple[float, float]:
+        if self.iso:
+            return (float(beta[self.col_b]), float(beta[self.col_b]))
+        return (float(beta[self.col_b]), float(beta[self.col_b + 1]))
+
+    # -- θ grid (cold starts) -------------------------------------------------------------
+
+    def grid(self, a_eta: np.ndarray) -> np.ndarray:
+        """Candidate θ ``(G, 2)`` on a coarse grid around the window's positions."""
+        pos = np.vstack([obs[:, :2] for obs, _ in self.segments])
+        pmin, pmax = pos.min(axis=0) - 5.0, pos.max(axis=0) + 5.0
+        if self.kind is K.SWIRL:
+            xs, ys = np.linspace(pmin[0], pmax[0], 9), np.linspace(pmin[1], pmax[1], 9)
+            gx, gy = np.meshgrid(xs, ys, indexing="ij")
+            return np.column_stack([gx.ravel(), gy.ravel()])
+        coord = 1 if self.kind is K.HCURRENT else 0
+        centres = np.linspace(pmin[coord], pmax[coord], 13)
+        widths = np.array([1.0, 2.5, 5.0, 10.0])
+        gc, gw = np.meshgrid(centres, widths, indexing="ij")
+        return np.column_stack([gc.ravel(), gw.ravel()])
+
+    def best_on_grid(self, a_eta: np.ndarray, thetas: np.ndarray, count: int) -> np.ndarray:
+        """The ``count`` θ of ``thetas`` ``(count, 2)``, at least 2.5 apart, whose k column
+        explains most of the residual left by the
+        fixed columns (initial states and gains) at frictions ``a_eta``: a rank-one
+        projection per candidate, all candidates filtered at once."""
+        eta0 = np.r_[a_eta, thetas[0]]
+        fixed = self.columns(eta0)[:, : self.col_field]
+        q0, _ = np.linalg.qr(fixed, mode="reduced")
+        r0 = self.y - q0 @ (q0.T @ self.y)
+        a = self._axis_friction(eta0)
+        g = thetas.shape[0]
+        cols = np.zeros((self.n_rows, g))
+        for j, (obs, _u) in enumerate(self.segments):
+            n_len = obs.shape[0]
+            r_start = self.offsets[j]
+            pos = obs[:-1, :2]
+            shapes = np.stack(
+                [field_accel(self.kind, np.r_[1.0, th], pos) for th in thetas], axis=-1
+            )  # (n, 2, G)
+            for axis in (0, 1):
+                w = np.zeros((n_len, g))
+                w[:-1] = self.dt * shapes[:, axis, :]
+                v = _velocity_response(w, a[axis])
+                cols[r_start + (2 + axis) * n_len : r_start + (3 + axis) * n_len] = v
+                cols[r_start + axis * n_len : r_start + (axis + 1) * n_len] = (
+                    _position_response(v, self.dt)
+                )
+        proj = cols - q0 @ (q0.T @ cols)
+        norm2 = np.einsum("ij,ij->j", proj, proj)
+        gain = np.where(norm2 > 1e-12, (proj.T @ r0) ** 2 / np.maximum(norm2, 1e-300), 0.0)
+        # the best candidates at least 2.5 m apart (centres; widths count as a coordinate)
+        chosen: list[int] = []
+        for i in np.argsort(-gain, kind="stable"):
+            if all(np.linalg.norm(thetas[i] - thetas[c]) >= 2.5 for c in chosen):
+                chosen.append(int(i))
+                if len(chosen) == count:
+                    break
+        return thetas[chosen]
+
+
+def _levenberg_marquardt(
+    problem: _Problem, eta0: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_iter: int
+) -> tuple[np.ndarray, float, np.ndarray, int]:
+    """Minimise the projected RSS over η in the box [lo, hi]; returns η, RSS, β, iterations.
+
+    Stops when a step lowers the RSS by less than ``1e-3 / N`` of itself: the LR statistic
+    ``N log RSS`` then moves by less than 1e-3, far below any decision margin."""
+    rel_tol = 1e-3 / problem.n_rows
+    eta = np.clip(np.asarray(eta0, dtype=float), lo, hi)
+    rss, beta, resid, jac = problem.solve(eta, jacobian=True)
+    if not math.isfinite(rss):
+        return eta, rss, beta, 0
+    mu = 1e-3
+    it = 0
+    while it < max_iter:
+        it += 1
+        jtj = jac.T @ jac
+        grad = jac.T @ resid
+        scale = np.maximum(np.diag(jtj), 1e-12)
+        accepted = False
+        for _ in range(8):
+            try:
+                step = np.linalg.solve(jtj + mu * np.diag(scale), -grad)
+            except np.linalg.LinAlgError:
+                mu *= 10.0
+                continue
+            cand = np.clip(eta + step, lo, hi)
+            rss_c, beta_c, resid_c, jac_c = problem.solve(cand, jacobian=True)
+            if rss_c < rss:
+                decrease = rss - rss_c
+                eta, rss, beta, resid, jac = cand, rss_c, beta_c, resid_c, jac_c
+                mu = max(mu / 3.0, 1e-9)
+                accepted = True
+                break
+            mu *= 4.0
+        if not accepted or decrease <= rel_tol * (rss + decrease) or rss < 1e-28:
+            break
+    return eta, rss, beta, it
+
+
+# --------------------------------------------------------------------------------------------
+# One update
+# --------------------------------------------------------------------------------------------
+
+
+def _kinematics_matrices(
+    friction: tuple[float, float], gain: tuple[float, float], dt_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    a = np.eye(N_STATE)
+    a[0, 2] = a[1, 3] = dt_s
+    a[2, 2], a[3, 3] = friction
+    b = np.zeros((N_STATE, N_INPUT))
+    b[2, 0], b[3, 1] = gain
+    return a, b
+
+
+def _failed(reason: str, t0: float, index: int, n: int = 0, segs: int = 0) -> TrajectoryEstimate:
+    return TrajectoryEstimate(
+        False, None, (), None, None, n, segs, math.nan, False, index, time.perf_counter() - t0,
+        reason,
+    )
+
+
+def fit_trajectory(
+    state: np.ndarray,
+    control: np.ndarray,
+    next_state: np.ndarray,
+    dt_s: float,
+    *,
+    options: TrajectoryOptions | None = None,
+    previous: TrajectoryEstimate | None = None,
+) -> TrajectoryEstimate:
+    """One identification update on the window (samples ``(s_n, u_n, s_{n+1})``: state
+    ``(M, 4)``, control ``(M, 2)``, next_state ``(M, 4)``, raw observations): every family's
+    output-error fit, warm-started from ``previous``, and the selection (module docstring)."""
+    t0 = time.perf_counter()
+    opts = options or TrajectoryOptions()
+    index = 0 if previous is None else previous.update_index + 1
+    s, u, s_next = (np.asarray(x, dtype=float) for x in (state, control, next_state))
+    if s.ndim != 2 or s.shape[1:] != (N_STATE,) or u.shape != (s.shape[0], N_INPUT):
+        raise ShapeError(
+            f"fit_trajectory: expected state (M, 4), control (M, 2), next_state (M, 4); got "
+            f"{s.shape}, {u.shape}, {s_next.shape}"
+        )
+    if s_next.shape != s.shape:
+        raise ShapeError(
+            f"fit_trajectory: next_state must have shape {s.shape}, got {s_next.shape}"
+        )
+    if not (math.isfinite(dt_s) and dt_s > 0):
+        raise ShapeError(f"fit_trajectory: dt_s must be a positive number, got {dt_s}")
+    s, u, s_next = s[-opts.max_samples :], u[-opts.max_samples :], s_next[-opts.max_samples :]
+    m = s.shape[0]
+    if m < opts.min_samples:
+        return _failed(f"{m} samples, need {opts.min_samples}", t0, index, m)
+    if not (np.all(np.isfinite(s)) and np.all(np.isfinite(u)) and np.all(np.isfinite(s_next))):
+        return _failed("non-finite values in the window", t0, index, m)
+    segments = [seg for seg in split_segments(s, u, s_next) if seg[1].shape[0] >= 2]
+    if not segments:
+        return _failed("no segment of 2 or more chained samples", t0, index, m)
+
+    full = previous is None or not previous.found or index % opts.full_every == 0
+    families = [K.NONE, *opts.families]
+    if not full and previous is not None and previous.selected is not None:
+        families = [K.NONE] + ([previous.selected.kind] if previous.selected.kind in
+                               opts.families else [])
+    n_obs = sum(4 * obs.shape[0] for obs, _ in segments)
+    floor = n_obs * opts.noise_floor_m**2
+    fits: list[TrajectoryFit] = []
+    iterations = 0
+    a_none: np.ndarray | None = None
+    rss_none = math.inf
+    for kind in families:
+        problem = _Problem(segments, kind, opts.kinematics, dt_s)
+        lo, hi = problem.bounds(opts)
+        prev_fit = previous.fit(kind) if previous is not None and previous.found else None
+        warm = None
+        if prev_fit is not None and len(prev_fit.eta) == problem.n_a + problem.n_theta:
+            warm = np.asarray(prev_fit.eta)
+        a0 = a_none if a_none is not None else np.full(problem.n_a, 1.0 - 0.5 * dt_s)
+        best: tuple[np.ndarray, float, np.ndarray, int] | None = None
+        if warm is not None:
+            best = _levenberg_marquardt(problem, warm, lo, hi, opts.max_iter_warm)
+            iterations += best[3]
+        elif problem.n_theta == 0:
+            best = _levenberg_marquardt(problem, a0, lo, hi, opts.max_iter_cold)
+            iterations += best[3]
+        if problem.n_theta and (full or warm is None):
+            # The grid's candidates, ranked at the no-field frictions; refine those that start
+            # below what the warm start reached, and all of them on a cold start.
+            for theta0 in problem.best_on_grid(a0, problem.grid(a0), opts.grid_starts):
+                eta0 = np.clip(np.r_[a0, theta0], lo, hi)
+                if (
+                    warm is not None
+                    and best is not None
+                    and problem.solve(eta0, jacobian=False)[0] >= best[1]
+                ):
+                    continue
+                cand = _levenberg_marquardt(problem, eta0, lo, hi, opts.max_iter_cold)
+                iterations += cand[3]
+                if math.isfinite(cand[1]) and (best is None or cand[1] < best[1]):
+                    best = cand
+        if best is not None and not math.isfinite(best[1]):
+            best = None
+        if best is None:
+            continue
+        eta, rss, beta, it = best
+        if kind is K.NONE:
+            a_none, rss_none = eta[: problem.n_a].copy(), rss
+        params = problem.params(eta, beta)
+        plausible = kind is K.NONE or abs(params[0]) <= opts.max_field_m_s2
+        if kind in (K.HCURRENT, K.VCURRENT):
+            plausible = plausible and params[2] >= opts.min_width_m
+        fits.append(
+            TrajectoryFit(
+                kind=kind,
+                params=params,
+                friction=problem._axis_friction(eta),
+                gain=problem.gains(beta),
+                rss=rss,
+                statistic=0.0,
+                iterations=it,
+                plausible=plausible,
+                eta=tuple(float(v) for v in eta),
+            )
+        )
+    if not math.isfinite(rss_none):
+        return _failed("the no-field fit failed (ill-posed window)", t0, index, m, len(segments))
+    scored = []
+    for f in fits:
+        stat = n_obs * math.log(max(rss_none, floor) / max(f.rss, floor))
+        scored.append(
+            TrajectoryFit(
+                f.kind, f.params, f.friction, f.gain, f.rss, stat, f.iterations, f.plausible, f.eta
+            )
+        )
+    selected = _select(scored, opts)
+    a_mat, b_mat = _kinematics_matrices(selected.friction, selected.gain, dt_s)
+    if not (np.all(np.isfinite(a_mat)) and np.all(np.isfinite(b_mat))):
+        return _failed("non-finite kinematics", t0, index, m, len(segments))
+    n_par = 4 * len(segments) + (2 if opts.kinematics is Kinematics.ISOTROPIC else 4)
+    noise = math.sqrt(max(rss_none, 0.0) / max(n_obs - n_par, 1))
+    return TrajectoryEstimate(
+        found=True,
+        selected=selected,
+        fits=tuple(scored),
+        a=a_mat,
+        b=b_mat,
+        n_samples=m,
+        n_segments=len(segments),
+        noise_std=noise,
+        full_update=full,
+        update_index=index,
+        elapsed_s=time.perf_counter() - t0,
+        reason="ok",
+        meta={"iterations": float(iterations)},
+    )
+
+
+def _select(fits: list[TrajectoryFit], opts: TrajectoryOptions) -> TrajectoryFit:
+    """None unless a plausible field beats it by ``threshold``; the constant field unless a
+    three-parameter family beats it by ``simpler_margin`` (module docstring)."""
+    none = next(f for f in fits if f.kind is K.NONE)
+    fields = [f for f in fits if f.kind is not K.NONE and f.plausible]
+    if not fields:
+        return none
+    constant = next((f for f in fields if f.kind is K.CONSTANT), None)
+    three = [f for f in fields if f.kind in _THREE]
+    best = constant
+    if three:
+        top = max(three, key=lambda f: f.statistic)
+        if constant is None or top.statistic - constant.statistic > opts.simpler_margin:
+            best = top
+    if best is None or best.statistic <= opts.threshold:
+        return none
+    return best
