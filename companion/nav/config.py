@@ -34,6 +34,7 @@ __all__ = [
     "DisturbanceFit",
     "ResidualModel",
     "SampleSource",
+    "IdentificationMethod",
     "ExplorationConfig",
     "IdentificationConfig",
     "KalmanConfig",
@@ -98,6 +99,12 @@ class ResidualModel(enum.StrEnum):
     KNOWN = "known"  # the authors' code: the true Δ and k_f
 
 
+class IdentificationMethod(enum.StrEnum):
+    """Which re-estimation ``companion.nav.updates.identify`` runs."""
+
+    PAPER = "paper"  # eq. 19/21 with Algorithm 1/2, or their joint least-squares form
+
+
 @dataclass(frozen=True)
 class ExplorationConfig:
     """Random controls, uniform in the actuator box, for the first ``steps`` steps."""
@@ -123,8 +130,16 @@ class IdentificationConfig:
     disturbance_fit: DisturbanceFit = DisturbanceFit.JOINT
     residual_model: ResidualModel = ResidualModel.ESTIMATED
     samples: SampleSource = SampleSource.OBSERVATION
+    method: IdentificationMethod = IdentificationMethod.PAPER
+    #: An update started at step n is applied at the start of step n + d; 0 computes and
+    #: applies it inside step n (the inline behaviour of the paper's pipeline).
+    apply_delay_steps: int = 5
 
     def __post_init__(self) -> None:
+        if self.apply_delay_steps < 0:
+            raise ConfigError(
+                f"apply_delay_steps: expected an integer >= 0, got {self.apply_delay_steps}"
+            )
         if self.every < 1:
             raise ConfigError(f"every: expected an integer >= 1, got {self.every}")
         if not 0 <= self.zero_threshold < 1:

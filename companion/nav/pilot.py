@@ -17,46 +17,52 @@ companion, so the code that flies is the code that is evaluated.
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field
-from functools import partial
 
 import numpy as np
 
 from companion.errors import ShapeError
-from companion.nav.config import (
-    DisturbanceFit,
-    PilotConfig,
-    ResidualModel,
-    SampleSource,
-    StateEstimatorKind,
-)
-from companion.nav.disturbance import (
-    DisturbanceEstimate,
-    FamilyFit,
-    cde_fit,
-    fde_fit,
-    residual_accel,
-)
-from companion.nav.identification import LeastSquaresResult, SampleWindow, least_squares_ab
-from companion.nav.joint import joint_fit
+from companion.nav.config import PilotConfig, SampleSource, StateEstimatorKind
+from companion.nav.disturbance import DisturbanceEstimate, FamilyFit
+from companion.nav.identification import LeastSquaresResult, SampleWindow
 from companion.nav.kalman import KalmanFilter
-from companion.nav.model import (
-    N_INPUT,
-    N_STATE,
-    DisturbanceKind,
-    disturbance_state,
-    field_accel,
-    paper_matrices,
-)
+from companion.nav.model import N_INPUT, N_STATE, disturbance_state, field_accel, paper_matrices
 from companion.nav.mpc import MpcController, MpcResult
+from companion.nav.updates import (
+    NO_FIT_TIMES,
+    IdentificationSnapshot,
+    InlineExecutor,
+    UpdateExecutor,
+    UpdateHandle,
+    UpdateOutcome,
+)
 
 __all__ = ["Pilot", "StepRecord", "Phase"]
 
 
-#: Per-step timings of the field fits (s): all of it, its CPU time, and the FDE of Algorithm 1
-#: alone (``fde``; the joint refinement is the rest of ``disturbance_fit``).
-_NO_FIT_TIMES = {"disturbance_fit": 0.0, "disturbance_fit_cpu": 0.0, "fde": 0.0}
+_log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class _Pending:
+    """The one update in flight: started at step ``started``, due at step ``due``."""
+
+    started: int
+    due: int
+    handle: UpdateHandle
+
+
+@dataclass(frozen=True)
+class _Applied:
+    """What applying an update leaves in the step's record."""
+
+    started: int
+    identification: LeastSquaresResult | None
+    disturbance_update: DisturbanceEstimate | None
+    fit_times: dict[str, float]
+    elapsed_s: float
 
 
 class Phase:
@@ -76,31 +82,28 @@ class StepRecord:
     a: np.ndarray | None  # (4, 4) model in use after this step's identification
     b: np.ndarray | None  # (4, 2)
     model_version: int  # increments on every accepted model
-    identification: LeastSquaresResult | None  # on re-estimation steps
-    disturbance_update: DisturbanceEstimate | None  # on re-estimation steps
+    identification: LeastSquaresResult | None  # on the steps where an update is applied
+    disturbance_update: DisturbanceEstimate | None  # idem
     disturbance: FamilyFit | None  # field estimate in use
     mpc: MpcResult | None
     command: np.ndarray  # (2,) m/s^2, inside the actuator box
     timing_s: dict[str, float] = field(default_factory=dict)
     deadline_missed: bool = False
-
-
-def _cde_estimate(accel_m_s2: np.ndarray) -> DisturbanceEstimate:
-    t0 = time.perf_counter()
-    n = accel_m_s2.shape[0]
-    if n == 0 or not np.all(np.isfinite(accel_m_s2)):
-        return DisturbanceEstimate(
-            False, None, (), n, time.perf_counter() - t0, "no finite residuals"
-        )
-    fit = cde_fit(accel_m_s2)
-    return DisturbanceEstimate(True, fit, (fit,), n, time.perf_counter() - t0, "ok")
+    identification_started_at: int | None = None  # the step the applied update started at
 
 
 class Pilot:
     """Observation → command for one vehicle; see the module docstring for the step."""
 
-    def __init__(self, config: PilotConfig, *, rng: np.random.Generator) -> None:
+    def __init__(
+        self,
+        config: PilotConfig,
+        *,
+        rng: np.random.Generator,
+        executor: UpdateExecutor | None = None,
+    ) -> None:
         self.config = config
+        self.executor: UpdateExecutor = executor if executor is not None else InlineExecutor()
         self.rng = rng
         self.dt_s = config.dt_s
         self.model_kind = config.model
@@ -119,9 +122,14 @@ class Pilot:
         self.b: np.ndarray | None = None
         self.model_version = 0
         self.disturbance: FamilyFit | None = None
-        self._fde_previous: DisturbanceEstimate | None = None
-        self._joint_previous: DisturbanceEstimate | None = None
-        self._fit_times: dict[str, float] = dict(_NO_FIT_TIMES)
+        self._warm_start: dict = {}  # per identification method: its opaque warm start
+        self._pending: _Pending | None = None
+        self.started_updates = 0
+        self.applied_updates = 0  # accepted and committed
+        self.rejected_updates = 0  # finished but not accepted (eq. 19/21 refused the window)
+        self.late_updates = 0  # applied after their due step (wait=False)
+        self.skipped_updates = 0  # not started: the previous one was still in flight
+        self.failed_updates = 0  # raised inside the worker, or not finite
         if not config.model.estimates_transition:
             a, b = paper_matrices(config.dt_s, config.known_friction_per_s)
             self._set_model(a, b)
@@ -157,7 +165,17 @@ class Pilot:
         if not np.all(np.isfinite(obs)):
             raise ShapeError(f"Pilot.step: observation must be finite, got {obs.tolist()}")
         cfg = self.config
+        ic = cfg.identification
         n = self.n
+
+        # 0. an update due now (or, real time, overdue and ready) is swapped in first
+        applied: _Applied | None = None
+        pending = self._pending
+        if pending is not None and n >= pending.due:
+            if self.executor.wait or pending.handle.done():
+                self._pending = None
+                applied = self._apply(n, pending, pending.handle.result())
+        t_apply = time.perf_counter()
 
         # 1. state estimate
         covariance = None
@@ -177,18 +195,23 @@ class Pilot:
         if self._prev_sample is not None and self._prev_command is not None:
             self.window.append(self._prev_sample, self._prev_command, sample)
 
-        # 3. identification
-        ident: LeastSquaresResult | None = None
-        dist_update: DisturbanceEstimate | None = None
-        ic = cfg.identification
-        self._fit_times = dict(_NO_FIT_TIMES)
+        # 3. identification: start an update (at most one in flight); d = 0 applies it now
         if (
             cfg.model.estimates_transition
             and n > 0
             and n % ic.every == 0
             and len(self.window) >= ic.min_samples
         ):
-            ident, dist_update = self._identify()
+            if self._pending is not None:
+                self.skipped_updates += 1
+            else:
+                self.started_updates += 1
+                handle = self.executor.submit(self._snapshot(n), cfg)
+                started = _Pending(n, n + ic.apply_delay_steps, handle)
+                if ic.apply_delay_steps == 0:
+                    applied = self._apply(n, started, handle.result())
+                else:
+                    self._pending = started
         t_id = time.perf_counter()
 
         # 4-5. control
@@ -219,20 +242,22 @@ class Pilot:
             a=None if self.a is None else self.a.copy(),
             b=None if self.b is None else self.b.copy(),
             model_version=self.model_version,
-            identification=ident,
-            disturbance_update=dist_update,
+            identification=None if applied is None else applied.identification,
+            disturbance_update=None if applied is None else applied.disturbance_update,
             disturbance=self.disturbance,
             mpc=mpc_result,
             command=command.copy(),
             timing_s={
-                "estimate": t_est - t_start,
-                "identify": t_id - t_est,
+                "estimate": t_est - t_apply,
+                "identify": (t_apply - t_start) + (t_id - t_est),
                 "control": t_end - t_id,
-                **self._fit_times,
+                **(NO_FIT_TIMES if applied is None else {**NO_FIT_TIMES, **applied.fit_times}),
+                "identification_update": 0.0 if applied is None else applied.elapsed_s,
                 "total": total,
                 "total_cpu": time.thread_time() - cpu_start,
             },
             deadline_missed=total > cfg.mpc.time_budget_s,
+            identification_started_at=None if applied is None else applied.started,
         )
         return command, record
 
@@ -243,114 +268,73 @@ class Pilot:
         self.model_version += 1
         self.mpc.set_model(a, b)
 
-    def _identify(self) -> tuple[LeastSquaresResult, DisturbanceEstimate | None]:
-        """One re-estimation: Algorithm 1/2 (alternating) or its joint least-squares form."""
-        ic = self.config.identification
-        estimator = self.model_kind.disturbance_estimator
-        # The field and eq. 21 use the same samples (the paper's M): the FDE's bounded window.
-        last = self.config.fde.max_samples if estimator is not None else None
-        s, u, s_next = self.window.arrays(last=last)
-        fit_ls = partial(
-            least_squares_ab,
-            s,
-            u,
-            s_next,
-            zero_threshold=ic.zero_threshold,
-            max_condition=ic.max_condition,
-            ridge=ic.ridge,
-            max_standard_error=(
-                float("inf") if ic.max_standard_error is None else ic.max_standard_error
-            ),
+    def _snapshot(self, n: int) -> IdentificationSnapshot:
+        s, u, s_next = self.window.arrays()  # copies
+        return IdentificationSnapshot(
+            step=n,
+            method=self.config.identification.method,
+            model_kind=self.model_kind,
+            dt_s=self.dt_s,
+            state=s,
+            control=u,
+            next_state=s_next,
+            a=None if self.a is None else self.a.copy(),
+            b=None if self.b is None else self.b.copy(),
+            previous=self._warm_start.get(self.config.identification.method),
         )
-        dist_update: DisturbanceEstimate | None = None
-        d_state = None
-        field_fit: FamilyFit | None = self.disturbance
-        if estimator is not None:
-            a_ref, b_ref = self._residual_model(fit_ls)
-            if a_ref is not None and b_ref is not None:
-                t_fit, cpu_fit = time.perf_counter(), time.thread_time()
-                dist_update = self._fit_disturbance(estimator, s, u, s_next, a_ref, b_ref)
-                self._fit_times["disturbance_fit"] = time.perf_counter() - t_fit
-                self._fit_times["disturbance_fit_cpu"] = time.thread_time() - cpu_fit
-            # Without a usable field this update is eq. 19 and the field estimate is dropped.
-            field_fit = None
-            if dist_update is not None and dist_update.found and dist_update.selected is not None:
-                sel = dist_update.selected
-                if sel.kind is not DisturbanceKind.NONE:
-                    field_fit = sel
-                    field = field_accel(sel.kind, np.asarray(sel.params), s[:, :2])
-                    d_state = disturbance_state(field, self.dt_s)
-        result = fit_ls(disturbance_state=d_state)
-        if result.found and result.a is not None and result.b is not None:
-            # Field and model are committed together, only when eq. 19/21 is accepted.
-            self._set_model(result.a, result.b)
-            self.disturbance = field_fit
-        return result, dist_update
 
-    def _residual_model(self, fit_ls) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """The model that gives eq. 22 residuals: known (authors), previous, or a fresh eq. 19."""
-        ic = self.config.identification
-        if ic.residual_model is ResidualModel.KNOWN:
-            return paper_matrices(self.dt_s, self.config.known_friction_per_s)
-        if self.a is not None:
-            return self.a, self.b
-        if ic.disturbance_fit is DisturbanceFit.JOINT:
-            first = fit_ls()  # only to seed the joint fit's starting points
-            return first.a, first.b
-        return None, None  # Algorithm 1 line 10: the first update is eq. 19 alone
+    def _apply(self, n: int, pending: _Pending, outcome: UpdateOutcome) -> _Applied:
+        """Commit an update's field and model together, or keep the previous ones."""
+        update = outcome.update
+        if n > pending.due:
+            self.late_updates += 1
+        if update is None:
+            self.failed_updates += 1
+            _log.error(
+                "identification update started at step %d failed; keeping the previous model:\n%s",
+                pending.started,
+                outcome.error or "(no traceback)",
+            )
+            return _Applied(pending.started, None, None, {}, outcome.elapsed_s)
+        if not update.is_finite():
+            self.failed_updates += 1
+            _log.error(
+                "identification update started at step %d is not finite; keeping the previous"
+                " model",
+                pending.started,
+            )
+        else:
+            self._warm_start[self.config.identification.method] = update.previous
+            if update.found and update.a is not None and update.b is not None:
+                # Field and model are committed together, only when eq. 19/21 is accepted.
+                self._set_model(update.a, update.b)
+                self.disturbance = update.field
+                self.applied_updates += 1
+            else:
+                self.rejected_updates += 1
+        return _Applied(
+            pending.started,
+            update.least_squares,
+            update.disturbance,
+            dict(update.timing_s),
+            update.elapsed_s,
+        )
 
-    def _fit_disturbance(
-        self,
-        estimator: str,
-        s: np.ndarray,
-        u: np.ndarray,
-        s_next: np.ndarray,
-        a_ref: np.ndarray,
-        b_ref: np.ndarray,
-    ) -> DisturbanceEstimate:
-        accel = residual_accel(s, u, s_next, a_ref, b_ref, self.dt_s)
-        positions = s[:, :2]
-        joint = self.config.identification.disturbance_fit is DisturbanceFit.JOINT
-        if estimator == "cde":
-            if joint:
-                return joint_fit(
-                    s,
-                    u,
-                    s_next,
-                    self.dt_s,
-                    starts={},
-                    options=self.config.fde,
-                    families=(DisturbanceKind.CONSTANT,),
-                )
-            return _cde_estimate(accel)
-        t_fde = time.perf_counter()
-        alternating = fde_fit(
-            positions, accel, previous=self._fde_previous, options=self.config.fde
-        )
-        self._fit_times["fde"] = time.perf_counter() - t_fde
-        if alternating.found:
-            self._fde_previous = alternating
-        if not joint:
-            return alternating
-        starts: dict[DisturbanceKind, list[tuple[float, ...]]] = {}
-        for source in (alternating, self._joint_previous):
-            for fit in source.fits if source is not None else ():
-                starts.setdefault(fit.kind, []).append(fit.params)
-        # Refine jointly only the likely families: the alternating fit's two best and the
-        # previous joint winner (the constant field is closed form and always included).
-        ranked = sorted(alternating.fits, key=lambda f: f.objective) if alternating.found else []
-        families = {f.kind for f in ranked[:2]} | {DisturbanceKind.CONSTANT}
-        previous = self._joint_previous
-        if previous is not None and previous.selected is not None:
-            families.add(previous.selected.kind)
-        families.discard(DisturbanceKind.NONE)
-        order = [k for k in self.config.fde.families if k in families]
-        estimate = joint_fit(
-            s, u, s_next, self.dt_s, starts=starts, options=self.config.fde, families=order
-        )
-        if estimate.found:
-            self._joint_previous = estimate
-        return estimate
+    @property
+    def update_counters(self) -> dict[str, int]:
+        """How the identification updates went (for the runner's summary)."""
+        return {
+            "started_updates": self.started_updates,
+            "applied_updates": self.applied_updates,
+            "rejected_updates": self.rejected_updates,
+            "late_updates": self.late_updates,
+            "skipped_updates": self.skipped_updates,
+            "failed_updates": self.failed_updates,
+        }
+
+    def close(self) -> None:
+        """Shut the executor down (waits for an update in flight; idempotent)."""
+        self.executor.shutdown()
 
     def _kf_offset(self) -> np.ndarray | None:
         """dt * d̂(ŝ_{n-1}) on the velocity rows, for the KF prior of the TCDE/TFDE models."""

@@ -8,6 +8,7 @@ wire's float32 quantisation to observations and commands, as MAVLink does).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -16,6 +17,7 @@ import numpy as np
 from companion.nav.config import ModelKind, PilotConfig
 from companion.nav.model import PARAM_NAMES, DisturbanceKind, paper_matrices
 from companion.nav.pilot import Phase, Pilot, StepRecord
+from companion.nav.updates import UpdateExecutor
 from simbridge.errors import SimbridgeError
 from simbridge.sim.physics import TruthVehicle, stage_cost
 from simbridge.sim.scenario import Scenario, episode_streams
@@ -68,6 +70,7 @@ class EpisodeResult:
     mpc_max_box_excess: float = 0.0
     exploration_steps: int = 0  # steps with random exploration controls (counted in steps)
     exploration_cost: float = 0.0  # their share of ``cost``
+    update_counters: dict[str, int] = field(default_factory=dict)  # Pilot.update_counters
 
     def summary(self) -> dict[str, Any]:
         d = self.scenario.disturbance
@@ -193,6 +196,8 @@ def run_episode(
     burn_in_steps: int = 0,
     wire_float32: bool = False,
     keep_records: bool = False,
+    executor: UpdateExecutor | None = None,
+    between_steps: Callable[[Pilot], None] | None = None,
 ) -> EpisodeResult:
     """Run one episode; the seed's streams give noise and exploration (scenario already drawn).
 
@@ -207,7 +212,7 @@ def run_episode(
         from dataclasses import replace
 
         config = config.replace(exploration=replace(config.exploration, steps=burn_in_steps))
-    pilot = Pilot(config, rng=streams.exploration)
+    pilot = Pilot(config, rng=streams.exploration, executor=executor)
     quant = _q32 if wire_float32 else (lambda x: np.asarray(x, dtype=float))
 
     if burn_in_steps > 0:
@@ -238,6 +243,8 @@ def run_episode(
             records.append(rec)
         cost_before = stepper.cost
         stepper.advance(u)
+        if between_steps is not None:
+            between_steps(pilot)
         if rec.phase == Phase.EXPLORATION:
             exploration_steps += 1
             exploration_cost += stepper.cost - cost_before
@@ -287,4 +294,5 @@ def run_episode(
         mpc_max_box_excess=mpc_max_excess,
         exploration_steps=exploration_steps,
         exploration_cost=exploration_cost,
+        update_counters=pilot.update_counters,
     )

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -9,6 +11,11 @@ from companion.errors import ShapeError
 from companion.nav.config import ExplorationConfig, ModelKind, PilotConfig, StateEstimatorKind
 from companion.nav.model import paper_matrices
 from companion.nav.pilot import Phase, Pilot, command_is_valid
+
+
+def _inline(cfg: PilotConfig) -> PilotConfig:
+    """The step contract with the update computed and applied inside its step (d = 0)."""
+    return cfg.replace(identification=replace(cfg.identification, apply_delay_steps=0))
 
 
 def _drive(pilot, steps, seed=0, noise=0.0):
@@ -25,7 +32,7 @@ def _drive(pilot, steps, seed=0, noise=0.0):
 
 
 def test_exploration_then_mpc_and_commands_always_in_the_box():
-    cfg = PilotConfig(model=ModelKind.T, exploration=ExplorationConfig(steps=12))
+    cfg = _inline(PilotConfig(model=ModelKind.T, exploration=ExplorationConfig(steps=12)))
     pilot = Pilot(cfg, rng=np.random.default_rng(0))
     records = _drive(pilot, 60)
     phases = [r.phase for r in records]
@@ -37,7 +44,7 @@ def test_exploration_then_mpc_and_commands_always_in_the_box():
 
 
 def test_re_estimation_every_five_steps_and_exact_model_on_clean_data():
-    cfg = PilotConfig(model=ModelKind.T, state_estimator=StateEstimatorKind.NONE)
+    cfg = _inline(PilotConfig(model=ModelKind.T, state_estimator=StateEstimatorKind.NONE))
     pilot = Pilot(cfg, rng=np.random.default_rng(1))
     records = _drive(pilot, 40)
     steps = [r.step for r in records if r.identification is not None]
@@ -56,7 +63,7 @@ def test_known_model_never_identifies():
 
 
 def test_rejected_fit_keeps_the_previous_model():
-    cfg = PilotConfig(model=ModelKind.T)
+    cfg = _inline(PilotConfig(model=ModelKind.T))
     pilot = Pilot(cfg, rng=np.random.default_rng(3))
     _drive(pilot, 30)
     version, a_before = pilot.model_version, pilot.a.copy()
@@ -91,6 +98,6 @@ def test_timings_are_recorded():
     rec = _drive(pilot, 30)[-1]
     assert set(rec.timing_s) == {
         "estimate", "identify", "control", "total", "total_cpu", "disturbance_fit",
-        "disturbance_fit_cpu", "fde",
+        "disturbance_fit_cpu", "fde", "identification_update",
     }  # fmt: skip
     assert rec.timing_s["total"] >= rec.timing_s["control"] >= 0

@@ -1,0 +1,310 @@
+"""Identification off the control step: executors, delayed application, failures, counters.
+
+Real Pilot, real estimators and MPC; only the identification function is replaced where a test
+needs a slow, failing or non-finite update.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.errors import ConfigError
+from companion.nav.config import (
+    DisturbanceFit,
+    IdentificationMethod,
+    ModelKind,
+    PilotConfig,
+    StateEstimatorKind,
+    load_mapping,
+)
+from companion.nav.pilot import Pilot
+from companion.nav.updates import (
+    IdentificationSnapshot,
+    InlineExecutor,
+    ProcessExecutor,
+    ThreadExecutor,
+    identify,
+)
+from simbridge.sim.episode import run_episode
+from simbridge.sim.scenario import episode_streams, load_scenario
+
+REFERENCE = Path(__file__).parent / "data" / "inline_reference.npz"
+#: The episodes of ``inline_reference.npz``, recorded by the code before this change (the
+#: identification inline in Pilot.step): scenario, model, state estimator, seed, field fit.
+REFERENCE_CASES = [
+    ("swirl", "TFDE", "kf", 0, "joint"),
+    ("hcurrent", "TFDE", "none", 1, "alternating"),
+    ("constant", "TCDE", "kf", 2, "joint"),
+    ("vcurrent", "TCDE", "none", 3, "alternating"),
+    ("none", "T", "kf", 4, "joint"),
+    ("swirl", "TFDE+D", "kf", 5, "joint"),
+]
+
+
+def _config(model="TFDE", estimator="kf", fit="joint", **ident) -> PilotConfig:
+    cfg = PilotConfig(model=ModelKind(model), state_estimator=StateEstimatorKind(estimator))
+    return cfg.replace(
+        identification=replace(cfg.identification, disturbance_fit=DisturbanceFit(fit), **ident)
+    )
+
+
+def _episode(config, scenario="swirl", seed=0, executor=None):
+    sc = load_scenario(scenario).resolve(episode_streams(seed), noise_std=0.1)
+    return run_episode(sc, config, seed=seed, keep_records=True, executor=executor)
+
+
+@pytest.mark.parametrize("case", range(len(REFERENCE_CASES)))
+def test_apply_delay_zero_reproduces_the_inline_pipeline_bit_for_bit(case):
+    scenario, model, estimator, seed, fit = REFERENCE_CASES[case]
+    ref = np.load(REFERENCE)
+    ep = _episode(_config(model, estimator, fit, apply_delay_steps=0), scenario, seed)
+    recs = ep.records
+    np.testing.assert_array_equal(np.array([r.command for r in recs]), ref[f"{case}_commands"])
+    np.testing.assert_array_equal(
+        np.array([r.state_estimate for r in recs]), ref[f"{case}_estimates"]
+    )
+    np.testing.assert_array_equal(
+        np.array([r.model_version for r in recs]), ref[f"{case}_model_version"]
+    )
+    nan_a, nan_b = np.full((4, 4), np.nan), np.full((4, 2), np.nan)
+    np.testing.assert_array_equal(
+        np.array([nan_a if r.a is None else r.a for r in recs]), ref[f"{case}_a"]
+    )
+    np.testing.assert_array_equal(
+        np.array([nan_b if r.b is None else r.b for r in recs]), ref[f"{case}_b"]
+    )
+    np.testing.assert_array_equal(
+        np.array([r.step for r in recs if r.identification is not None]),
+        ref[f"{case}_ident_steps"],
+    )
+    dist = [
+        (list(r.disturbance.params) + [0] * 3)[:3] if r.disturbance else [np.nan] * 3 for r in recs
+    ]
+    np.testing.assert_array_equal(np.array(dist), ref[f"{case}_dist"])
+    assert all(r.identification_started_at == r.step for r in recs if r.identification is not None)
+
+
+def _trace(ep):
+    return (
+        np.array([r.command for r in ep.records]),
+        np.array([r.state_estimate for r in ep.records]),
+        [(r.step, r.identification_started_at) for r in ep.records if r.identification],
+    )
+
+
+@pytest.mark.parametrize("delay", [1, 5, 7])
+def test_an_update_started_at_n_is_applied_at_exactly_n_plus_d_inline_and_thread(delay):
+    cfg = _config(apply_delay_steps=delay)
+    inline = _episode(cfg)
+    applied = [(r.step, r.identification_started_at) for r in inline.records if r.identification]
+    assert applied and all(step == started + delay for step, started in applied)
+    assert all(started % cfg.identification.every == 0 for _step, started in applied)
+    if delay > cfg.identification.every:  # the next one is due while this one is in flight
+        assert inline.update_counters["skipped_updates"] > 0
+    else:
+        assert inline.update_counters["skipped_updates"] == 0
+    executor = ThreadExecutor(wait=True)
+    try:
+        threaded = _episode(cfg, executor=executor)
+    finally:
+        executor.shutdown()
+    for x, y in zip(_trace(inline), _trace(threaded), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert threaded.update_counters == inline.update_counters
+    assert inline.update_counters["late_updates"] == 0
+
+
+def test_the_process_worker_with_wait_gives_the_inline_episode():
+    cfg = _config(apply_delay_steps=5)
+    inline = _episode(cfg)
+    executor = ProcessExecutor(wait=True)
+    try:
+        worker = _episode(cfg, executor=executor)
+    finally:
+        executor.shutdown()
+    for x, y in zip(_trace(inline), _trace(worker), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    rec = next(r for r in worker.records if r.identification)
+    assert rec.timing_s["identification_update"] > 0
+    assert rec.timing_s["disturbance_fit"] > 0
+
+
+class _Gated:
+    """The real ``identify`` that waits for the test to open a gate (a slow update)."""
+
+    def __init__(self) -> None:
+        self.gate = threading.Event()
+        self.calls = 0
+
+    def __call__(self, snapshot: IdentificationSnapshot, config: PilotConfig):
+        self.calls += 1
+        assert self.gate.wait(30)
+        return identify(snapshot, config)
+
+
+def _drive(pilot, steps, s0=(6.0, -4.0, 0.5, 0.0), on_step=None):
+    from companion.nav.model import paper_matrices
+
+    a, b = paper_matrices()
+    rng = np.random.default_rng(0)
+    s = np.array(s0)
+    records = []
+    for _ in range(steps):
+        if on_step is not None:
+            on_step(pilot)
+        u, rec = pilot.step(s + rng.normal(0, 0.05, 4))
+        records.append(rec)
+        s = a @ s + b @ u
+    return records
+
+
+def test_real_time_applies_a_slow_update_late_and_counts_it_and_the_skipped_one():
+    gated = _Gated()
+    executor = ThreadExecutor(wait=False, identify_fn=gated)
+    cfg = _config("T", apply_delay_steps=5)
+    pilot = Pilot(cfg, rng=np.random.default_rng(0), executor=executor)
+    try:
+        records = _drive(pilot, 18)  # the first update starts at step 10, due at 15
+        assert [r.identification for r in records] == [None] * 18
+        assert pilot.a is None and pilot.skipped_updates == 1  # step 15: still in flight
+        gated.gate.set()
+        pending = pilot._pending
+        assert pending is not None and pending.started == 10
+        pending.handle.result()  # the worker is done now; the next step applies it
+        records += _drive(pilot, 1)
+    finally:
+        executor.shutdown()
+    rec = records[-1]
+    assert rec.step == 18 and rec.identification is not None and rec.identification.found
+    assert rec.identification_started_at == 10
+    assert pilot.late_updates == 1 and pilot.a is not None and rec.model_version == 1
+    assert pilot.update_counters["failed_updates"] == 0
+
+
+def test_wait_blocks_at_the_due_step_for_a_slow_update():
+    gated = _Gated()
+    executor = ThreadExecutor(wait=True, identify_fn=gated)
+    pilot = Pilot(_config("T", apply_delay_steps=2), rng=np.random.default_rng(0),
+                  executor=executor)  # fmt: skip
+    opener = threading.Timer(0.2, gated.gate.set)
+    try:
+        opener.start()
+        records = _drive(pilot, 13)
+    finally:
+        opener.cancel()
+        executor.shutdown()
+    assert records[12].identification_started_at == 10 and pilot.late_updates == 0
+    assert records[12].timing_s["identify"] > 0.1  # it waited for the worker
+
+
+def _with_previous_model(executor, cfg):
+    pilot = Pilot(cfg, rng=np.random.default_rng(0), executor=executor)
+    _drive(pilot, 31)  # step 30 applies the update of step 25 and starts one
+    assert pilot.model_version >= 1
+    return pilot
+
+
+def _non_finite(snapshot, config):
+    update = identify(snapshot, config)
+    if snapshot.step < 30:
+        return update
+    return replace(update, a=np.full((4, 4), np.nan))
+
+
+class _Raises:
+    def __call__(self, snapshot, config):
+        if snapshot.step >= 30:
+            raise FloatingPointError("a worker that blows up")
+        return identify(snapshot, config)
+
+
+@pytest.mark.parametrize("kind", ["inline", "thread"])
+@pytest.mark.parametrize("bad", ["non-finite", "raises"])
+def test_a_failed_or_non_finite_update_keeps_the_previous_model_and_is_counted(kind, bad, caplog):
+    fn = _non_finite if bad == "non-finite" else _Raises()
+    executor = InlineExecutor(fn) if kind == "inline" else ThreadExecutor(wait=True, identify_fn=fn)
+    cfg = _config("TFDE", apply_delay_steps=5)
+    try:
+        pilot = _with_previous_model(executor, cfg)
+        version, a, field = pilot.model_version, pilot.a.copy(), pilot.disturbance
+        with caplog.at_level(logging.ERROR, logger="companion.nav.pilot"):
+            records = _drive(pilot, 16, s0=tuple(records_state(pilot)))
+    finally:
+        executor.shutdown()
+    assert pilot.model_version == version and pilot.disturbance is field
+    np.testing.assert_array_equal(pilot.a, a)
+    assert pilot.failed_updates == 3  # started at 30, 35, 40; applied at 35, 40, 45
+    assert all(r.a is not None and np.all(np.isfinite(r.a)) for r in records)
+    errors = [r for r in caplog.records if r.levelno == logging.ERROR]
+    assert len(errors) == 3
+    if bad == "raises":
+        assert "FloatingPointError: a worker that blows up" in errors[0].getMessage()
+        assert "Traceback" in errors[0].getMessage()
+        assert all(r.identification is None for r in records)
+
+
+def records_state(pilot):
+    return pilot._prev_estimate if pilot._prev_estimate is not None else (6.0, -4.0, 0.5, 0.0)
+
+
+def test_a_rejected_update_keeps_the_previous_model():
+    executor = InlineExecutor()
+    cfg = _config("T", apply_delay_steps=3)
+    pilot = _with_previous_model(executor, cfg)
+    _drive(pilot, 3)  # step 33 applies the update of step 30: nothing in flight
+    assert pilot._pending is None
+    version, a_before = pilot.model_version, pilot.a.copy()
+    for _ in range(cfg.identification.window):  # rank deficient: refused
+        pilot.window.append(np.ones(4), np.ones(2), np.ones(4))
+    pilot.n = 35
+    for _ in range(3):
+        pilot.step(np.array([1.0, 1.0, 0.0, 0.0]))
+    _u, rec = pilot.step(np.array([1.0, 1.0, 0.0, 0.0]))
+    assert rec.step == 38 and rec.identification is not None and not rec.identification.found
+    assert pilot.model_version == version and pilot.rejected_updates == 1
+    np.testing.assert_array_equal(pilot.a, a_before)
+
+
+def test_the_snapshot_carries_copies_of_the_whole_window():
+    seen = []
+
+    def spy(snapshot, config):
+        seen.append(snapshot)
+        return identify(snapshot, config)
+
+    pilot = Pilot(_config("TFDE"), rng=np.random.default_rng(0), executor=InlineExecutor(spy))
+    _drive(pilot, 21)
+    snap = seen[-1]
+    assert snap.step == 20 and snap.method is IdentificationMethod.PAPER
+    assert snap.state.shape == (20, 4) and snap.control.shape == (20, 2)
+    assert snap.next_state.shape == (20, 4) and snap.dt_s == pilot.dt_s
+    s, _u, _n = pilot.window.arrays()
+    assert not np.shares_memory(snap.state, s)
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "needle"),
+    [
+        ("apply_delay_steps", -1, "identification.apply_delay_steps"),
+        ("apply_delay_steps", 1.5, "identification.apply_delay_steps"),
+        ("method", "kalman", "identification.method"),
+    ],
+)
+def test_bad_update_settings_name_the_key(key, value, needle):
+    with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):
+        load_mapping(PilotConfig, {"identification": {key: value}}, source="c.yaml")
+
+
+def test_method_paper_is_the_default_and_loads():
+    cfg = load_mapping(
+        PilotConfig, {"identification": {"method": "paper", "apply_delay_steps": 0}}, source="x"
+    )
+    assert cfg.identification.method is IdentificationMethod.PAPER
+    assert cfg.identification.apply_delay_steps == 0
+    assert PilotConfig().identification.apply_delay_steps == 5
