@@ -99,7 +99,7 @@ class TrajectoryOptions:
     #: Field families compared with "none" (a subset of swirl, hcurrent, vcurrent, constant).
     families: tuple[DisturbanceKind, ...] = FDE_FAMILIES
     #: LR statistic a field needs against "none" (calibrated: docs/identification.md).
-    threshold: float = 12.0
+    threshold: float = 16.0
     #: LR a three-parameter family needs beyond the constant field to replace it.
     simpler_margin: float = 2.0
     max_samples: int = 300
