@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import signal
 import sys
@@ -86,6 +87,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="exit with status 3 after this many failed handshakes (default: never)",
     )
     p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="the vehicle integrates only on our setpoints: wait for each identification "
+        "update at its due step, so the run is deterministic (default: real time, never wait)",
+    )
+    p.add_argument(
+        "--executor",
+        choices=["thread", "process", "inline"],
+        default="thread",
+        help="where identification updates run: one worker thread (default), one child "
+        "process, or inline in the control step",
+    )
+    p.add_argument(
         "--summary-json",
         metavar="FILE",
         default=None,
@@ -122,8 +136,10 @@ def _run(args: argparse.Namespace) -> int:
     from companion.mavlink.transport import SerialTransport, open_transport, parse_endpoint
     from companion.nav.config import load_pilot_config
     from companion.nav.pilot import Pilot
+    from companion.nav.updates import make_executor
     from companion.runner import LinkSettings, Runner, SetpointMode, exploration_rng
 
+    logging.basicConfig(level=logging.WARNING, format="companion: %(levelname)s: %(message)s")
     config = load_pilot_config(args.config)
     settings = LinkSettings(
         heartbeat_period_s=args.heartbeat_period,
@@ -147,7 +163,8 @@ def _run(args: argparse.Namespace) -> int:
         transport = open_transport([endpoint])
         where = str(endpoint)
     link = MavlinkLink(transport, system_id=1, component_id=191, signing_key=key, signing_link_id=1)
-    pilot = Pilot(config, rng=exploration_rng(args.seed))
+    executor = make_executor(args.executor, wait=args.lockstep)
+    pilot = Pilot(config, rng=exploration_rng(args.seed), executor=executor)
     metadata = {
         "role": "companion",
         "link": where,
@@ -156,6 +173,8 @@ def _run(args: argparse.Namespace) -> int:
         "state_estimator": config.state_estimator.value,
         "seed": "" if args.seed is None else str(args.seed),
         "setpoint_mode": settings.setpoint_mode.value,
+        "lockstep": "on" if args.lockstep else "off",
+        "executor": args.executor,
         "signing": "on" if key else "off",
     }
     attachments = {"companion.yaml": Path(args.config).read_bytes()} if args.config else {}
@@ -174,7 +193,13 @@ def _run(args: argparse.Namespace) -> int:
     except HandshakeTimeout as exc:
         print(f"companion: error: {exc}", file=sys.stderr)
         code = 3
-    summary = runner.summary() | {"log_file": str(log_path) if log_path else None}
+    finally:
+        pilot.close()  # the identification worker: joined, or its child process stopped
+    summary = runner.summary() | {
+        "log_file": str(log_path) if log_path else None,
+        "executor": args.executor,
+        "lockstep": args.lockstep,
+    }
     lat = summary["latency_us"]
     print(
         f"companion: stopped after {summary['steps']} steps; latency p50 "

@@ -294,6 +294,8 @@ class Runner:
             "vehicle_restarts": self.vehicle_restarts,
             "link": self.link.counters.as_dict(),
             "recorder": self._recorder_stats(),
+            # late_updates, skipped_updates, failed_updates (and started, applied, rejected)
+            **dict(getattr(self.pilot, "update_counters", None) or {}),
         }
 
     def _recorder_stats(self) -> dict[str, Any] | None:

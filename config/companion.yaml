@@ -16,6 +16,8 @@ identification:
   disturbance_fit: joint    # joint: min over (A, B, p) at once | alternating: Algorithm 1 as printed
   residual_model: estimated # alternating only: eq 22 with Â, B̂ (paper) | known (authors' code)
   samples: observation      # window stores raw observations (no KF lock-in) | estimate (paper)
+  method: paper             # paper: eq 19/21 + Algorithm 1/2 (or their joint form)
+  apply_delay_steps: 5      # an update started at step n is applied at n + 5 (0: inside step n)
 kalman:
   observation_noise_std: [0.1, 0.1, 0.1, 0.1]
   process_noise_std: [0.01, 0.01, 0.05, 0.05]

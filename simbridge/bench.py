@@ -27,6 +27,9 @@ import numpy as np
 
 __all__ = ["register", "run_bench"]
 
+#: The companion's default identification worker (companion.cli).
+DEFAULT_EXECUTOR = "thread"
+
 
 def _pct(values_s: list[float], scale: float) -> dict[str, float]:
     arr = np.asarray(values_s, dtype=float) * scale
@@ -58,17 +61,38 @@ def _machine() -> dict[str, Any]:
     }
 
 
-def _episodes(model: str, *, seeds: range, noise: float, estimator: str, keep: bool = True):
+def _episodes(
+    model: str,
+    *,
+    seeds: range,
+    noise: float,
+    estimator: str,
+    keep: bool = True,
+    executor: str = "inline",
+):
+    """Episodes of the shipped scenarios.  With a worker ``executor`` the Pilot runs as the
+    companion runs it (wait=False: the control step never waits for an update), and between
+    steps the loop lets an update in flight finish, as the idle rest of a real 100 ms period
+    would; updates are then never late and the episodes equal the inline ones."""
     from companion.nav.config import ModelKind, PilotConfig, StateEstimatorKind
+    from companion.nav.updates import make_executor
     from simbridge.sim.episode import run_episode
     from simbridge.sim.scenario import episode_streams, load_scenario, scenario_names
 
     cfg = PilotConfig(model=ModelKind(model), state_estimator=StateEstimatorKind(estimator))
-    for name in scenario_names():
-        spec = load_scenario(name)
-        for seed in seeds:
-            scenario = spec.resolve(episode_streams(seed), noise_std=noise)
-            yield run_episode(scenario, cfg, seed=seed, keep_records=keep)
+    worker = make_executor(executor, wait=False)
+    idle = None if executor == "inline" else (lambda pilot: pilot.wait_for_update())
+    try:
+        for name in scenario_names():
+            spec = load_scenario(name)
+            for seed in seeds:
+                scenario = spec.resolve(episode_streams(seed), noise_std=noise)
+                yield run_episode(
+                    scenario, cfg, seed=seed, keep_records=keep, executor=worker,
+                    between_steps=idle,
+                )  # fmt: skip
+    finally:
+        worker.shutdown()
 
 
 def _mpc_comparison(seeds: range, slsqp_every: int) -> dict[str, Any]:
@@ -126,14 +150,19 @@ def _mpc_comparison(seeds: range, slsqp_every: int) -> dict[str, Any]:
     }
 
 
-def run_bench(*, seeds: int = 4, slsqp_every: int = 10) -> dict[str, Any]:
-    """All figures of ``simbridge bench`` as one JSON-able dict."""
+def run_bench(
+    *, seeds: int = 4, slsqp_every: int = 10, executor: str = DEFAULT_EXECUTOR
+) -> dict[str, Any]:
+    """All figures of ``simbridge bench`` as one JSON-able dict; the Pilot episodes run their
+    identification updates on ``executor`` (the companion's default worker)."""
     t_start = time.perf_counter()
     seed_range = range(seeds)
     out: dict[str, Any] = {"machine": _machine(), "versions": _versions()}
     out.update(_mpc_comparison(seed_range, slsqp_every))
+    out["executor"] = executor
     records = {
-        model: [rec for ep in _episodes(model, seeds=seed_range, noise=0.1, estimator="kf")
+        model: [rec for ep in _episodes(model, seeds=seed_range, noise=0.1, estimator="kf",
+                                        executor=executor)
                 for rec in ep.records]
         for model in ("K", "TFDE", "TCDE")
     }  # fmt: skip
@@ -157,7 +186,13 @@ def run_bench(*, seeds: int = 4, slsqp_every: int = 10) -> dict[str, Any]:
     # ... and our default's whole disturbance update: that FDE seeding the joint refinement.
     out["disturbance_update_ms"] = timing("TFDE", "disturbance_fit", 1e3)
     out["cde_update_ms"] = timing("TCDE", "disturbance_fit", 1e3)
-    out["reestimation_step_ms"] = {m: timing(m, "identify", 1e3) for m in ("TFDE", "TCDE")}
+    # The whole update (field fits + least squares), measured where it ran: the worker.
+    out["identification_update_ms"] = timing("TFDE", "identification_update", 1e3)
+    out["reestimation_step_ms"] = {
+        m: timing(m, "identification_update", 1e3) for m in ("TFDE", "TCDE")
+    }
+    # What the control step itself pays for the update: submit (the snapshot) and apply.
+    out["identification_step_cost_us"] = timing("TFDE", "identify", 1e6)
     out["wall_s"] = round(time.perf_counter() - t_start, 1)
     return out
 
@@ -179,12 +214,14 @@ def format_bench(r: dict[str, Any]) -> str:
         f"  speedup vs SLSQP (ratio of medians)  {r['speedup_vs_slsqp']}x same QP, "
         f"{r['speedup_vs_slsqp_eq15']}x vs eq 15;"
         f"  max |u0 - u0_daqp| {r['reference_max_abs_u0_diff']:.2e}",
-        "Pilot.step (partial observation, KF):",
+        f"Pilot.step (partial observation, KF; identification on the {r['executor']} worker):",
         row("K", r["pilot_step_us"]["K"], "µs"),
         row("TFDE", r["pilot_step_us"]["TFDE"], "µs"),
         row("K, CPU time", r["pilot_step_cpu_us"]["K"], "µs"),
         row("TFDE, CPU time", r["pilot_step_cpu_us"]["TFDE"], "µs"),
-        "Disturbance update (field fits only) and whole re-estimation step (+ least squares):",
+        row("TFDE identification update (worker)", r["identification_update_ms"], "ms"),
+        row("TFDE submit + apply in the step", r["identification_step_cost_us"], "µs"),
+        "Disturbance update (field fits only) and whole re-estimation (+ least squares):",
         row("FDE update (Algorithm 1 fits)", r["fde_update_ms"], "ms"),
         row("TFDE field update (FDE + joint fit)", r["disturbance_update_ms"], "ms"),
         row("TFDE field update, CPU time", r["fde_update_cpu_ms"], "ms"),
@@ -198,7 +235,7 @@ def format_bench(r: dict[str, Any]) -> str:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    result = run_bench(seeds=args.seeds, slsqp_every=args.slsqp_every)
+    result = run_bench(seeds=args.seeds, slsqp_every=args.slsqp_every, executor=args.executor)
     print(json.dumps(result) if args.json else format_bench(result))
     return 0
 
@@ -207,5 +244,12 @@ def register(sub: argparse._SubParsersAction, handlers: dict) -> None:
     p = sub.add_parser("bench", help="time the MPC (vs SLSQP and DAQP), Pilot.step and FDE")
     p.add_argument("--seeds", type=int, default=4, help="episodes per shipped scenario")
     p.add_argument("--slsqp-every", type=int, default=10, help="SLSQP solves every k-th state")
+    p.add_argument(
+        "--executor",
+        choices=["inline", "thread", "process"],
+        default=DEFAULT_EXECUTOR,
+        help=f"where the Pilot's identification updates run (default {DEFAULT_EXECUTOR}, "
+        "the companion's)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     handlers["bench"] = _bench

@@ -16,5 +16,8 @@ def test_bench_json_keys(capsys):
     assert set(out["pilot_step_us"]) == {"K", "TFDE"}
     assert set(out["pilot_step_us"]["TFDE"]) >= {"p50", "p99"}
     assert set(out["fde_update_ms"]) >= {"p50", "p99"}
+    assert set(out["identification_update_ms"]) >= {"p50", "p99"}
+    assert set(out["pilot_step_cpu_us"]) == {"K", "TFDE"}
+    assert out["executor"] == "thread"  # the companion's default worker
     assert out["versions"]["piqp"] and out["machine"]["cpus"]
     assert out["reference_max_abs_u0_diff"] < 1e-5

@@ -332,6 +332,17 @@ class Pilot:
             "failed_updates": self.failed_updates,
         }
 
+    @property
+    def update_in_flight(self) -> bool:
+        """An update is started and not yet applied."""
+        return self._pending is not None
+
+    def wait_for_update(self) -> None:
+        """Block until the update in flight (if any) is computed; it is still applied only at
+        its due step.  A benchmark uses it to give the worker a real control period's idle."""
+        if self._pending is not None:
+            self._pending.handle.result()
+
     def close(self) -> None:
         """Shut the executor down (waits for an update in flight; idempotent)."""
         self.executor.shutdown()

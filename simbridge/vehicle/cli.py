@@ -272,6 +272,7 @@ def run_pair(
         *logs,
         *key,
         *(["--config", config] if config else []),
+        *(["--lockstep"] if lockstep else []),  # wait for updates: the run stays deterministic
         *(extra_companion or []),
     ]
     vcmd = [

@@ -308,3 +308,24 @@ def test_method_paper_is_the_default_and_loads():
     assert cfg.identification.method is IdentificationMethod.PAPER
     assert cfg.identification.apply_delay_steps == 0
     assert PilotConfig().identification.apply_delay_steps == 5
+
+
+def test_the_process_worker_stops_on_shutdown_and_a_raising_update_comes_back_as_a_failure():
+    executor = ProcessExecutor(wait=True, identify_fn=_raises_everywhere)
+    try:
+        snap = IdentificationSnapshot(
+            step=10, method=IdentificationMethod.PAPER, model_kind=ModelKind.T, dt_s=0.1,
+            state=np.zeros((10, 4)), control=np.zeros((10, 2)), next_state=np.zeros((10, 4)),
+            a=None, b=None,
+        )  # fmt: skip
+        outcome = executor.submit(snap, PilotConfig()).result()
+        assert outcome.update is None and "ZeroDivisionError" in (outcome.error or "")
+        proc = executor._proc
+        assert proc is not None and proc.is_alive()
+    finally:
+        executor.shutdown()
+    assert not proc.is_alive() and proc.exitcode == 0
+
+
+def _raises_everywhere(snapshot, config):
+    return 1 / 0

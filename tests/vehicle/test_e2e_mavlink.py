@@ -183,6 +183,7 @@ def test_lockstep_reaches_the_target_and_equals_the_in_process_episode(procs, gc
         "0",
         "--log-dir",
         str(logs),
+        "--lockstep",  # the identification worker's updates are waited for at their due step
         "--summary-json",
         "c.json",
     )
@@ -216,6 +217,9 @@ def test_lockstep_reaches_the_target_and_equals_the_in_process_episode(procs, gc
     np.testing.assert_allclose(np.array(v["states"]), ref.states, rtol=0, atol=1e-6)
     assert v["setpoints_applied"] == ref.steps and v["failsafes"] == 0
     assert c["steps"] == ref.steps and c["latency_us"]["p50"] is not None
+    assert c["executor"] == "thread" and c["lockstep"] is True
+    assert c["late_updates"] == 0 and c["failed_updates"] == 0 and c["skipped_updates"] == 0
+    assert c["applied_updates"] > 0
     if importlib.util.find_spec("companion.log.recorder") is not None:
         assert c["log_file"] and Path(c["log_file"]).stat().st_size > 0
     if importlib.util.find_spec("simbridge.vehicle.truthlog") is not None:
@@ -353,6 +357,7 @@ def test_with_signing_an_attack_changes_nothing_and_is_counted(procs, gcs, tmp_p
         "--no-log",
         "--signing-key",
         "key",
+        "--lockstep",
         "--summary-json",
         "c.json",
     )
