@@ -16,8 +16,18 @@ identification:
   disturbance_fit: joint    # joint: min over (A, B, p) at once | alternating: Algorithm 1 as printed
   residual_model: estimated # alternating only: eq 22 with Â, B̂ (paper) | known (authors' code)
   samples: observation      # window stores raw observations (no KF lock-in) | estimate (paper)
-  method: paper             # paper: eq 19/21 + Algorithm 1/2 (or their joint form)
+  method: trajectory        # trajectory: output error over the window (docs/identification.md)
+                            # | paper: eq 19/21 + Algorithm 1/2 (or their joint form)
   apply_delay_steps: 5      # an update started at step n is applied at n + 5 (0: inside step n)
+trajectory:                 # identification.method: trajectory (companion/nav/trajectory.py)
+  kinematics: isotropic     # velocity blocks a I, b I | diagonal: per axis
+  families: [swirl, hcurrent, vcurrent, constant]
+  threshold: 16.0           # LR a field needs against "no field" (calibrated, docs/identification.md)
+  simpler_margin: 2.0       # LR a 3-parameter family needs beyond the constant field
+  max_samples: 300          # fit the last 300 samples of the window
+  full_every: 1             # compare all families on every k-th update (others: refit in use)
+  max_field_m_s2: 3.0       # an estimated |k| above this is not used
+  min_width_m: 0.5          # nor a current narrower than this
 kalman:
   observation_noise_std: [0.1, 0.1, 0.1, 0.1]
   process_noise_std: [0.01, 0.01, 0.05, 0.05]

@@ -27,6 +27,7 @@ import yaml
 from companion.errors import ConfigError
 from companion.nav.disturbance import FdeOptions
 from companion.nav.mpc import MpcSettings
+from companion.nav.trajectory import TrajectoryOptions
 
 __all__ = [
     "ModelKind",
@@ -102,6 +103,8 @@ class ResidualModel(enum.StrEnum):
 class IdentificationMethod(enum.StrEnum):
     """Which re-estimation ``companion.nav.updates.identify`` runs."""
 
+    #: output error over the whole window, kinematics and field jointly (companion.nav.trajectory)
+    TRAJECTORY = "trajectory"
     PAPER = "paper"  # eq. 19/21 with Algorithm 1/2, or their joint least-squares form
 
 
@@ -130,7 +133,7 @@ class IdentificationConfig:
     disturbance_fit: DisturbanceFit = DisturbanceFit.JOINT
     residual_model: ResidualModel = ResidualModel.ESTIMATED
     samples: SampleSource = SampleSource.OBSERVATION
-    method: IdentificationMethod = IdentificationMethod.PAPER
+    method: IdentificationMethod = IdentificationMethod.TRAJECTORY
     #: An update started at step n is applied at the start of step n + d; 0 computes and
     #: applies it inside step n (the inline behaviour of the paper's pipeline).
     apply_delay_steps: int = 5
@@ -190,6 +193,7 @@ class PilotConfig:
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
     mpc: MpcSettings = field(default_factory=MpcSettings)
     fde: FdeOptions = field(default_factory=FdeOptions)
+    trajectory: TrajectoryOptions = field(default_factory=TrajectoryOptions)
 
     def __post_init__(self) -> None:
         if not (self.dt_s > 0 and math.isfinite(self.dt_s)):

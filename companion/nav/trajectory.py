@@ -118,6 +118,9 @@ class TrajectoryOptions:
     max_current_offset_m: float = 10.0
     #: Grid candidates refined by Levenberg-Marquardt on a full update (local minima).
     grid_starts: int = 3
+    #: The kinematics are used only if every actuator gain is positive and this many standard
+    #: errors from zero: a window that does not show what the commands do is refused.
+    min_gain_t: float = 5.0
     #: RSS floor per scalar observation, (m)^2: total observation has a zero residual.
     noise_floor_m: float = 1e-6
 
@@ -131,7 +134,7 @@ class TrajectoryOptions:
                 f"families: expected distinct names among "
                 f"{[f.value for f in FDE_FAMILIES]}, got {[f.value for f in fams]}"
             )
-        for name in ("threshold", "simpler_margin"):
+        for name in ("threshold", "simpler_margin", "min_gain_t"):
             if not (getattr(self, name) >= 0 and math.isfinite(getattr(self, name))):
                 raise ConfigError(f"{name}: expected a number >= 0, got {getattr(self, name)}")
         for name in (
@@ -431,6 +434,24 @@ class _Problem:
         jac = -(d - q @ (q.T @ d))
         return rss, beta, resid, jac
 
+    def gain_t_statistics(self, eta: np.ndarray) -> np.ndarray:
+        """Each gain divided by its standard error (σ̂ from the residual, (RᵀR)⁻¹ from the
+        QR of the design matrix); zeros when the design is singular."""
+        c = self.columns(eta)
+        q, r = np.linalg.qr(c, mode="reduced")
+        n_gain = self.col_field - self.col_b
+        try:
+            r_inv = np.linalg.solve(r, np.eye(r.shape[0]))
+        except np.linalg.LinAlgError:
+            return np.zeros(n_gain)
+        beta = r_inv @ (q.T @ self.y)
+        resid = self.y - c @ beta
+        dof = max(self.n_rows - self.n_lin - len(eta), 1)
+        sigma2 = max(float(resid @ resid) / dof, 1e-300)
+        cols = range(self.col_b, self.col_field)
+        se = np.array([math.sqrt(sigma2 * float(r_inv[j] @ r_inv[j])) for j in cols])
+        return beta[self.col_b : self.col_field] / se
+
     # -- parameters -----------------------------------------------------------------------
 
     def bounds(self, opts: TrajectoryOptions) -> tuple[np.ndarray, np.ndarray]:
@@ -697,6 +718,17 @@ def fit_trajectory(
             )
         )
     selected = _select(scored, opts)
+    sel_problem = _Problem(segments, selected.kind, opts.kinematics, dt_s)
+    gain_t = sel_problem.gain_t_statistics(np.asarray(selected.eta))
+    if not np.all(gain_t >= opts.min_gain_t):
+        return _failed(
+            f"actuator gain not identified (t = {np.round(gain_t, 1).tolist()}, need "
+            f">= {opts.min_gain_t})",
+            t0,
+            index,
+            m,
+            len(segments),
+        )
     a_mat, b_mat = _kinematics_matrices(selected.friction, selected.gain, dt_s)
     if not (np.all(np.isfinite(a_mat)) and np.all(np.isfinite(b_mat))):
         return _failed("non-finite kinematics", t0, index, m, len(segments))

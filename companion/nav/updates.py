@@ -26,6 +26,7 @@ Threads and a child process live here, not in the numeric modules: they are the 
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 import signal
 import time
@@ -56,6 +57,7 @@ from companion.nav.disturbance import (
 from companion.nav.identification import LeastSquaresResult, least_squares_ab
 from companion.nav.joint import joint_fit
 from companion.nav.model import DisturbanceKind, disturbance_state, field_accel, paper_matrices
+from companion.nav.trajectory import TrajectoryEstimate, fit_trajectory
 
 __all__ = [
     "IdentificationSnapshot",
@@ -147,7 +149,9 @@ def identify(snapshot: IdentificationSnapshot, config: PilotConfig) -> Identific
     """The one dispatch point: run ``snapshot.method`` and stamp step and elapsed time."""
     t0 = time.perf_counter()
     method = snapshot.method
-    if method is IdentificationMethod.PAPER:
+    if method is IdentificationMethod.TRAJECTORY:
+        update = identify_trajectory(snapshot, config)
+    elif method is IdentificationMethod.PAPER:
         update = identify_paper(snapshot, config)
     else:  # pragma: no cover - the enum and this switch grow together
         raise ConfigError(f"identification.method: no implementation for {method.value!r}")
@@ -163,6 +167,61 @@ def _cde_estimate(accel_m_s2: np.ndarray) -> DisturbanceEstimate:
         )
     fit = cde_fit(accel_m_s2)
     return DisturbanceEstimate(True, fit, (fit,), n, time.perf_counter() - t0, "ok")
+
+
+def identify_trajectory(
+    snapshot: IdentificationSnapshot, config: PilotConfig
+) -> IdentificationUpdate:
+    """Kinematics and field together by output error over the window
+    (:func:`companion.nav.trajectory.fit_trajectory`): T fits the kinematics alone (no field
+    family), TCDE the constant field, TFDE every family of ``trajectory.families``.  The
+    warm start is the previous :class:`TrajectoryEstimate`."""
+    t0, cpu0 = time.perf_counter(), time.thread_time()
+    estimator = snapshot.model_kind.disturbance_estimator
+    opts = config.trajectory
+    families = {None: (), "cde": (DisturbanceKind.CONSTANT,)}.get(estimator, opts.families)
+    if families != opts.families:
+        opts = replace(opts, families=families)
+    previous = snapshot.previous if isinstance(snapshot.previous, TrajectoryEstimate) else None
+    est = fit_trajectory(
+        snapshot.state,
+        snapshot.control,
+        snapshot.next_state,
+        snapshot.dt_s,
+        options=opts,
+        previous=previous,
+    )
+    field_fit: FamilyFit | None = None
+    if est.found and est.selected is not None and est.selected.kind is not DisturbanceKind.NONE:
+        sel = est.selected
+        field_fit = FamilyFit(sel.kind, sel.params, sel.rss, sel.iterations, True)
+    least_squares = LeastSquaresResult(
+        found=est.found,
+        a=est.a,
+        b=est.b,
+        n_samples=est.n_samples,
+        condition=math.nan,  # no normal matrix: the fit is output error, not eq. 19
+        reason=f"trajectory fit: {est.reason}",
+    )
+    elapsed = time.perf_counter() - t0
+    timing = {
+        "disturbance_fit": elapsed if estimator is not None else 0.0,
+        "disturbance_fit_cpu": (time.thread_time() - cpu0) if estimator is not None else 0.0,
+        "fde": 0.0,
+    }
+    return IdentificationUpdate(
+        found=est.found,
+        a=est.a if est.found else None,
+        b=est.b if est.found else None,
+        field=field_fit,
+        least_squares=least_squares,
+        disturbance=est.as_disturbance_estimate() if estimator is not None else None,
+        previous=est if est.found else previous,
+        elapsed_s=elapsed,
+        reason=est.reason,
+        started_step=snapshot.step,
+        timing_s=timing,
+    )
 
 
 def identify_paper(snapshot: IdentificationSnapshot, config: PilotConfig) -> IdentificationUpdate:

@@ -31,6 +31,8 @@ distributions:
 episode: {reach_radius: 1.0, fail_distance: 20.0, max_steps: 500}
 pilot:             # companion defaults (config/companion.yaml) except where the paper is explicit
   identification:
+    method: paper                  # eq. 19/21 + Algorithm 1/2 (companion default: trajectory)
+    apply_delay_steps: 0           # each update is used in the step that computed it
     disturbance_fit: alternating   # Algorithm 1/2 as printed (companion default: joint)
     residual_model: estimated      # eq. 22 with the previous Â, B̂
     samples: estimate              # the window stores ŝ_n, the state estimates (default: raw o_n)

@@ -47,10 +47,18 @@ REFERENCE_CASES = [
 ]
 
 
-def _config(model="TFDE", estimator="kf", fit="joint", **ident) -> PilotConfig:
+def _config(
+    model="TFDE", estimator="kf", fit="joint", method="paper", **ident
+) -> PilotConfig:
+    """The reference episodes were recorded with the paper's method (the default then)."""
     cfg = PilotConfig(model=ModelKind(model), state_estimator=StateEstimatorKind(estimator))
     return cfg.replace(
-        identification=replace(cfg.identification, disturbance_fit=DisturbanceFit(fit), **ident)
+        identification=replace(
+            cfg.identification,
+            disturbance_fit=DisturbanceFit(fit),
+            method=IdentificationMethod(method),
+            **ident,
+        )
     )
 
 
@@ -98,9 +106,11 @@ def _trace(ep):
     )
 
 
-@pytest.mark.parametrize("delay", [1, 5, 7])
-def test_an_update_started_at_n_is_applied_at_exactly_n_plus_d_inline_and_thread(delay):
-    cfg = _config(apply_delay_steps=delay)
+@pytest.mark.parametrize(
+    ("delay", "method"), [(1, "paper"), (5, "paper"), (7, "paper"), (5, "trajectory")]
+)
+def test_an_update_started_at_n_is_applied_at_exactly_n_plus_d_inline_and_thread(delay, method):
+    cfg = _config(apply_delay_steps=delay, method=method)
     inline = _episode(cfg)
     applied = [(r.step, r.identification_started_at) for r in inline.records if r.identification]
     assert applied and all(step == started + delay for step, started in applied)
@@ -301,12 +311,13 @@ def test_bad_update_settings_name_the_key(key, value, needle):
         load_mapping(PilotConfig, {"identification": {key: value}}, source="c.yaml")
 
 
-def test_method_paper_is_the_default_and_loads():
+def test_method_trajectory_is_the_default_and_paper_loads():
     cfg = load_mapping(
         PilotConfig, {"identification": {"method": "paper", "apply_delay_steps": 0}}, source="x"
     )
     assert cfg.identification.method is IdentificationMethod.PAPER
     assert cfg.identification.apply_delay_steps == 0
+    assert PilotConfig().identification.method is IdentificationMethod.TRAJECTORY
     assert PilotConfig().identification.apply_delay_steps == 5
 
 
