@@ -64,6 +64,7 @@ import enum
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import piqp
@@ -80,6 +81,7 @@ __all__ = [
     "DenseQP",
     "MpcController",
     "MpcNotReady",
+    "PreparedModel",
 ]
 
 #: Variables per stage of the sparse QP: ``[u_k (2), s_{k+1} (4), sigma_{k+1} (4)]``.
@@ -305,6 +307,18 @@ class _Condensed:
     sc: np.ndarray  # (4N, 4N)
 
 
+@dataclass(frozen=True)
+class PreparedModel:
+    """A model's QP made by :meth:`MpcController.prepare_model`, ready to :meth:`install`."""
+
+    a: np.ndarray  # (4, 4)
+    b: np.ndarray  # (4, 2)
+    solver: Any  # piqp.SparseSolver, set up
+    b_vec: np.ndarray  # the equality right-hand side the solver was set up with
+    condensed: _Condensed
+    owner: int  # id() of the controller that made it (the QP's sizes and weights are its own)
+
+
 class MpcController:
     """Receding-horizon controller: :meth:`set_model` once per model, :meth:`solve` every step."""
 
@@ -358,6 +372,14 @@ class MpcController:
         Raises ``ShapeError`` for shapes other than ``(4, 4)`` / ``(4, 2)`` or non-finite
         entries; the previous model stays in use then.
         """
+        self.install(self.prepare_model(a, b))
+
+    def prepare_model(self, a: np.ndarray, b: np.ndarray) -> PreparedModel:
+        """Everything :meth:`set_model` builds, without touching this controller: the QP's
+        equality matrix, a fresh PIQP solver set up on it, the condensed form.  It reads only
+        what the constructor fixed, so an identification worker thread can prepare the next
+        model while the control thread solves with the current one; :meth:`install` then swaps
+        it in at the cost of a few assignments."""
         a = _checked("a", a, (N_STATE, N_STATE))
         b = _checked("b", b, (N_STATE, N_INPUT))
         aeq = self._dynamics_matrix(a, b)
@@ -372,14 +394,21 @@ class MpcController:
         s.eps_duality_gap_abs = st.eps_duality_gap_abs
         s.eps_duality_gap_rel = st.eps_duality_gap_rel
         s.kkt_solver = piqp.KKTSolver.sparse_ldlt
-        self._b_vec = np.zeros(self._n_eq)
+        b_vec = np.zeros(self._n_eq)
         solver.setup(
-            self._p, self._c, aeq, self._b_vec, self._g, self._h_l, self._h_u,
+            self._p, self._c, aeq, b_vec, self._g, self._h_l, self._h_u,
             self._x_l, self._x_u,
         )  # fmt: skip
-        self._a, self._b = a, b
-        self._solver = solver
-        self._condensed = _condense(a, b, st.horizon)
+        return PreparedModel(a, b, solver, b_vec, _condense(a, b, st.horizon), id(self))
+
+    def install(self, prepared: PreparedModel) -> None:
+        """Use a model made by this controller's :meth:`prepare_model`."""
+        if prepared.owner != id(self):
+            raise MpcNotReady("install: the prepared model belongs to another controller")
+        self._a, self._b = prepared.a, prepared.b
+        self._b_vec = prepared.b_vec
+        self._solver = prepared.solver
+        self._condensed = prepared.condensed
 
     def reset(self) -> None:
         """Forget the previous plan (start of an episode); the model is kept."""

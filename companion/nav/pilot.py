@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -29,7 +30,7 @@ from companion.nav.disturbance import DisturbanceEstimate, FamilyFit
 from companion.nav.identification import LeastSquaresResult, SampleWindow
 from companion.nav.kalman import KalmanFilter
 from companion.nav.model import N_INPUT, N_STATE, disturbance_state, field_accel, paper_matrices
-from companion.nav.mpc import MpcController, MpcResult
+from companion.nav.mpc import MpcController, MpcResult, PreparedModel
 from companion.nav.updates import (
     NO_FIT_TIMES,
     IdentificationSnapshot,
@@ -206,7 +207,9 @@ class Pilot:
                 self.skipped_updates += 1
             else:
                 self.started_updates += 1
-                handle = self.executor.submit(self._snapshot(n), cfg)
+                handle = self.executor.submit(
+                    self._snapshot(n), cfg, prepare=self.mpc.prepare_model
+                )
                 started = _Pending(n, n + ic.apply_delay_steps, handle)
                 if ic.apply_delay_steps == 0:
                     applied = self._apply(n, started, handle.result())
@@ -263,10 +266,14 @@ class Pilot:
 
     # ------------------------------------------------------------------ internals
 
-    def _set_model(self, a: np.ndarray, b: np.ndarray) -> None:
+    def _set_model(self, a: np.ndarray, b: np.ndarray, *, prepared: Any = None) -> None:
+        """Use model (a, b); ``prepared`` is its QP if a worker already built it."""
         self.a, self.b = a, b
         self.model_version += 1
-        self.mpc.set_model(a, b)
+        if isinstance(prepared, PreparedModel) and prepared.owner == id(self.mpc):
+            self.mpc.install(prepared)
+        else:
+            self.mpc.set_model(a, b)
 
     def _snapshot(self, n: int) -> IdentificationSnapshot:
         s, u, s_next = self.window.arrays()  # copies
@@ -306,8 +313,8 @@ class Pilot:
         else:
             self._warm_start[self.config.identification.method] = update.previous
             if update.found and update.a is not None and update.b is not None:
-                # Field and model are committed together, only when eq. 19/21 is accepted.
-                self._set_model(update.a, update.b)
+                # Field and model are committed together, only when the fit is accepted.
+                self._set_model(update.a, update.b, prepared=outcome.prepared)
                 self.disturbance = update.field
                 self.applied_updates += 1
             else:

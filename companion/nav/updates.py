@@ -173,15 +173,15 @@ def identify_trajectory(
     snapshot: IdentificationSnapshot, config: PilotConfig
 ) -> IdentificationUpdate:
     """Kinematics and field together by output error over the window
-    (:func:`companion.nav.trajectory.fit_trajectory`): T fits the kinematics alone (no field
-    family), TCDE the constant field, TFDE every family of ``trajectory.families``.  The
-    warm start is the previous :class:`TrajectoryEstimate`."""
+    (:func:`companion.nav.trajectory.fit_trajectory`), every family of ``trajectory.families``
+    compared, whatever the model: the kinematics are those of the selected family, so a field
+    does not bias them (fitted without a field model, the kinematics absorb the field and T
+    pays for it on every step).  What the model then uses of the field: T nothing, TCDE the
+    constant field when it passes the selection threshold, TFDE the selected family.  The warm
+    start is the previous :class:`TrajectoryEstimate`."""
     t0, cpu0 = time.perf_counter(), time.thread_time()
     estimator = snapshot.model_kind.disturbance_estimator
     opts = config.trajectory
-    families = {None: (), "cde": (DisturbanceKind.CONSTANT,)}.get(estimator, opts.families)
-    if families != opts.families:
-        opts = replace(opts, families=families)
     previous = snapshot.previous if isinstance(snapshot.previous, TrajectoryEstimate) else None
     est = fit_trajectory(
         snapshot.state,
@@ -191,10 +191,17 @@ def identify_trajectory(
         options=opts,
         previous=previous,
     )
+    used = None  # the TrajectoryFit whose field the model uses
+    if est.found and est.selected is not None:
+        if estimator == "fde":
+            used = est.selected
+        elif estimator == "cde":
+            constant = est.fit(DisturbanceKind.CONSTANT)
+            if constant is not None and constant.plausible and constant.statistic > opts.threshold:
+                used = constant
     field_fit: FamilyFit | None = None
-    if est.found and est.selected is not None and est.selected.kind is not DisturbanceKind.NONE:
-        sel = est.selected
-        field_fit = FamilyFit(sel.kind, sel.params, sel.rss, sel.iterations, True)
+    if used is not None and used.kind is not DisturbanceKind.NONE:
+        field_fit = FamilyFit(used.kind, used.params, used.rss, used.iterations, True)
     least_squares = LeastSquaresResult(
         found=est.found,
         a=est.a,
@@ -203,10 +210,14 @@ def identify_trajectory(
         condition=math.nan,  # no normal matrix: the fit is output error, not eq. 19
         reason=f"trajectory fit: {est.reason}",
     )
+    disturbance = None
+    if estimator is not None:
+        whole = est.as_disturbance_estimate()
+        disturbance = replace(whole, selected=field_fit) if estimator == "cde" else whole
     elapsed = time.perf_counter() - t0
     timing = {
-        "disturbance_fit": elapsed if estimator is not None else 0.0,
-        "disturbance_fit_cpu": (time.thread_time() - cpu0) if estimator is not None else 0.0,
+        "disturbance_fit": elapsed,
+        "disturbance_fit_cpu": time.thread_time() - cpu0,
         "fde": 0.0,
     }
     return IdentificationUpdate(
@@ -215,7 +226,7 @@ def identify_trajectory(
         b=est.b if est.found else None,
         field=field_fit,
         least_squares=least_squares,
-        disturbance=est.as_disturbance_estimate() if estimator is not None else None,
+        disturbance=disturbance,
         previous=est if est.found else previous,
         elapsed_s=elapsed,
         reason=est.reason,
@@ -367,18 +378,36 @@ class UpdateOutcome:
     update: IdentificationUpdate | None
     error: str | None = None  # formatted traceback
     elapsed_s: float = 0.0
+    #: The controller's QP for the update's model, built by the worker (``prepare``), so the
+    #: control step only swaps it in; None when not prepared (process worker, failure).
+    prepared: Any = None
+
+
+#: Builds the controller's QP for ``(a, b)`` (``MpcController.prepare_model``).
+PrepareFn = Callable[[np.ndarray, np.ndarray], Any]
 
 
 def run_update(
-    fn: IdentifyFn, snapshot: IdentificationSnapshot, config: PilotConfig
+    fn: IdentifyFn,
+    snapshot: IdentificationSnapshot,
+    config: PilotConfig,
+    prepare: PrepareFn | None = None,
 ) -> UpdateOutcome:
-    """Call ``fn`` and turn anything it raises into an outcome (runs inside the worker)."""
+    """Call ``fn`` (then ``prepare`` on a found, finite model) and turn anything it raises
+    into an outcome (runs inside the worker)."""
     t0 = time.perf_counter()
     try:
         update = fn(snapshot, config)
     except Exception:  # noqa: BLE001 - a failed update must never reach the control loop
         return UpdateOutcome(None, traceback.format_exc(), time.perf_counter() - t0)
-    return UpdateOutcome(update, None, time.perf_counter() - t0)
+    elapsed = time.perf_counter() - t0
+    prepared = None
+    if prepare is not None and update.found and update.a is not None and update.is_finite():
+        try:
+            prepared = prepare(update.a, update.b)
+        except Exception:  # noqa: BLE001 - the control step then builds it itself
+            prepared = None
+    return UpdateOutcome(update, None, elapsed, prepared)
 
 
 class UpdateHandle(Protocol):
@@ -390,7 +419,12 @@ class UpdateHandle(Protocol):
 class UpdateExecutor(Protocol):
     wait: bool
 
-    def submit(self, snapshot: IdentificationSnapshot, config: PilotConfig) -> UpdateHandle: ...
+    def submit(
+        self,
+        snapshot: IdentificationSnapshot,
+        config: PilotConfig,
+        prepare: PrepareFn | None = None,
+    ) -> UpdateHandle: ...
 
     def shutdown(self) -> None: ...
 
@@ -415,8 +449,13 @@ class InlineExecutor:
     def __init__(self, identify_fn: IdentifyFn = identify) -> None:
         self.identify_fn = identify_fn
 
-    def submit(self, snapshot: IdentificationSnapshot, config: PilotConfig) -> UpdateHandle:
-        return _Done(run_update(self.identify_fn, snapshot, config))
+    def submit(
+        self,
+        snapshot: IdentificationSnapshot,
+        config: PilotConfig,
+        prepare: PrepareFn | None = None,
+    ) -> UpdateHandle:
+        return _Done(run_update(self.identify_fn, snapshot, config, prepare))
 
     def shutdown(self) -> None:
         pass
@@ -446,8 +485,16 @@ class ThreadExecutor:
         self.identify_fn = identify_fn
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="identification")
 
-    def submit(self, snapshot: IdentificationSnapshot, config: PilotConfig) -> UpdateHandle:
-        return _FutureHandle(self._pool.submit(run_update, self.identify_fn, snapshot, config))
+    def submit(
+        self,
+        snapshot: IdentificationSnapshot,
+        config: PilotConfig,
+        prepare: PrepareFn | None = None,
+    ) -> UpdateHandle:
+        """The update and, with ``prepare``, the controller's next QP, both in the worker."""
+        return _FutureHandle(
+            self._pool.submit(run_update, self.identify_fn, snapshot, config, prepare)
+        )
 
     def shutdown(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
@@ -516,7 +563,15 @@ class ProcessExecutor:
         child.close()
         self._conn, self._proc, self._sent_config = parent, proc, None
 
-    def submit(self, snapshot: IdentificationSnapshot, config: PilotConfig) -> UpdateHandle:
+    def submit(
+        self,
+        snapshot: IdentificationSnapshot,
+        config: PilotConfig,
+        prepare: PrepareFn | None = None,
+    ) -> UpdateHandle:
+        """``prepare`` is ignored: a PIQP solver cannot cross a process boundary, so the
+        control step builds the QP itself when it applies the update."""
+        del prepare
         if self._proc is None or not self._proc.is_alive():
             self._start()
         new = None if config is self._sent_config else config

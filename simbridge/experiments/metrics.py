@@ -74,6 +74,9 @@ __all__ = [
     "mean",
     "parameter_error",
     "detection_proportions",
+    "wilson_interval",
+    "bootstrap_mean_interval",
+    "true_family_share",
     "p_error",
     "error_gain",
     "steps_gain",
@@ -86,6 +89,8 @@ __all__ = [
     "extra_model_gains",
     "reached_fraction",
     "box_violations",
+    "velocity_violation_share",
+    "velocity_violations",
     "outcome_counts",
 ]
 
@@ -189,6 +194,48 @@ def detection_proportions(rows: Sequence[Row]) -> list[float]:
     return [sum(1 for r in rows if r.get("detected") == kind) / n for kind in FDE_ORDER]
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a proportion (NaNs when n = 0): honest at 0 and 1, where
+    the normal approximation collapses to a point."""
+    if n == 0:
+        return (math.nan, math.nan)
+    phat = successes / n
+    denom = 1.0 + z * z / n
+    centre = (phat + z * z / (2 * n)) / denom
+    half = z * math.sqrt(phat * (1 - phat) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def bootstrap_mean_interval(
+    values: Iterable[float | None], *, n_boot: int = 2000, seed: int = 0
+) -> tuple[float, float]:
+    """95 % percentile-bootstrap interval of the mean of the finite ``values`` (NaNs if fewer
+    than two); seeded, so a report is reproducible."""
+    arr = np.array([v for v in values if v is not None and not _isnan(v)], dtype=float)
+    if arr.size < 2:
+        return (math.nan, math.nan)
+    rng = np.random.default_rng(seed)
+    means = arr[rng.integers(0, arr.size, (n_boot, arr.size))].mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return (float(lo), float(hi))
+
+
+def true_family_share(rows: Sequence[Row]) -> tuple[float, tuple[float, float]]:
+    """Share of episodes whose family in use at the end is the true one, with its Wilson
+    interval; for the "none" disturbance the share that ends with a field (false fields)."""
+    n = len(rows)
+    if n == 0:
+        return math.nan, (math.nan, math.nan)
+    hits = 0
+    for r in rows:
+        detected = r.get("detected") or DisturbanceKind.NONE.value
+        if r["disturbance"] == DisturbanceKind.NONE.value:
+            hits += detected != DisturbanceKind.NONE.value
+        else:
+            hits += detected == r["disturbance"]
+    return hits / n, wilson_interval(hits, n)
+
+
 def p_error(rows: Sequence[Row]) -> float:
     """Mean :func:`parameter_error` over the rows where it counts (NaN if none)."""
     return mean(parameter_error(r) for r in rows)
@@ -278,7 +325,10 @@ def table1(rows: Iterable[Row], *, population: str = "reached") -> list[dict[str
             {
                 **_head(cell),
                 "detected": detection_proportions(fde),
+                "true_family": true_family_share(fde)[0],
+                "true_family_ci": list(true_family_share(fde)[1]),
                 "p_error": p_error(fde),
+                "p_error_ci": list(bootstrap_mean_interval(parameter_error(r) for r in fde)),
                 "error_gain": error_gain(t, fde),
                 "time_gain": time_gain(t, fde, population=population),
                 "steps_gain": steps_gain(t, fde, population=population),
@@ -383,6 +433,25 @@ def outcome_counts(rows: Iterable[Row]) -> dict[str, dict[str, int]]:
             "timed_out": len(rs) - reached - failed,
         }
     return out
+
+
+def velocity_violation_share(rows: Sequence[Row]) -> float:
+    """Of the MPC-controlled steps of ``rows``, the share whose true velocity has a component
+    above 1.005 x the MPC's bound (NaN when no row has the columns or no MPC step)."""
+    counted = [r for r in rows if r.get("mpc_steps") not in (None, "")]
+    steps = sum(int(r["mpc_steps"]) for r in counted)
+    if steps == 0:
+        return math.nan
+    return sum(int(r["velocity_violation_steps"]) for r in counted) / steps
+
+
+def velocity_violations(rows: Iterable[Row]) -> list[dict[str, Any]]:
+    """One row per (observation, estimator, disturbance) cell: ``{"obs", "state",
+    "disturbance", "<MODEL>": share}`` (:func:`velocity_violation_share`)."""
+    return [
+        {**_head(cell), **{m: velocity_violation_share(rs) for m, rs in by_model.items()}}
+        for cell, by_model in cells(rows).items()
+    ]
 
 
 def box_violations(

@@ -257,6 +257,7 @@ def build_summary(
             ).items()
         },
         "mean_cost": _mean_costs(rows),
+        "velocity_violations": metrics.velocity_violations(rows),
         "steps_time_paired": [
             {k: r[k] for k in ("obs", "state", "disturbance", "time_gain", "steps_gain")}
             for r in metrics.table1(rows, population="paired")
@@ -324,6 +325,17 @@ def _settings_lines(summary: dict[str, Any]) -> list[str]:
         + (", ".join(f"`{k}={v}`" for k, v in changes.items()) if changes else "none"),
     ]
     return lines
+
+
+def _interval(ci: Sequence[Any] | None, digits: int = 2) -> str:
+    """``[lo, hi]`` or — when there is no interval."""
+    if not ci or any(v is None or (isinstance(v, float) and math.isnan(v)) for v in ci):
+        return "—"
+    return f"[{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]"
+
+
+def _share_ci(share: Any, ci: Sequence[Any] | None) -> str:
+    return "—" if share is None else f"{_f(share)} {_interval(ci)}"
 
 
 def _paired(
@@ -402,18 +414,32 @@ def render_tables(summary: dict[str, Any]) -> str:
     if summary["table1"]:
         out += _cell_table(
             "## Table 1 — FDE (TFDE against T)",
-            ["Detected [S, H, V, C]", "p error", "Error gain", "Time gain", "Steps gain"],
+            [
+                "Detected [S, H, V, C]",
+                "True family [95 % CI]",
+                "p error",
+                "p error 95 % CI",
+                "Error gain",
+                "Time gain",
+                "Steps gain",
+            ],
             summary["table1"],
             lambda r, pp: [
                 _pair(_vec(r["detected"]), _vec(pp[0]) if pp else None),
-                *_paired(r, pp, ("p_error", "error_gain", "time_gain", "steps_gain"), first=1),
+                _share_ci(r.get("true_family"), r.get("true_family_ci")),
+                _pair(_f(r["p_error"]), _f(pp[1]) if pp else None),
+                _interval(r.get("p_error_ci")),
+                *_paired(r, pp, ("error_gain", "time_gain", "steps_gain"), first=2),
             ],
             paper=p1,
         )
         out += [
             "p error: mean relative parameter error in % over the episodes whose last "
-            "detection is the true family (row None: mean |k̂| in m/s² over all episodes). "
-            "Steps and time gains average each model's episodes that reached the target.",
+            "detection is the true family (row None: mean |k̂| in m/s² over all episodes), with "
+            "a 95 % bootstrap interval. True family: share of episodes whose family in use at the "
+            "end is the true one (row None: the share that ends with a field, the false-field "
+            "rate), with a 95 % Wilson interval. Steps and time gains average each model's "
+            "episodes that reached the target.",
             "",
         ]
     if summary["table2"]:
@@ -465,6 +491,14 @@ def render_tables(summary: dict[str, Any]) -> str:
         "## The same over all counted steps (including the random exploration)",
     )
     out.append("")
+    if any(len(r) > 3 for r in summary.get("velocity_violations", [])):
+        out += _cell_table(
+            "## True velocity above its bound (share of MPC steps with a |v_i| above 1.005 × "
+            "the bound)",
+            exp["models"],
+            summary["velocity_violations"],
+            lambda r, _pp: [_f(r.get(m), 3) for m in exp["models"]],
+        )
     out += _cell_table(
         "## Mean total cost per model",
         exp["models"],

@@ -26,6 +26,9 @@ __all__ = ["EpisodeResult", "EpisodeStepper", "run_episode", "percentiles_us", "
 
 #: The MPC's state box |x|,|y| <= 10 m, |v| <= 2 m/s, to report how often the truth leaves it.
 STATE_BOX = np.array([10.0, 10.0, 2.0, 2.0])
+#: A true velocity component above this multiple of the MPC's bound counts as a violation
+#: (0.5 % above: solver round-off at the bound is not one).
+VELOCITY_VIOLATION_RATIO = 1.005
 
 
 def percentiles_us(seconds: list[float] | np.ndarray) -> dict[str, float | None]:
@@ -71,6 +74,12 @@ class EpisodeResult:
     exploration_steps: int = 0  # steps with random exploration controls (counted in steps)
     exploration_cost: float = 0.0  # their share of ``cost``
     update_counters: dict[str, int] = field(default_factory=dict)  # Pilot.update_counters
+    #: Steps of data before the family in use became the true one and stayed so to the end
+    #: (None: never, or no field to find, or a model without a field estimator).
+    identified_step: int | None = None
+    mpc_steps: int = 0  # steps the MPC controlled
+    #: of those, steps whose true s_{n+1} has a velocity component above 1.005 x the bound
+    velocity_violation_steps: int = 0
 
     def summary(self) -> dict[str, Any]:
         d = self.scenario.disturbance
@@ -101,6 +110,9 @@ class EpisodeResult:
             "max_box_excess": self.max_box_excess,
             "mpc_box_violation_steps": self.mpc_box_violation_steps,
             "mpc_max_box_excess": self.mpc_max_box_excess,
+            "identified_step": self.identified_step,
+            "mpc_steps": self.mpc_steps,
+            "velocity_violation_steps": self.velocity_violation_steps,
             "wall_s": self.wall_s,
         }
 
@@ -231,8 +243,17 @@ def run_episode(
     exploration_steps = 0
     exploration_cost = 0.0
     mpc_box_steps, mpc_max_excess = 0, 0.0
+    mpc_steps, velocity_violations = 0, 0
+    v_bound = np.asarray(config.mpc.state_bound, dtype=float)[2:]
+    true_kind = scenario.disturbance.kind
+    identified_step: int | None = None  # first step of the current run of the true family
     while not stepper.done:
         u, rec = pilot.step(stepper.observe())
+        in_use = DisturbanceKind.NONE if rec.disturbance is None else rec.disturbance.kind
+        if in_use is not true_kind or true_kind is DisturbanceKind.NONE:
+            identified_step = None
+        elif identified_step is None:
+            identified_step = rec.step
         pilot_step_s.append(rec.timing_s["total"])
         if rec.mpc is not None:
             mpc_solve_s.append(rec.mpc.solve_time_s)
@@ -248,9 +269,13 @@ def run_episode(
         if rec.phase == Phase.EXPLORATION:
             exploration_steps += 1
             exploration_cost += stepper.cost - cost_before
-        elif stepper.last_box_excess > 0:  # the MPC's own steps, not the random exploration
-            mpc_box_steps += 1
-            mpc_max_excess = max(mpc_max_excess, stepper.last_box_excess)
+        else:  # the MPC's own steps, not the random exploration
+            mpc_steps += 1
+            velocity = np.abs(stepper.states[-1][2:])
+            velocity_violations += int(np.any(velocity > VELOCITY_VIOLATION_RATIO * v_bound))
+            if stepper.last_box_excess > 0:
+                mpc_box_steps += 1
+                mpc_max_excess = max(mpc_max_excess, stepper.last_box_excess)
     wall_s = time.perf_counter() - t0
 
     model_error = None
@@ -295,4 +320,9 @@ def run_episode(
         exploration_steps=exploration_steps,
         exploration_cost=exploration_cost,
         update_counters=pilot.update_counters,
+        identified_step=(
+            identified_step if config.model.disturbance_estimator is not None else None
+        ),
+        mpc_steps=mpc_steps,
+        velocity_violation_steps=velocity_violations,
     )

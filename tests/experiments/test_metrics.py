@@ -256,3 +256,53 @@ def test_reached_fraction_outcomes_and_box_violations():
 def test_csv_strings_are_accepted_for_booleans():
     rows = [row("K", reached="true"), row("K", index=1, reached="false")]
     assert metrics.reached_fraction(rows) == {"K": 0.5}
+
+
+def test_wilson_interval_is_honest_at_zero_and_one():
+    lo, hi = metrics.wilson_interval(0, 20)
+    assert lo == 0.0 and 0.1 < hi < 0.2
+    lo, hi = metrics.wilson_interval(20, 20)
+    assert 0.8 < lo < 0.9 and hi == 1.0
+    lo, hi = metrics.wilson_interval(10, 20)
+    assert lo < 0.5 < hi
+    assert all(math.isnan(v) for v in metrics.wilson_interval(0, 0))
+
+
+def test_bootstrap_interval_covers_the_mean_and_is_reproducible():
+    values = [1.0, 2.0, 3.0, 4.0, None, float("nan"), 5.0]
+    lo, hi = metrics.bootstrap_mean_interval(values)
+    assert lo < 3.0 < hi
+    assert (lo, hi) == metrics.bootstrap_mean_interval(values)
+    assert all(math.isnan(v) for v in metrics.bootstrap_mean_interval([1.0]))
+
+
+def test_true_family_share_counts_false_fields_on_the_none_row():
+    rows = [
+        {"disturbance": "none", "detected": "none"},
+        {"disturbance": "none", "detected": "swirl"},
+        {"disturbance": "none", "detected": None},
+        {"disturbance": "none", "detected": "none"},
+    ]
+    share, (lo, hi) = metrics.true_family_share(rows)
+    assert share == 0.25 and lo < 0.25 < hi
+    swirl = [
+        {"disturbance": "swirl", "detected": "swirl"},
+        {"disturbance": "swirl", "detected": "none"},
+    ]
+    share, _ci = metrics.true_family_share(swirl)
+    assert share == 0.5
+
+
+def test_velocity_violation_share_pools_the_mpc_steps_of_a_cell():
+    rows = [
+        {"obs": "T", "state": "N", "disturbance": "swirl", "model": "K", "mpc_steps": 30,
+         "velocity_violation_steps": 3},
+        {"obs": "T", "state": "N", "disturbance": "swirl", "model": "K", "mpc_steps": 10,
+         "velocity_violation_steps": 1},
+        {"obs": "T", "state": "N", "disturbance": "swirl", "model": "T", "mpc_steps": None,
+         "velocity_violation_steps": None},
+    ]  # fmt: skip
+    (cell,) = metrics.velocity_violations(rows)
+    assert cell["obs"] == "T" and cell["disturbance"] == "swirl"
+    assert cell["K"] == 0.1
+    assert math.isnan(cell["T"])

@@ -671,6 +671,7 @@ def real_runs(tmp_path_factory):
         text=True,
         env=_sitl_env(),
         cwd=demo_dir,
+        start_new_session=True,  # its vehicle and companion children go with it on cleanup
     )
     killed, interrupted = _Pair(tmp / "sigkill"), _Pair(tmp / "sigint")
     out: dict = {}
@@ -700,9 +701,13 @@ def real_runs(tmp_path_factory):
     finally:
         killed.cleanup()
         interrupted.cleanup()
-        if demo.poll() is None:
-            demo.kill()
-            demo.communicate()
+        # the whole process group: a failed fixture must not leave the demo's companion and
+        # vehicle running (they would load the machine for every later test and benchmark)
+        try:
+            os.killpg(demo.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        demo.communicate()
     return out
 
 

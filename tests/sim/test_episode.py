@@ -127,3 +127,19 @@ def test_cli_episode_readable_and_errors(capsys, tmp_path):
     assert simbridge_main(["episode", "--scenario", str(bad)]) == 2
     err = capsys.readouterr().err
     assert "disturbance.q: unknown key" in err and str(bad) in err
+
+
+def test_episode_reports_time_to_identification_and_velocity_violations():
+    """identified_step: the step from which the family in use is the true one to the end;
+    the MPC steps and, of those, the ones whose true velocity left the bound."""
+    ep = _run("swirl", ModelKind.TFDE, keep_records=True)
+    assert ep.disturbance_detected == "swirl"
+    kinds = [None if r.disturbance is None else r.disturbance.kind for r in ep.records]
+    n0 = ep.identified_step
+    assert n0 is not None and 0 < n0 < ep.steps
+    assert all(k is DisturbanceKind.SWIRL for k in kinds[n0:])
+    assert kinds[n0 - 1] is not DisturbanceKind.SWIRL
+    assert ep.mpc_steps == sum(r.phase == "mpc" for r in ep.records)
+    assert 0 <= ep.velocity_violation_steps <= ep.mpc_steps
+    assert _run("swirl", ModelKind.K).identified_step is None
+    assert _run("none", ModelKind.TFDE).identified_step is None
