@@ -18,6 +18,10 @@ Hostile input is dropped and counted in :class:`LinkCounters`, never raised:
 * frames from systems outside ``accept_system_ids``, frames claiming our own (sysid, compid),
   and messages addressed to another system or component -> ``ignored_foreign``.
 
+An exception raised by our own code while handling a frame that parsed is not bad input: it is
+counted in ``handler_errors`` and logged with its traceback the first time (again at 2, 4, 8,
+... errors), so a bug cannot pass for line noise.
+
 Signing keys (:func:`load_signing_key`): a file holding 64 hex characters is the 32-byte key;
 any other content is a passphrase, hashed with SHA-256 (as MAVProxy's ``signing setup``).
 """
@@ -26,6 +30,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import logging
 import struct
 import time
 from collections.abc import Collection
@@ -47,6 +52,8 @@ from companion.mavlink.transport import (
 )
 
 __all__ = ["load_signing_key", "LinkCounters", "MavlinkLink", "Inbound"]
+
+_log = logging.getLogger(__name__)
 
 _SIGNATURE_LEN = 13  # link id (1) + timestamp (6) + signature (6)
 #: Accept a new signing stream whose timestamp is at most one minute (10 us units) behind ours.
@@ -128,6 +135,8 @@ class LinkCounters:
     ignored_foreign: int = 0
     rejected_setpoint: int = 0  # filled in by the vehicle: invalid setpoints it refused
     sent: int = 0
+    #: exceptions raised by our own code while handling a frame that parsed (bugs, not input)
+    handler_errors: int = 0
 
     @property
     def rejected_signature(self) -> int:
@@ -216,15 +225,40 @@ class MavlinkLink:
         mav.have_prefix_error = False
 
     def _parse(self, data: bytes, address: Address, now: float, out: list[Inbound]) -> None:
+        """Frames of ``data``.  What pymavlink's parser raises is bad input (``bad_data``);
+        what our own handling of a frame that parsed raises is a bug of ours
+        (``handler_errors``, logged with its traceback the first time), never line noise."""
         mav = self._mav
-        try:
-            m = mav.parse_char(data)
-            while m is not None:
+        chunk = data
+        while True:
+            try:
+                m = mav.parse_char(chunk)
+            except Exception:  # noqa: BLE001 - pymavlink may raise anything on hostile bytes
+                self.counters.bad_data += 1
+                self._reset_parser()
+                return
+            if m is None:
+                return
+            chunk = b""
+            try:
                 self._accept(m, address, now, out)
-                m = mav.parse_char(b"")
-        except Exception:  # noqa: BLE001 - pymavlink may raise anything on hostile bytes
-            self.counters.bad_data += 1
-            self._reset_parser()
+            except Exception:  # noqa: BLE001 - counted and logged: a bug must not stop the link
+                self._handler_error(m)
+
+    def _handler_error(self, m: Any) -> None:
+        c = self.counters
+        c.handler_errors += 1
+        name = getattr(m, "get_type", lambda: "?")()
+        if c.handler_errors == 1:
+            _log.exception(
+                "MAVLink link: error handling a valid %s frame (a bug, not bad input)", name
+            )
+        elif c.handler_errors & (c.handler_errors - 1) == 0:  # 2, 4, 8, ...: say it again
+            _log.error(
+                "MAVLink link: %d errors handling valid frames so far (last: %s)",
+                c.handler_errors,
+                name,
+            )
 
     def _accept(self, m: Any, address: Address, now: float, out: list[Inbound]) -> None:
         c = self.counters

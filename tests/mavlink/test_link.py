@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import socket
@@ -113,6 +114,36 @@ def test_bad_crc_is_dropped_and_counted():
     b.inject(bytes(frame))
     assert companion.recv() == []
     assert companion.counters.bad_data == 1 and companion.counters.received == 0
+    assert companion.counters.handler_errors == 0
+
+
+def test_an_exception_in_our_frame_handler_is_a_handler_error_not_bad_data(monkeypatch, caplog):
+    """A bug in our handling of a frame that parsed is counted apart, logged with its
+    traceback, and leaves the bad-input counters alone; the next frame still gets through."""
+    import companion.mavlink.link as link_mod
+
+    vehicle, companion, _a, _b = pair(key=None)
+    real_decode = link_mod.decode
+    calls = {"n": 0}
+
+    def broken_once(m):
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise RuntimeError("injected bug in decode")
+        return real_decode(m)
+
+    monkeypatch.setattr(link_mod, "decode", broken_once)
+    with caplog.at_level(logging.ERROR, logger="companion.mavlink.link"):
+        vehicle.send(setpoint(t_ms=100))
+        assert companion.recv() == []
+        vehicle.send(setpoint(t_ms=200))
+        got = companion.recv()
+    assert [g.message.time_boot_ms for g in got] == [200]
+    c = companion.counters
+    assert c.handler_errors == 1 and c.bad_data == 0 and c.received == 1
+    (entry,) = [r for r in caplog.records if "a bug, not bad input" in r.getMessage()]
+    assert entry.exc_info is not None and "injected bug in decode" in caplog.text
+    assert companion.counters.as_dict()["handler_errors"] == 1
 
 
 def test_truncated_datagram_does_not_swallow_the_next_one():
@@ -125,6 +156,7 @@ def test_truncated_datagram_does_not_swallow_the_next_one():
     got = companion.recv()
     assert [g.message.time_boot_ms for g in got] == [200]
     assert companion.counters.bad_data == 1
+    assert companion.counters.handler_errors == 0
 
 
 def test_unknown_message_id_is_counted():
@@ -315,6 +347,7 @@ def test_udp_server_replies_only_to_the_peer_it_was_given():
         got = srv.recv(1.0)
         assert [type(g.message) for g in got] == [Heartbeat]
         assert srv.counters.bad_data == 1
+        assert srv.counters.handler_errors == 0
         srv.set_peer(got[0].address)
         srv.send(CommandAck(400, 0, 1, 1))
         assert [type(g.message) for g in cli.recv(1.0)] == [CommandAck]

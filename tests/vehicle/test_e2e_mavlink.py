@@ -399,7 +399,9 @@ def test_with_signing_an_attack_changes_nothing_and_is_counted(procs, gcs, tmp_p
     vl, cl = v["link"], c["link"]
     assert counts["sent"] > 500
     assert vl["bad_data"] > 0 and vl["rejected_unsigned"] > 0 and vl["rejected_bad_signature"] > 0
+    assert vl["handler_errors"] == 0
     assert vl["ignored_foreign"] > 0 and vl["rejected_setpoint"] == 0
     assert cl["bad_data"] > 0 and cl["rejected_unsigned"] > 0 and cl["rejected_replay"] > 0
+    assert cl["handler_errors"] == 0
     assert cl["ignored_foreign"] > 0
     assert c["bad_observations"] == 0 and c["steps"] == ref.steps

@@ -554,8 +554,10 @@ def test_statustext_on_events_and_summary_keys():
         "rejected_signature",
         "ignored_foreign",
         "rejected_setpoint",
+        "handler_errors",
     ):
         assert key in s["link"]
+    assert s["link"]["handler_errors"] == 0
     assert isinstance(StatusText(0, "x"), StatusText)
 
 
