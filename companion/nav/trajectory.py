@@ -15,10 +15,11 @@ Model, per axis i ∈ {x, y} and per chained segment of the window (its own init
 
 Kinematic structure: ``isotropic`` (a_x = a_y, b_x = b_y: the paper's eq. 34 shape, 2 unknowns)
 or ``diagonal`` (4 unknowns).  The velocity blocks are not coupled: with a free 2x2 coupling the
-closed loop lets the couplings and the feedback absorb most of a field (measured: the likelihood
-ratio of a true swirl against "no field" drops about 5-40x), and the full 24-entry A, B of eq. 19
-absorbs the linear part of a current.  A small x-y coupling in the truth is left in the residual
-(tested: it degrades the fit gracefully, it does not break it).
+closed loop lets the couplings and the feedback absorb most of a field (the likelihood ratio of
+a true swirl against "no field" drops several-fold, docs/identification.md), and the full
+24-entry A, B of eq. 19 absorbs the linear part of a current.  A small x-y coupling in the truth
+is left in the residual (tested: the field's error grows with the unmodelled acceleration, the
+fit does not break).
 
 The field f(o_n) is evaluated at the *observed* positions: with σ = 0.1 m against field length
 scales of metres the error is second order, and it makes the simulated trajectory linear in the
@@ -38,7 +39,7 @@ Selection.  With N scalar observations and residual sums of squares RSS_f, the s
 field family against "no field" is ``LR_f = N log(RSS_none / RSS_f)`` (the likelihood ratio with σ
 profiled out; scale-free).  The field families are not nested regularly in "none" (θ is
 undefined at k = 0), so the threshold ``threshold`` is calibrated by simulation on closed-loop
-no-field windows, not read from a χ² table (``docs/identification.md``).  The constant field is
+no-field windows, not read from a χ² table (docs/identification.md).  The constant field is
 the limit of a far swirl and of a wide current, so a three-parameter family replaces it only when
 it beats it by ``simpler_margin`` in LR.  A fit whose field is implausible (|k| above
 ``max_field_m_s2``, a current narrower than ``min_width_m``) is not selected.
@@ -669,12 +670,15 @@ def fit_trajectory(
             best = _levenberg_marquardt(problem, a0, lo, hi, opts.max_iter_cold)
             iterations += best[3]
         if problem.n_theta and (full or warm is None):
-            # The grid's candidates, ranked at the no-field frictions; refine those that start
-            # below what the warm start reached, and all of them on a cold start.
-            for theta0 in problem.best_on_grid(a0, problem.grid(a0), opts.grid_starts):
+            # The grid's candidates, ranked at the no-field frictions.
+            candidates = problem.best_on_grid(a0, problem.grid(a0), opts.grid_starts)
+            for rank, theta0 in enumerate(candidates):
                 eta0 = np.clip(np.r_[a0, theta0], lo, hi)
+                # The grid's best is always refined: a warm start can sit in the basin an
+                # earlier, shorter window preferred.  The others only if they start lower.
                 if (
-                    warm is not None
+                    rank > 0
+                    and warm is not None
                     and best is not None
                     and problem.solve(eta0, jacobian=False)[0] >= best[1]
                 ):
