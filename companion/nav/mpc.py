@@ -399,6 +399,7 @@ class MpcController:
             self._p, self._c, aeq, b_vec, self._g, self._h_l, self._h_u,
             self._x_l, self._x_u,
         )  # fmt: skip
+        solver.solve()  # the first solve of a fresh solver allocates: pay it here, off the step
         return PreparedModel(a, b, solver, b_vec, _condense(a, b, st.horizon), id(self))
 
     def install(self, prepared: PreparedModel) -> None:

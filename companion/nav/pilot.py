@@ -197,6 +197,7 @@ class Pilot:
             self.window.append(self._prev_sample, self._prev_command, sample)
 
         # 3. identification: start an update (at most one in flight); d = 0 applies it now
+        submit_after_control = False
         if (
             cfg.model.estimates_transition
             and n > 0
@@ -205,16 +206,14 @@ class Pilot:
         ):
             if self._pending is not None:
                 self.skipped_updates += 1
-            else:
+            elif ic.apply_delay_steps == 0:
                 self.started_updates += 1
-                handle = self.executor.submit(
-                    self._snapshot(n), cfg, prepare=self.mpc.prepare_model
-                )
-                started = _Pending(n, n + ic.apply_delay_steps, handle)
-                if ic.apply_delay_steps == 0:
-                    applied = self._apply(n, started, handle.result())
-                else:
-                    self._pending = started
+                handle = self.executor.submit(self._snapshot(n), cfg)
+                applied = self._apply(n, _Pending(n, n, handle), handle.result())
+            else:
+                # Started once the command is computed (below): the worker then runs in the
+                # idle time before the next observation, not against this step's MPC solve.
+                submit_after_control = True
         t_id = time.perf_counter()
 
         # 4-5. control
@@ -229,6 +228,11 @@ class Pilot:
             command = np.array(mpc_result.u0, dtype=float)
             self._last_plan = mpc_result
         command = np.clip(command, -self.input_bound, self.input_bound)
+        t_control = time.perf_counter()
+        if submit_after_control:
+            self.started_updates += 1
+            handle = self.executor.submit(self._snapshot(n), cfg, prepare=self.mpc.prepare_model)
+            self._pending = _Pending(n, n + ic.apply_delay_steps, handle)
         t_end = time.perf_counter()
 
         self._prev_estimate = estimate
@@ -252,8 +256,8 @@ class Pilot:
             command=command.copy(),
             timing_s={
                 "estimate": t_est - t_apply,
-                "identify": (t_apply - t_start) + (t_id - t_est),
-                "control": t_end - t_id,
+                "identify": (t_apply - t_start) + (t_id - t_est) + (t_end - t_control),
+                "control": t_control - t_id,
                 **(NO_FIT_TIMES if applied is None else {**NO_FIT_TIMES, **applied.fit_times}),
                 "identification_update": 0.0 if applied is None else applied.elapsed_s,
                 "total": total,
