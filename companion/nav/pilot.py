@@ -263,7 +263,9 @@ class Pilot:
                 "total": total,
                 "total_cpu": time.thread_time() - cpu_start,
             },
-            deadline_missed=total > cfg.mpc.time_budget_s,
+            # the deadline is the command's: an update started after it (inline, in
+            # simulation) is not the control step's time
+            deadline_missed=(t_control - t_start) > cfg.mpc.time_budget_s,
             identification_started_at=None if applied is None else applied.started,
         )
         return command, record
