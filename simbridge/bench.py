@@ -221,13 +221,17 @@ def format_bench(r: dict[str, Any]) -> str:
         row("TFDE, CPU time", r["pilot_step_cpu_us"]["TFDE"], "µs"),
         row("TFDE identification update (worker)", r["identification_update_ms"], "ms"),
         row("TFDE submit + apply in the step", r["identification_step_cost_us"], "µs"),
-        "Disturbance update (field fits only) and whole re-estimation (+ least squares):",
-        row("FDE update (Algorithm 1 fits)", r["fde_update_ms"], "ms"),
-        row("TFDE field update (FDE + joint fit)", r["disturbance_update_ms"], "ms"),
-        row("TFDE field update, CPU time", r["fde_update_cpu_ms"], "ms"),
-        row("CDE update (joint constant field)", r["cde_update_ms"], "ms"),
-        row("TFDE re-estimation step", r["reestimation_step_ms"]["TFDE"], "ms"),
-        row("TCDE re-estimation step", r["reestimation_step_ms"]["TCDE"], "ms"),
+        "Field fits of one update, and the whole update (identification.method of the config):",
+        *(
+            [row("FDE of Algorithm 1 (method paper)", r["fde_update_ms"], "ms")]
+            if r["fde_update_ms"].get("p99")
+            else []
+        ),
+        row("TFDE field fits", r["disturbance_update_ms"], "ms"),
+        row("TFDE field fits, CPU time", r["fde_update_cpu_ms"], "ms"),
+        row("TCDE field fits", r["cde_update_ms"], "ms"),
+        row("TFDE whole update", r["reestimation_step_ms"]["TFDE"], "ms"),
+        row("TCDE whole update", r["reestimation_step_ms"]["TCDE"], "ms"),
         "versions: " + ", ".join(f"{k} {v}" for k, v in r["versions"].items()),
         f"wall {r['wall_s']} s",
     ]

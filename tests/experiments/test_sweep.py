@@ -189,11 +189,16 @@ def test_small_sweep_writes_every_output(small_run):
         "state",
         "disturbance",
         "detected",
+        "true_family",
+        "true_family_ci",
         "p_error",
+        "p_error_ci",
         "error_gain",
         "time_gain",
         "steps_gain",
     }
+    assert len(t1["true_family_ci"]) == 2 and len(t1["p_error_ci"]) == 2
+    assert summary["velocity_violations"] and "K" in summary["velocity_violations"][0]
     assert len(t1["detected"]) == 4
     t3 = summary["table3"][0]
     assert set(t3) == {
