@@ -1,12 +1,16 @@
-"""The Pilot: one step of the paper's pipeline, observation in, command out, no I/O.
+"""The Pilot: one step of the pipeline, observation in, command out, no I/O.
 
 ``Pilot.step(observation)`` at step n (docs/architecture.md §3):
 
+0. an identification update due at n (started at n - d, ``identification.apply_delay_steps``) is
+   applied first: model and field together, only if it was found and finite;
 1. state estimate ŝ_n: the KF (predict with the current model and u_{n-1}, update with o_n), or
    ŝ_n = o_n for the none-estimator and while there is no model yet;
-2. append the sample (ŝ_{n-1}, u_{n-1}, ŝ_n) to the window;
-3. every ``identification.every`` steps re-estimate: T by eq. 19, TCDE by Algorithm 2, TFDE by
-   Algorithm 1 (FDE warm-started from the previous fit).  A rejected fit keeps the previous model;
+2. append the sample (s_{n-1}, u_{n-1}, s_n) to the window (raw observations by default);
+3. every ``identification.every`` steps an update is started on the executor (the method of
+   ``identification.method``: the trajectory fit by default, or eq. 19/21 with Algorithm 1/2),
+   after this step's command is computed; with d = 0 it is computed and applied here, before
+   the control, as the paper's pipeline does;
 4. during exploration (the first E steps, and until a first model is accepted) the command is
    uniform random in the actuator box; afterwards it is the MPC's u_0;
 5. the :class:`StepRecord` holds everything the step decided, for logs and replay.
