@@ -8,7 +8,8 @@
 2. The Pilot's schedule replayed on each episode: an update every 5 samples once 10 are there,
    on the last 300 samples, warm-started from the previous update, with the selection turned off
    (every family's LR statistic against "none" is kept).
-3. The selection applied offline for each (threshold, simpler_margin) pair: per family the share
+3. The selection (``companion.nav.trajectory.select_family``) applied offline for each
+   (threshold, simpler_margin) pair: per family the share
    of episodes whose final selection is the true family, and for "none" the share that ends with
    a field (the false-field rate), plus the no-field LR quantiles and the update times.
 
@@ -23,6 +24,7 @@ import argparse
 import os
 import sys
 import time
+from dataclasses import replace
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -32,13 +34,17 @@ import numpy as np  # noqa: E402
 
 from companion.nav.config import ModelKind, PilotConfig, StateEstimatorKind  # noqa: E402
 from companion.nav.pilot import Pilot  # noqa: E402
-from companion.nav.trajectory import Kinematics, TrajectoryOptions, fit_trajectory  # noqa: E402
+from companion.nav.trajectory import (  # noqa: E402
+    Kinematics,
+    TrajectoryOptions,
+    fit_trajectory,
+    select_family,
+)
 from simbridge.experiments.tasks import episode_seed  # noqa: E402
 from simbridge.sim.episode import EpisodeStepper  # noqa: E402
 from simbridge.sim.scenario import episode_streams, parse_scenario  # noqa: E402
 
 FAMILIES = ("none", "swirl", "hcurrent", "vcurrent", "constant")
-THREE = ("swirl", "hcurrent", "vcurrent")
 
 
 def closed_loop_episode(family: str, seed: int, noise: float) -> dict:
@@ -65,8 +71,8 @@ def closed_loop_episode(family: str, seed: int, noise: float) -> dict:
     return {"family": family, "obs": observations, "u": np.array(stepper.commands)}
 
 
-def replay(episode: dict, options: TrajectoryOptions) -> tuple[list[dict], list[float]]:
-    """Every update of the Pilot's schedule: the LR statistic and plausibility per family."""
+def replay(episode: dict, options: TrajectoryOptions) -> tuple[list[list], list[float]]:
+    """Every update of the Pilot's schedule: every family's fit, with its LR statistic."""
     obs, u = episode["obs"], episode["u"]
     previous, updates, times = None, [], []
     for n in range(10, len(u) + 1, 5):
@@ -78,23 +84,8 @@ def replay(episode: dict, options: TrajectoryOptions) -> tuple[list[dict], list[
         times.append(time.perf_counter() - t0)
         if est.found:
             previous = est
-            fields = [f for f in est.fits if f.kind.value != "none"]
-            updates.append({f.kind.value: (f.statistic, f.plausible) for f in fields})
+            updates.append(list(est.fits))
     return updates, times
-
-
-def select(stats: dict, threshold: float, margin: float) -> str:
-    """The selection rule of companion.nav.trajectory._select on stored statistics."""
-    fields = {k: s for k, (s, plausible) in stats.items() if plausible}
-    if not fields:
-        return "none"
-    best = "constant" if "constant" in fields else None
-    three = [k for k in fields if k in THREE]
-    if three:
-        top = max(three, key=lambda k: fields[k])
-        if best is None or fields[top] - fields["constant"] > margin:
-            best = top
-    return best if fields[best] > threshold else "none"
 
 
 def main() -> int:
@@ -126,7 +117,9 @@ def main() -> int:
         f"p99 {np.percentile(ms, 99):.1f} ms, max {ms.max():.1f} ms"
     )
     best_none = [
-        max((s for s, _ok in up.values()), default=0.0) for ups in runs["none"] for up in ups
+        max((f.statistic for f in fits if f.kind.value != "none"), default=0.0)
+        for ups in runs["none"]
+        for fits in ups
     ]
     q = np.percentile(best_none, [50, 95, 99, 100])
     print(
@@ -137,9 +130,10 @@ def main() -> int:
     print(f"{'threshold':>9} {'margin':>6} " + " ".join(f"{f:>9}" for f in FAMILIES))
     for threshold in (float(v) for v in args.thresholds.split(",")):
         for margin in (float(v) for v in args.margins.split(",")):
+            rule = replace(options, threshold=threshold, simpler_margin=margin)
             cells = []
             for family in FAMILIES:
-                finals = [select(ups[-1], threshold, margin) if ups else "none"
+                finals = [select_family(ups[-1], rule).kind.value if ups else "none"
                           for ups in runs[family]]  # fmt: skip
                 if family == "none":
                     share = np.mean([f != "none" for f in finals])

@@ -248,7 +248,7 @@ class MavlinkLink:
     def _handler_error(self, m: Any) -> None:
         c = self.counters
         c.handler_errors += 1
-        name = getattr(m, "get_type", lambda: "?")()
+        name = m.get_type()
         if c.handler_errors == 1:
             _log.exception(
                 "MAVLink link: error handling a valid %s frame (a bug, not bad input)", name

@@ -24,7 +24,6 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
@@ -276,11 +275,14 @@ class Pilot:
 
     # ------------------------------------------------------------------ internals
 
-    def _set_model(self, a: np.ndarray, b: np.ndarray, *, prepared: Any = None) -> None:
-        """Use model (a, b); ``prepared`` is its QP if a worker already built it."""
+    def _set_model(
+        self, a: np.ndarray, b: np.ndarray, *, prepared: PreparedModel | None = None
+    ) -> None:
+        """Use model (a, b); ``prepared`` is its QP if the worker already built it (with this
+        controller's ``prepare_model``)."""
         self.a, self.b = a, b
         self.model_version += 1
-        if isinstance(prepared, PreparedModel) and prepared.owner == id(self.mpc):
+        if prepared is not None:
             self.mpc.install(prepared)
         else:
             self.mpc.set_model(a, b)

@@ -46,6 +46,10 @@ it beats it by ``simpler_margin`` in LR.  A fit whose field is implausible (|k| 
 
 Non-convergence and ill-posed windows are results (``found=False`` and a reason), never
 exceptions; malformed arrays raise :class:`ShapeError`.
+
+Size: one module on purpose.  The variable-projection problem (columns, sensitivities, grid),
+its Levenberg-Marquardt loop and the selection share the row and column layout of one design
+matrix; split up, a change of that layout would have to be made in several files at once.
 """
 
 from __future__ import annotations
@@ -53,7 +57,7 @@ from __future__ import annotations
 import enum
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -77,6 +81,7 @@ __all__ = [
     "TrajectoryEstimate",
     "split_segments",
     "fit_trajectory",
+    "select_family",
     "simulate",
 ]
 
@@ -331,7 +336,7 @@ class _Problem:
 
     # -- building blocks ------------------------------------------------------------------
 
-    def _axis_friction(self, eta: np.ndarray) -> tuple[float, float]:
+    def axis_friction(self, eta: np.ndarray) -> tuple[float, float]:
         return (float(eta[0]), float(eta[0])) if self.iso else (float(eta[0]), float(eta[1]))
 
     def theta(self, eta: np.ndarray) -> np.ndarray:
@@ -353,7 +358,7 @@ class _Problem:
     def columns(self, eta: np.ndarray) -> np.ndarray:
         """Design matrix ``(rows, n_lin)`` for η: per segment the initial positions and
         velocities, then the gains, then the field's magnitude (k, or cx and cy)."""
-        a = self._axis_friction(eta)
+        a = self.axis_friction(eta)
         theta = self.theta(eta)
         c = np.zeros((self.n_rows, self.n_lin))
         n_b = self.col_field - self.col_b
@@ -397,7 +402,7 @@ class _Problem:
         analytic sensitivities.  A friction's is its filter applied to the fitted velocity
         (differentiate ``v_{n+1} = a v_n + w_n``); θ's is the filtered
         :func:`companion.nav.model.field_jacobian` at the fitted k."""
-        a = self._axis_friction(eta)
+        a = self.axis_friction(eta)
         theta = self.theta(eta)
         out = np.zeros((self.n_rows, len(eta)))
         k = float(beta[self.col_field]) if self.kind in _THREE else 0.0
@@ -489,7 +494,7 @@ class _Problem:
 
     # -- θ grid (cold starts) -------------------------------------------------------------
 
-    def grid(self, a_eta: np.ndarray) -> np.ndarray:
+    def grid(self) -> np.ndarray:
         """Candidate θ ``(G, 2)`` on a coarse grid around the window's positions."""
         pos = np.vstack([obs[:, :2] for obs, _ in self.segments])
         pmin, pmax = pos.min(axis=0) - 5.0, pos.max(axis=0) + 5.0
@@ -512,7 +517,7 @@ class _Problem:
         fixed = self.columns(eta0)[:, : self.col_field]
         q0, _ = np.linalg.qr(fixed, mode="reduced")
         r0 = self.y - q0 @ (q0.T @ self.y)
-        a = self._axis_friction(eta0)
+        a = self.axis_friction(eta0)
         g = thetas.shape[0]
         cols = np.zeros((self.n_rows, g))
         for j, (obs, _u) in enumerate(self.segments):
@@ -671,7 +676,7 @@ def fit_trajectory(
             iterations += best[3]
         if problem.n_theta and (full or warm is None):
             # The grid's candidates, ranked at the no-field frictions.
-            candidates = problem.best_on_grid(a0, problem.grid(a0), opts.grid_starts)
+            candidates = problem.best_on_grid(a0, problem.grid(), opts.grid_starts)
             for rank, theta0 in enumerate(candidates):
                 eta0 = np.clip(np.r_[a0, theta0], lo, hi)
                 # The grid's best is always refined: a warm start can sit in the basin an
@@ -702,10 +707,10 @@ def fit_trajectory(
             TrajectoryFit(
                 kind=kind,
                 params=params,
-                friction=problem._axis_friction(eta),
+                friction=problem.axis_friction(eta),
                 gain=problem.gains(beta),
                 rss=rss,
-                statistic=0.0,
+                statistic=0.0,  # against "none": set once every family is fitted
                 iterations=it,
                 plausible=plausible,
                 eta=tuple(float(v) for v in eta),
@@ -713,15 +718,11 @@ def fit_trajectory(
         )
     if not math.isfinite(rss_none):
         return _failed("the no-field fit failed (ill-posed window)", t0, index, m, len(segments))
-    scored = []
-    for f in fits:
-        stat = n_obs * math.log(max(rss_none, floor) / max(f.rss, floor))
-        scored.append(
-            TrajectoryFit(
-                f.kind, f.params, f.friction, f.gain, f.rss, stat, f.iterations, f.plausible, f.eta
-            )
-        )
-    selected = _select(scored, opts)
+    scored = [
+        replace(f, statistic=n_obs * math.log(max(rss_none, floor) / max(f.rss, floor)))
+        for f in fits
+    ]
+    selected = select_family(scored, opts)
     sel_problem = _Problem(segments, selected.kind, opts.kinematics, dt_s)
     gain_t = sel_problem.gain_t_statistics(np.asarray(selected.eta))
     if not np.all(gain_t >= opts.min_gain_t):
@@ -755,7 +756,7 @@ def fit_trajectory(
     )
 
 
-def _select(fits: list[TrajectoryFit], opts: TrajectoryOptions) -> TrajectoryFit:
+def select_family(fits: list[TrajectoryFit], opts: TrajectoryOptions) -> TrajectoryFit:
     """None unless a plausible field beats it by ``threshold``; the constant field unless a
     three-parameter family beats it by ``simpler_margin`` (module docstring)."""
     none = next(f for f in fits if f.kind is K.NONE)

@@ -22,6 +22,9 @@ runs and comes back as an :class:`UpdateOutcome` with its traceback; it never re
 
 Threads and a child process live here, not in the numeric modules: they are the one place in
 ``companion.nav`` that is concurrent, and they do no I/O besides the pipe to their own worker.
+
+Size: the update functions and the executors that run them share the snapshot, the outcome and
+the failure handling defined here; the executors are three small adapters of one protocol.
 """
 
 from __future__ import annotations

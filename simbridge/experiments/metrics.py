@@ -321,12 +321,13 @@ def table1(rows: Iterable[Row], *, population: str = "reached") -> list[dict[str
         if not fde:
             continue
         t = t or []
+        share, share_ci = true_family_share(fde)
         out.append(
             {
                 **_head(cell),
                 "detected": detection_proportions(fde),
-                "true_family": true_family_share(fde)[0],
-                "true_family_ci": list(true_family_share(fde)[1]),
+                "true_family": share,
+                "true_family_ci": list(share_ci),
                 "p_error": p_error(fde),
                 "p_error_ci": list(bootstrap_mean_interval(parameter_error(r) for r in fde)),
                 "error_gain": error_gain(t, fde),
