@@ -67,8 +67,8 @@ def closed_loop_episode(family: str, seed: int, noise: float) -> dict:
     while not stepper.done:
         command, _record = pilot.step(stepper.observe())
         stepper.advance(command)
-    observations = np.array(stepper.observations + [stepper.observe()])
-    return {"family": family, "obs": observations, "u": np.array(stepper.commands)}
+    observations = np.vstack([stepper.observations.array(), stepper.observe()])
+    return {"family": family, "obs": observations, "u": stepper.commands.array().copy()}
 
 
 def replay(episode: dict, options: TrajectoryOptions) -> tuple[list[list], list[float]]:

@@ -31,6 +31,7 @@ import enum
 import math
 import sys
 import time
+from array import array
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, cast
@@ -217,9 +218,11 @@ class Runner:
         self.handshake_failures = 0
         self.link_losses = 0
         self.vehicle_restarts = 0
-        self.latency_s: list[float] = []
-        self.pilot_step_s: list[float] = []
-        self.mpc_solve_s: list[float] = []
+        # per-step figures for the summary's percentiles, 8 bytes each (a run lasts hours)
+        self.latency_s = array("d")
+        self.pilot_step_s = array("d")
+        self.mpc_solve_s = array("d")
+        self.update_wait_s = array("d")  # lockstep's waits for due updates (not deadline misses)
         self.fallbacks: dict[str, int] = {}
 
     # ------------------------------------------------------------------ public
@@ -286,6 +289,8 @@ class Runner:
             "latency_us": percentiles_us(self.latency_s),
             "pilot_step_us": percentiles_us(self.pilot_step_s),
             "mpc_solve_us": percentiles_us(self.mpc_solve_s),
+            "update_waits": len(self.update_wait_s),
+            "update_wait_us": percentiles_us(self.update_wait_s),
             "fallbacks": sum(self.fallbacks.values()),
             "fallback_reasons": dict(self.fallbacks),
             "handshakes": self.handshakes,
@@ -429,12 +434,16 @@ class Runner:
         timing = getattr(record, "timing_s", None) or {}
         if "total" in timing:
             self.pilot_step_s.append(float(timing["total"]))
+        wait_s = float(timing.get("update_wait", 0.0))
+        if wait_s > 0.0:  # lockstep: the vehicle stood still for the update due now
+            self.update_wait_s.append(wait_s)
         mpc = getattr(record, "mpc", None)
         if mpc is not None:
             self.mpc_solve_s.append(float(mpc.solve_time_s))
             if mpc.fallback_reason:
                 self.fallbacks[mpc.fallback_reason] = self.fallbacks.get(mpc.fallback_reason, 0) + 1
-        if latency_s > self.settings.time_budget_s or bool(getattr(record, "deadline_missed", 0)):
+        over = latency_s - wait_s > self.settings.time_budget_s
+        if over or bool(getattr(record, "deadline_missed", 0)):
             self.deadline_misses += 1
 
     # ------------------------------------------------------------------ handshake and timers

@@ -175,10 +175,15 @@ class Pilot:
         # 0. an update due now (or, real time, overdue and ready) is swapped in first
         applied: _Applied | None = None
         pending = self._pending
+        wait_s = 0.0  # lockstep only: waiting for the update due now (deterministic runs)
         if pending is not None and n >= pending.due:
             if self.executor.wait or pending.handle.done():
                 self._pending = None
-                applied = self._apply(n, pending, pending.handle.result())
+                t_wait = time.perf_counter()
+                ready = pending.handle.done()
+                update = pending.handle.result()
+                wait_s = 0.0 if ready else time.perf_counter() - t_wait
+                applied = self._apply(n, pending, update)
         t_apply = time.perf_counter()
 
         # 1. state estimate
@@ -265,10 +270,12 @@ class Pilot:
                 "identification_update": 0.0 if applied is None else applied.elapsed_s,
                 "total": total,
                 "total_cpu": time.thread_time() - cpu_start,
+                "update_wait": wait_s,
             },
             # the deadline is the command's: an update started after it (inline, in
-            # simulation) is not the control step's time
-            deadline_missed=(t_control - t_start) > cfg.mpc.time_budget_s,
+            # simulation) is not the control step's time, nor is lockstep's wait for the
+            # update due now (the simulation stands still meanwhile; counted apart)
+            deadline_missed=(t_control - t_start - wait_s) > cfg.mpc.time_budget_s,
             identification_started_at=None if applied is None else applied.started,
         )
         return command, record

@@ -22,13 +22,59 @@ from simbridge.errors import SimbridgeError
 from simbridge.sim.physics import TruthVehicle, stage_cost
 from simbridge.sim.scenario import Scenario, episode_streams
 
-__all__ = ["EpisodeResult", "EpisodeStepper", "run_episode", "percentiles_us", "STATE_BOX"]
+__all__ = [
+    "EpisodeResult",
+    "EpisodeStepper",
+    "RowBuffer",
+    "run_episode",
+    "percentiles_us",
+    "STATE_BOX",
+]
 
 #: The MPC's state box |x|,|y| <= 10 m, |v| <= 2 m/s, to report how often the truth leaves it.
 STATE_BOX = np.array([10.0, 10.0, 2.0, 2.0])
 #: A true velocity component above this multiple of the MPC's bound counts as a violation
 #: (0.5 % above: solver round-off at the bound is not one).
 VELOCITY_VIOLATION_RATIO = 1.005
+
+
+class RowBuffer:
+    """Rows of ``width`` floats appended one at a time into one float64 array that doubles when
+    full: 8 bytes a number, where a list of small arrays costs about 15 times that (a vehicle
+    that runs for hours keeps its whole trajectory).  Reads like a sequence of ``(width,)``
+    rows; :meth:`array` is the ``(len, width)`` view."""
+
+    def __init__(self, width: int, rows: list[np.ndarray] | None = None) -> None:
+        self._data = np.empty((64, width))
+        self._n = 0
+        for row in rows or []:
+            self.append(row)
+
+    def append(self, row: np.ndarray) -> None:
+        if self._n == len(self._data):
+            grown = np.empty((2 * len(self._data), self._data.shape[1]))
+            grown[: self._n] = self._data
+            self._data = grown
+        self._data[self._n] = row
+        self._n += 1
+
+    def array(self) -> np.ndarray:
+        """The rows so far, ``(len, width)`` (a view: copy it to keep it past the next append
+        that grows the buffer)."""
+        return self._data[: self._n]
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
+        out = self.array()
+        return out.astype(dtype) if dtype is not None else out.copy()
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, index: Any) -> np.ndarray:
+        return self.array()[index]
+
+    def __iter__(self) -> Any:
+        return iter(self.array())
 
 
 def percentiles_us(seconds: list[float] | np.ndarray) -> dict[str, float | None]:
@@ -144,9 +190,9 @@ class EpisodeStepper:
         self.box_violation_steps = 0
         self.max_box_excess = 0.0
         self.last_box_excess = 0.0  # of the last step: > 0 when s_{n+1} left the MPC's box
-        self.states: list[np.ndarray] = [self.truth.state.copy()]
-        self.commands: list[np.ndarray] = []
-        self.observations: list[np.ndarray] = []
+        self.states = RowBuffer(4, [self.truth.state])
+        self.commands = RowBuffer(2)
+        self.observations = RowBuffer(4)
         self._obs: np.ndarray | None = None
 
     @property
@@ -311,9 +357,9 @@ def run_episode(
         deadline_misses=deadline_misses,
         box_violation_steps=stepper.box_violation_steps,
         max_box_excess=stepper.max_box_excess,
-        states=np.array(stepper.states),
-        commands=np.array(stepper.commands).reshape(-1, 2),
-        observations=np.array(stepper.observations).reshape(-1, 4),
+        states=stepper.states.array().copy(),
+        commands=stepper.commands.array().copy(),
+        observations=stepper.observations.array().copy(),
         records=records,
         mpc_box_violation_steps=mpc_box_steps,
         mpc_max_box_excess=mpc_max_excess,

@@ -6,7 +6,7 @@ Shape (``config/scenarios/<type>.yaml``)::
     initial_state: [7.0, 6.0, 0.0, -0.5]
     observation: {noise_std: 0.1}      # 0 means total observation
     dynamics: {dt: 0.1, friction: 0.5}                           # optional
-    episode: {reach_radius: 1.0, fail_distance: 20.0, max_steps: 500}  # optional
+    episode: {reach_radius: 1.0, fail_distance: 20.0, max_steps: 500}  # optional; reach 0: never
 
 Types and keys: none; constant (k, alpha); hcurrent (k, y0, width); vcurrent (k, x0, width);
 swirl (k, x0, y0).  A parameter or the initial state left out is sampled with the seed from the
@@ -264,7 +264,7 @@ def _parse(data: Any, source: str, distributions: Distributions) -> ScenarioSpec
     max_steps = ep.get("max_steps", 500)
     if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
         raise ScenarioError(f"episode.max_steps: expected an integer >= 1, got {max_steps!r}")
-    reach = _number(ep.get("reach_radius", 1.0), "episode.reach_radius", positive=True)
+    reach = _number(ep.get("reach_radius", 1.0), "episode.reach_radius", nonneg=True)
     fail = _number(ep.get("fail_distance", 20.0), "episode.fail_distance", positive=True)
     if not fail > reach:
         raise ScenarioError(f"episode.fail_distance: expected > reach_radius ({reach}), got {fail}")

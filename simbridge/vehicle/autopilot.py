@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import time
+from array import array
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -190,7 +191,7 @@ class Vehicle:
         self._out: list[Message] = []
         self._new_observation = False  # o_n is in _out for the first time
         self._observation_sent_s: float | None = None
-        self.answer_s: list[float] = []  # o_n first sent -> its setpoint received
+        self.answer_s = array("d")  # o_n first sent -> its setpoint received (8 bytes a step)
         self._rejections_said: set[str] = set()
         # counters
         self.setpoints_applied = 0
@@ -578,10 +579,11 @@ class Vehicle:
 
     def _timeout_s(self) -> float:
         now = self.clock()
+        waiting = not self.started or (self.settings.lockstep and not self.stepper.done)
         nxt = min(
             self._next_heartbeat_s,
             self._next_step_s,
-            self._next_resend_s,
+            self._next_resend_s if waiting else math.inf,  # resends only while waiting
             *(t for mid, t in self._wall_next_s.items() if self._wall_period_s[mid]),
         )
         return min(0.05, max(0.0, nxt - now))

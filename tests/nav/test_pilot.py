@@ -98,6 +98,6 @@ def test_timings_are_recorded():
     rec = _drive(pilot, 30)[-1]
     assert set(rec.timing_s) == {
         "estimate", "identify", "control", "total", "total_cpu", "disturbance_fit",
-        "disturbance_fit_cpu", "fde", "identification_update",
+        "disturbance_fit_cpu", "fde", "identification_update", "update_wait",
     }  # fmt: skip
     assert rec.timing_s["total"] >= rec.timing_s["control"] >= 0

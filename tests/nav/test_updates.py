@@ -211,6 +211,9 @@ def test_wait_blocks_at_the_due_step_for_a_slow_update():
         executor.shutdown()
     assert records[12].identification_started_at == 10 and pilot.late_updates == 0
     assert records[12].timing_s["identify"] > 0.1  # it waited for the worker
+    # the wait is counted apart, not as the control step's deadline miss
+    assert records[12].timing_s["update_wait"] > 0.1 and not records[12].deadline_missed
+    assert all(r.timing_s["update_wait"] == 0.0 for r in records[:12])
 
 
 def _with_previous_model(executor, cfg):

@@ -143,3 +143,18 @@ def test_episode_reports_time_to_identification_and_velocity_violations():
     assert 0 <= ep.velocity_violation_steps <= ep.mpc_steps
     assert _run("swirl", ModelKind.K).identified_step is None
     assert _run("none", ModelKind.TFDE).identified_step is None
+
+
+def test_row_buffer_grows_and_reads_like_the_list_it_replaces():
+    from simbridge.sim.episode import RowBuffer
+
+    rows = [np.arange(4.0) + k for k in range(200)]  # past two doublings of 64
+    buf = RowBuffer(4, rows[:1])
+    for r in rows[1:]:
+        buf.append(r)
+    assert len(buf) == 200 and bool(buf)
+    np.testing.assert_array_equal(np.array(buf), np.array(rows))
+    np.testing.assert_array_equal(buf[-1], rows[-1])
+    np.testing.assert_array_equal(buf[5:7], np.array(rows[5:7]))
+    assert [list(r) for r in buf][3] == list(rows[3])
+    assert len(RowBuffer(2)) == 0 and not RowBuffer(2)

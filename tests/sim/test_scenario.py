@@ -58,6 +58,14 @@ def test_missing_values_are_sampled_with_the_seed_and_shared_across_specs():
     )
 
 
+def test_a_zero_reach_radius_is_an_episode_that_never_reaches():
+    spec = parse_scenario(
+        {"disturbance": {"type": "none"}, "episode": {"reach_radius": 0, "max_steps": 7}},
+        source="soak.yaml",
+    )
+    assert spec.reach_radius_m == 0.0
+
+
 def test_sampling_distributions_look_like_the_papers():
     spec = parse_scenario({"disturbance": {"type": "vcurrent"}}, source="v.yaml")
     draws = np.array([spec.resolve(episode_streams(s)).disturbance.params for s in range(400)])
@@ -89,6 +97,10 @@ def test_sampling_distributions_look_like_the_papers():
             "observation.noise_std",
         ),
         ({"disturbance": {"type": "none"}, "episode": {"max_steps": 0}}, "episode.max_steps"),
+        (
+            {"disturbance": {"type": "none"}, "episode": {"reach_radius": -1}},
+            "episode.reach_radius: expected a number >= 0",
+        ),
         ({"disturbance": {"type": "none"}, "dynamics": {"dt": 0}}, "dynamics.dt"),
         ({"disturbance": {"type": "none"}, "extra": 1}, "scenario.extra: unknown key"),
         ({"initial_state": [1, 2, 3, 4]}, "disturbance: missing"),

@@ -591,3 +591,12 @@ def test_companion_parser_defaults():
 
     args = build_parser().parse_args([])
     assert args.udp is None and args.setpoint == "accel" and args.log_dir == "logs"
+
+
+def test_after_the_episode_the_vehicle_sleeps_until_its_next_timer():
+    """The linger after the end does not spin: the resend timer only counts while waiting."""
+    loop = Loop(sc=scenario(max_steps=3, reach_radius=0.0))
+    assert loop.run(10.0, until=lambda: loop.vehicle.stepper.done)
+    loop.run(0.5)  # past every resend deadline
+    assert loop.vehicle.stepper.end_reason == "step_cap"
+    assert loop.vehicle._timeout_s() > 0.0
