@@ -231,7 +231,8 @@ class PoseTrack:
     """A vehicle's display messages, step by step (``(topic, log_time_ns, payload)``): on
     ``/tf`` ``map -> ned`` at the first and every ``every``-th step and ``ned ->
     child_frame_id`` every step; its pose on ``pose_topic``; with ``map -> ned``, the poses so
-    far on ``trajectory_topic`` (at most ``max_poses``, see :func:`decimated`).  The heading
+    far on ``trajectory_topic`` (at most ``max_poses``, see :func:`decimated`; the track kept
+    for it is bounded too, evenly thinned as the run grows).  The heading
     follows the velocity and holds while the vehicle (nearly) stops."""
 
     def __init__(
@@ -248,7 +249,10 @@ class PoseTrack:
         self.trajectory_topic = trajectory_topic
         self.every = int(every)
         self.max_poses = int(max_poses)
+        # every `_stride`-th pose so far, at most 2 * max_poses: when full, every other one is
+        # dropped and the stride doubles (a run of hours keeps a bounded, evenly spaced track)
         self.poses: list[dict[str, Any]] = []
+        self._stride = 1
         self._yaw = 0.0
 
     def messages(
@@ -273,8 +277,14 @@ class PoseTrack:
         }
         out.append(("/tf", t_ns, transform))
         out.append((self.pose_topic, t_ns, {"timestamp": ts, "frame_id": FRAME_NED, "pose": here}))
-        self.poses.append(here)
+        stored = n % self._stride == 0 or not self.poses
+        if stored:
+            self.poses.append(here)
+            if len(self.poses) > 2 * self.max_poses:
+                self.poses = self.poses[::2]
+                self._stride *= 2
         if keyframe:
-            trajectory = poses_in_frame(t_ns, decimated(self.poses, self.max_poses))
+            track = self.poses if stored else [*self.poses, here]
+            trajectory = poses_in_frame(t_ns, decimated(track, self.max_poses))
             out.append((self.trajectory_topic, t_ns, trajectory))
         return out
