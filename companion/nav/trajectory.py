@@ -344,7 +344,7 @@ class _Problem:
 
     def _field_shape(self, pos: np.ndarray, theta: np.ndarray) -> np.ndarray:
         """Unit-magnitude field g(pos; θ) ``(n, 2)`` (k = 1)."""
-        return field_accel(self.kind, np.r_[1.0, theta], pos)
+        return field_accel(self.kind, np.concatenate(([1.0], theta)), pos)
 
     def _filter(self, w: np.ndarray, a: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
         """Velocity and position responses to inputs ``w (L, 2, c)`` (axis 1: x, y), each axis
@@ -416,28 +416,41 @@ class _Problem:
             w[:, 0, 0] = seg[2]
             w[:, 1, 0 if self.iso else 1] = seg[3]
             if self.kind in _THREE:
-                jac = field_jacobian(self.kind, np.r_[k, theta], obs[:-1, :2])[:, :, 1:]
+                params = np.concatenate(([k], theta))
+                jac = field_jacobian(self.kind, params, obs[:-1, :2])[:, :, 1:]
                 w[:-1, :, self.n_a :] = self.dt * jac
             dv, dp = self._filter(w, a)
             rows = out[r0 : r0 + 4 * n_len].reshape(4, n_len, n_eta)
             rows[0], rows[1], rows[2], rows[3] = dp[:, 0], dp[:, 1], dv[:, 0], dv[:, 1]
         return out
 
-    def solve(self, eta: np.ndarray, *, jacobian: bool) -> tuple[float, np.ndarray, Any, Any]:
-        """RSS, β, and (when asked) the projected residual and Kaufman's Jacobian."""
+    def project(self, eta: np.ndarray) -> tuple[float, np.ndarray, Any]:
+        """RSS and β at η, and what :meth:`jacobian` needs (None when the design is
+        singular: RSS inf)."""
         c = self.columns(eta)
         q, r = np.linalg.qr(c, mode="reduced")
         diag = np.abs(np.diag(r))
         if not np.all(np.isfinite(r)) or diag.min(initial=np.inf) <= 1e-10 * max(diag.max(), 1.0):
-            return math.inf, np.zeros(self.n_lin), None, None
+            return math.inf, np.zeros(self.n_lin), None
         qty = q.T @ self.y
         beta = np.linalg.solve(r, qty)
         resid = self.y - q @ qty
-        rss = float(resid @ resid)
-        if not jacobian:
-            return rss, beta, None, None
+        return float(resid @ resid), beta, (c, q, resid)
+
+    def jacobian(
+        self, eta: np.ndarray, beta: np.ndarray, projected: Any
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The projected residual and Kaufman's Jacobian at η, from :meth:`project`'s result."""
+        c, q, resid = projected
         d = self.trajectory_derivatives(eta, beta, c @ beta)
-        jac = -(d - q @ (q.T @ d))
+        return resid, -(d - q @ (q.T @ d))
+
+    def solve(self, eta: np.ndarray, *, jacobian: bool) -> tuple[float, np.ndarray, Any, Any]:
+        """RSS, β, and (when asked) the projected residual and Kaufman's Jacobian."""
+        rss, beta, projected = self.project(eta)
+        if not jacobian or projected is None:
+            return rss, beta, None, None
+        resid, jac = self.jacobian(eta, beta, projected)
         return rss, beta, resid, jac
 
     def gain_t_statistics(self, eta: np.ndarray) -> np.ndarray:
@@ -525,7 +538,7 @@ class _Problem:
             r_start = self.offsets[j]
             pos = obs[:-1, :2]
             shapes = np.stack(
-                [field_accel(self.kind, np.r_[1.0, th], pos) for th in thetas], axis=-1
+                [field_accel(self.kind, np.concatenate(([1.0], th)), pos) for th in thetas], axis=-1
             )  # (n, 2, G)
             for axis in (0, 1):
                 w = np.zeros((n_len, g))
@@ -575,10 +588,11 @@ def _levenberg_marquardt(
                 mu *= 10.0
                 continue
             cand = np.clip(eta + step, lo, hi)
-            rss_c, beta_c, resid_c, jac_c = problem.solve(cand, jacobian=True)
+            rss_c, beta_c, projected = problem.project(cand)  # the Jacobian only if accepted
             if rss_c < rss:
                 decrease = rss - rss_c
-                eta, rss, beta, resid, jac = cand, rss_c, beta_c, resid_c, jac_c
+                eta, rss, beta = cand, rss_c, beta_c
+                resid, jac = problem.jacobian(eta, beta, projected)
                 mu = max(mu / 3.0, 1e-9)
                 accepted = True
                 break
