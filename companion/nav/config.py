@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from companion.errors import ConfigError
@@ -36,6 +37,7 @@ __all__ = [
     "ResidualModel",
     "SampleSource",
     "IdentificationMethod",
+    "Eq21Samples",
     "ExplorationConfig",
     "IdentificationConfig",
     "KalmanConfig",
@@ -100,6 +102,13 @@ class ResidualModel(enum.StrEnum):
     KNOWN = "known"  # the authors' code: the true Δ and k_f
 
 
+class Eq21Samples(enum.StrEnum):
+    """Which samples the paper method's eq. 21 (least squares with the field) uses."""
+
+    FDE = "fde"  # the last fde.max_samples, the same ones the field is fitted on (the paper's M)
+    WINDOW = "window"  # the whole identification window (the authors' estimators.py)
+
+
 class IdentificationMethod(enum.StrEnum):
     """Which re-estimation ``companion.nav.updates.identify`` runs."""
 
@@ -134,6 +143,8 @@ class IdentificationConfig:
     residual_model: ResidualModel = ResidualModel.ESTIMATED
     samples: SampleSource = SampleSource.OBSERVATION
     method: IdentificationMethod = IdentificationMethod.TRAJECTORY
+    #: ``paper`` method with a field estimator: eq. 21 on the FDE's samples or the whole window.
+    eq21_samples: Eq21Samples = Eq21Samples.FDE
     #: An update started at step n is applied at the start of step n + d; 0 computes and
     #: applies it inside step n (the inline behaviour of the paper's pipeline).
     apply_delay_steps: int = 5
@@ -172,12 +183,33 @@ class KalmanConfig:
     initial_std: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
     #: TCDE/TFDE: add the estimated field (dt * d̂ on the velocity rows) to the KF prediction.
     predict_with_disturbance: bool = True
+    #: The full process-noise covariance Q ``4 x 4`` (rows of 4 numbers), replacing
+    #: ``diag(process_noise_std²)`` when given, e.g. the authors' position-velocity terms.
+    process_noise_covariance: tuple[tuple[float, ...], ...] | None = None
 
     def __post_init__(self) -> None:
         for name in ("observation_noise_std", "process_noise_std", "initial_std"):
             value = getattr(self, name)
             if len(value) != 4 or not all(v > 0 and math.isfinite(v) for v in value):
                 raise ConfigError(f"{name}: expected 4 positive numbers, got {list(value)}")
+        q = self.process_noise_covariance
+        if q is not None:
+            where = "process_noise_covariance"
+            if len(q) != 4 or any(len(row) != 4 for row in q):
+                raise ConfigError(f"{where}: expected 4 rows of 4 numbers, got {q!r}")
+            m = np.array(q, dtype=float)
+            if not np.all(np.isfinite(m)):
+                raise ConfigError(f"{where}: expected finite numbers, got {q!r}")
+            if not np.allclose(m, m.T, rtol=0.0, atol=1e-12):
+                raise ConfigError(f"{where}: expected a symmetric matrix, got {q!r}")
+            if float(np.linalg.eigvalsh(m).min()) <= 0.0:
+                raise ConfigError(f"{where}: expected a positive definite matrix, got {q!r}")
+
+    def process_noise_matrix(self) -> np.ndarray:
+        """Q ``(4, 4)``: ``process_noise_covariance`` when given, else diag(process_noise_std²)."""
+        if self.process_noise_covariance is not None:
+            return np.array(self.process_noise_covariance, dtype=float)
+        return np.diag(np.square(self.process_noise_std))
 
 
 @dataclass(frozen=True)

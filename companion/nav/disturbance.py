@@ -59,6 +59,7 @@ tested against.
 
 from __future__ import annotations
 
+import enum
 import math
 import time
 from dataclasses import dataclass, field
@@ -80,6 +81,8 @@ from companion.nav.model import (
 )
 
 __all__ = [
+    "TieRule",
+    "WarmStart",
     "FdeOptions",
     "FamilyFit",
     "DisturbanceEstimate",
@@ -109,6 +112,27 @@ def _check_int(name: str, value: object, minimum: int) -> None:
         raise ConfigError(f"FdeOptions.{name} must be >= {minimum}, got {value}")
 
 
+class TieRule(enum.StrEnum):
+    """How Algorithm 1's selection treats near-equal objectives (``FdeOptions.tie_tolerance``)."""
+
+    #: among the fits within the tolerance of the lowest, the simplest family (constant, then
+    #: the currents, then the swirl)
+    SIMPLEST = "simplest"
+    #: the constant field when EVERY family is within the tolerance of the lowest, else the
+    #: lowest (the authors' estimators.py, tolerance 1e-3)
+    CONSTANT_IF_ALL = "constant_if_all"
+
+
+class WarmStart(enum.StrEnum):
+    """Where each family's L-BFGS-B starts when there is a previous estimate."""
+
+    #: each family from its own previous fit; the initialisation grid when there is none
+    PER_FAMILY = "per_family"
+    #: every family from the ONE previously selected parameter vector (a constant's (k, alpha)
+    #: padded with 1), the first fit from (1, 1, 1), no grid (the authors' estimators.py)
+    SHARED = "shared"
+
+
 @dataclass(frozen=True)
 class FdeOptions:
     """Settings of :func:`fde_fit` (validated on construction; errors name the field).
@@ -136,6 +160,9 @@ class FdeOptions:
       purpose: noiseless data is fitted to near machine precision and the iteration caps
       bound the work on noisy data.
     * ``families``: the families FDE chooses between (a subset of ``FDE_FAMILIES``).
+    * ``tie_rule``, ``tie_tolerance``: near-ties of the selection (:class:`TieRule`), relative
+      to the lowest objective.
+    * ``warm_start``: :class:`WarmStart`.
     """
 
     max_iter: int = 30
@@ -152,8 +179,22 @@ class FdeOptions:
     ftol: float = 1e-13
     gtol: float = 1e-9
     families: tuple[DisturbanceKind, ...] = field(default=FDE_FAMILIES)
+    tie_rule: TieRule = TieRule.SIMPLEST
+    tie_tolerance: float = 1e-9
+    warm_start: WarmStart = WarmStart.PER_FAMILY
 
     def __post_init__(self) -> None:
+        for name, kind in (("tie_rule", TieRule), ("warm_start", WarmStart)):
+            try:
+                object.__setattr__(self, name, kind(getattr(self, name)))
+            except ValueError:
+                choices = ", ".join(repr(m.value) for m in kind)
+                raise ConfigError(
+                    f"FdeOptions.{name} must be one of {choices}, got {getattr(self, name)!r}"
+                ) from None
+        tie = self.tie_tolerance
+        if not (isinstance(tie, int | float) and math.isfinite(tie) and 0 <= tie < 1):
+            raise ConfigError(f"FdeOptions.tie_tolerance must be in [0, 1), got {tie!r}")
         _check_int("max_iter", self.max_iter, 1)
         _check_int("cold_max_iter", self.cold_max_iter, 1)
         _check_int("min_samples", self.min_samples, 4)
@@ -707,11 +748,14 @@ def fde_fit(
         return fail("non-finite values in position_m or accel_m_s2")
 
     fits: list[FamilyFit] = []
+    shared = _shared_start(previous) if opts.warm_start is WarmStart.SHARED else None
     # extreme inputs may overflow inside a kernel: that gives a non-finite fit, not a warning
     with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
         for kind in opts.families:
             if kind is DisturbanceKind.CONSTANT:
                 fit: FamilyFit | None = cde_fit(acc)
+            elif shared is not None:
+                fit = _fit_family(kind, pos, acc, shared, opts)
             else:
                 prev_fit = previous.fit(kind) if previous is not None else None
                 warm = prev_fit.params if prev_fit is not None else None
@@ -722,16 +766,38 @@ def fde_fit(
                 fits.append(fit)
     if not fits:
         return fail("no family produced a finite fit")
-    best = _select(fits)
+    best = _select(fits, opts.tie_rule, opts.tie_tolerance)
     return DisturbanceEstimate(True, best, tuple(fits), m, time.perf_counter() - t0, "ok")
 
 
-def _select(fits: list[FamilyFit]) -> FamilyFit:
-    """The smallest objective (Algorithm 1, line 7); a near-tie (within 1e-9 relative, e.g. an
-    all-zero residual that every family fits exactly) goes to the simplest family, so round-off
-    does not decide between them: constant, then the currents, then the swirl."""
+def _shared_start(previous: DisturbanceEstimate | None) -> tuple[float, float, float]:
+    """:attr:`WarmStart.SHARED`: the previously selected parameters (a constant's (k, alpha)
+    padded with 1), or (1, 1, 1) before any fit."""
+    if previous is None or previous.selected is None:
+        return (1.0, 1.0, 1.0)
+    params = [float(v) for v in previous.selected.params][:3]
+    params += [1.0] * (3 - len(params))
+    if not all(math.isfinite(v) for v in params):
+        return (1.0, 1.0, 1.0)
+    return (params[0], params[1], params[2])
+
+
+def _select(
+    fits: list[FamilyFit],
+    rule: TieRule = TieRule.SIMPLEST,
+    tolerance: float = 1e-9,
+) -> FamilyFit:
+    """The smallest objective (Algorithm 1, line 7) with a near-tie rule (:class:`TieRule`):
+    by default a near-tie (within ``tolerance`` relative, e.g. an all-zero residual that every
+    family fits exactly) goes to the simplest family, so round-off does not decide between
+    them: constant, then the currents, then the swirl."""
     lowest = min(f.objective for f in fits)
-    tol = 1e-9 * max(lowest, 1e-300) + 1e-300
+    tol = tolerance * max(lowest, 1e-300) + 1e-300
+    if rule is TieRule.CONSTANT_IF_ALL:
+        constant = [f for f in fits if f.kind is DisturbanceKind.CONSTANT]
+        if constant and all(f.objective <= lowest + tol for f in fits):
+            return constant[0]
+        return min(fits, key=lambda f: f.objective)
     simplicity = {DisturbanceKind.CONSTANT: 0, DisturbanceKind.HCURRENT: 1,
                   DisturbanceKind.VCURRENT: 1, DisturbanceKind.SWIRL: 2}  # fmt: skip
     near = [f for f in fits if f.objective <= lowest + tol]

@@ -25,12 +25,16 @@ def kf_predict(
     u: np.ndarray,
     q: np.ndarray,
     offset: np.ndarray | None = None,
+    covariance_a: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Prior ``x' = a x + b u (+ offset)``, ``p' = a p a^T + q``."""
+    """Prior ``x' = a x + b u (+ offset)``, ``p' = F p F^T + q`` with ``F = a``, or
+    ``F = covariance_a (n, n)`` when given (the authors' code propagates P with the true A
+    while the state follows the estimated one)."""
     x_next = a @ x + b @ u
     if offset is not None:
         x_next = x_next + offset
-    p_next = a @ p @ a.T + q
+    f = a if covariance_a is None else covariance_a
+    p_next = f @ p @ f.T + q
     return x_next, 0.5 * (p_next + p_next.T)
 
 
@@ -61,6 +65,10 @@ class KalmanFilter:
         self.h = np.eye(n)
         self.x: np.ndarray | None = None
         self.p = self.p0.copy()
+        #: A fixed ``(n, n)`` transition for the covariance prediction instead of the model's
+        #: (:func:`kf_predict`).  Only a simulator that knows the true A sets it (simbridge's
+        #: ``kf_covariance: true_a``); the companion's configuration cannot.
+        self.covariance_a: np.ndarray | None = None
 
     @property
     def initialised(self) -> bool:
@@ -83,7 +91,9 @@ class KalmanFilter:
         """Predict with the model and the previous control, then update with ``z``."""
         if self.x is None:
             return self.reset(z)
-        x_prior, p_prior = kf_predict(self.x, self.p, a, b, u, self.q, offset)
+        x_prior, p_prior = kf_predict(
+            self.x, self.p, a, b, u, self.q, offset, covariance_a=self.covariance_a
+        )
         self.x, self.p = kf_update(x_prior, p_prior, z, self.h, self.r)
         if not (np.all(np.isfinite(self.x)) and np.all(np.isfinite(self.p))):
             # A diverged estimate is worth less than the raw observation: restart from it.

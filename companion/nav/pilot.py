@@ -111,6 +111,8 @@ class Pilot:
         self.rng = rng
         self.dt_s = config.dt_s
         self.model_kind = config.model
+        #: the field in use enters the MPC prediction (the +D models; simbridge's oracle too)
+        self.field_in_prediction = config.model.disturbance_in_prediction
         self.input_bound = np.asarray(config.mpc.input_bound, dtype=float)
         self.mpc = MpcController(config.mpc)
         self.window = SampleWindow(config.identification.window)
@@ -118,7 +120,7 @@ class Pilot:
         self.kf: KalmanFilter | None = None
         if config.state_estimator is StateEstimatorKind.KF:
             self.kf = KalmanFilter(
-                q=np.diag(np.square(kc.process_noise_std)),
+                q=kc.process_noise_matrix(),
                 r=np.diag(np.square(kc.observation_noise_std)),
                 p0=np.diag(np.square(kc.initial_std)),
             )
@@ -381,7 +383,7 @@ class Pilot:
     def _prediction_offset(self, estimate: np.ndarray) -> np.ndarray | None:
         """Per-step affine term ``(N0, 4)`` for the +D models: the estimated field evaluated
         along the previous plan (shifted by one step), or at the current position."""
-        if not self.model_kind.disturbance_in_prediction or self.disturbance is None:
+        if not self.field_in_prediction or self.disturbance is None:
             return None
         horizon = self.config.mpc.horizon
         positions = np.repeat(estimate[None, :2], horizon, axis=0)

@@ -45,6 +45,7 @@ import numpy as np
 from companion.errors import ConfigError
 from companion.nav.config import (
     DisturbanceFit,
+    Eq21Samples,
     IdentificationMethod,
     ModelKind,
     PilotConfig,
@@ -247,9 +248,10 @@ def identify_paper(snapshot: IdentificationSnapshot, config: PilotConfig) -> Ide
     estimator = snapshot.model_kind.disturbance_estimator
     warm = snapshot.previous if isinstance(snapshot.previous, PaperWarmStart) else PaperWarmStart()
     times = dict(NO_FIT_TIMES)
-    # The field and eq. 21 use the same samples (the paper's M): the FDE's bounded window.
+    # The field and eq. 21 use the same samples (the paper's M): the FDE's bounded window;
+    # eq21_samples=window keeps the whole window for eq. 21 (fde_fit still fits its last M).
     s, u, s_next = snapshot.state, snapshot.control, snapshot.next_state
-    if estimator is not None:
+    if estimator is not None and ic.eq21_samples is Eq21Samples.FDE:
         m = min(len(s), config.fde.max_samples)
         s, u, s_next = s[len(s) - m :], u[len(u) - m :], s_next[len(s_next) - m :]
     fit_ls = partial(

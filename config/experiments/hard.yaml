@@ -8,6 +8,6 @@ description: >
   Fields near and beyond the actuator limit: k ~ U[-3, 3] with |u| <= 2, paper settings
   otherwise, the paper's models plus TCDE+D and TFDE+D.
 disturbances: [swirl, hcurrent, vcurrent, constant]
-models: [K, T, TCDE, TFDE, TCDE+D, TFDE+D]
+models: [K, T, TCDE, TFDE, TCDE+D, TFDE+D, K+D]
 distributions:
   k_range: [-3.0, 3.0]

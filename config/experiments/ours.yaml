@@ -15,7 +15,7 @@ description: >
   of the kinematics and the field, applied 5 steps after it starts; raw observations; KF prior
   with the estimated field) and all six models, including TCDE+D and TFDE+D (the estimated
   disturbance inside the MPC prediction).
-models: [K, T, TCDE, TFDE, TCDE+D, TFDE+D]
+models: [K, T, TCDE, TFDE, TCDE+D, TFDE+D, K+D]
 pilot:
   identification:
     method: trajectory

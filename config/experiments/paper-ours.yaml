@@ -9,4 +9,4 @@ extends: paper.yaml
 name: paper-ours
 description: >
   paper.yaml plus TCDE+D and TFDE+D: the estimated field enters the MPC prediction.
-models: [K, T, TCDE, TFDE, TCDE+D, TFDE+D]
+models: [K, T, TCDE, TFDE, TCDE+D, TFDE+D, K+D]

@@ -57,7 +57,13 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
     _limit_threads()
     scenario = task.spec.resolve(episode_streams(task.seed), noise_std=task.noise_std)
     result = run_episode(
-        scenario, task.pilot, seed=task.seed, burn_in_steps=task.burn_in_steps, keep_records=True
+        scenario,
+        task.pilot,
+        seed=task.seed,
+        burn_in_steps=task.burn_in_steps,
+        burn_in_source=task.burn_in_source,
+        truth=task.truth,
+        keep_records=True,
     )
     summary = result.summary()
     if "mpc_box_violation_steps" not in summary:
@@ -92,7 +98,14 @@ def run_task_result(task: EpisodeTask):  # -> EpisodeResult (for figures)
     from simbridge.sim.scenario import episode_streams
 
     scenario = task.spec.resolve(episode_streams(task.seed), noise_std=task.noise_std)
-    return run_episode(scenario, task.pilot, seed=task.seed, burn_in_steps=task.burn_in_steps)
+    return run_episode(
+        scenario,
+        task.pilot,
+        seed=task.seed,
+        burn_in_steps=task.burn_in_steps,
+        burn_in_source=task.burn_in_source,
+        truth=task.truth,
+    )
 
 
 def _worker_init() -> None:

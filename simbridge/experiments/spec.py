@@ -9,9 +9,11 @@ Experiment file (``config/experiments/*.yaml``; every key optional except where 
     episodes: 100                # initial states per disturbance
     disturbances: [none, swirl, hcurrent, vcurrent, constant]
     observations: [[total, none], [partial, none], [partial, kf]]   # (observation, estimator)
-    models: [K, T, TCDE, TFDE]   # any of K T TCDE TFDE TCDE+D TFDE+D
+    models: [K, T, TCDE, TFDE]   # any of K T TCDE TFDE TCDE+D TFDE+D, and the oracle K+D
     noise_std: 0.1               # observation noise of "partial" (eq. 7); "total" is exact
     burn_in_steps: 0             # authors' random-control warm-up (not counted)
+    burn_in_source: pilot        # pilot | raw: how the burn-in feeds the window (below)
+    kf_covariance: model         # model | true_a: the KF covariance propagated with the TRUE A
     distributions: {...}         # simbridge.sim.scenario.Distributions (k_range, center_std, ...)
     episode: {reach_radius: 1.0, fail_distance: 20.0, max_steps: 500}
     pilot: {...}                 # companion PilotConfig keys (not model/state_estimator),
@@ -20,6 +22,13 @@ Experiment file (``config/experiments/*.yaml``; every key optional except where 
                                  # disturbance, the first one at least 8 m from the target)
 
 Unknown keys and bad values raise :class:`ExperimentError` naming the file and the key.
+
+Settings that give the Pilot a part of the truth exist here only, never in the companion's
+configuration (:mod:`simbridge.sim.truth`): the model ``K+D`` (the oracle: known kinematics
+with the TRUE field inside the MPC prediction) and ``kf_covariance: true_a`` (the authors' KF,
+whose covariance follows the true A).  ``burn_in_source: raw`` is the authors' burn-in: raw
+observations into the window, no KF and no identification before the counted episode
+(``pilot``, the default, runs every burn-in step through ``Pilot.step``).
 
 Common random numbers: the episode of (disturbance d, initial state i) uses the seed
 ``seed + 100000 * code(d) + i`` (codes none 0, swirl 1, hcurrent 2, vcurrent 3, constant 4) for
@@ -47,8 +56,12 @@ from companion.errors import CompanionError
 from companion.nav.config import ModelKind, PilotConfig, StateEstimatorKind, load_mapping, read_yaml
 from simbridge.errors import ExperimentError, ScenarioError
 from simbridge.sim.scenario import Distributions, ScenarioSpec, parse_scenario
+from simbridge.sim.truth import BURN_IN_SOURCES, TruthAccess
 
 __all__ = [
+    "GridModel",
+    "ORACLE_MODELS",
+    "KF_COVARIANCES",
     "SEED_STRIDE",
     "DISTURBANCE_CODES",
     "PAPER_DEFAULTS",
@@ -71,6 +84,8 @@ _TOP_KEYS = (
     "models",
     "noise_std",
     "burn_in_steps",
+    "burn_in_source",
+    "kf_covariance",
     "distributions",
     "episode",
     "pilot",
@@ -85,6 +100,8 @@ PAPER_DEFAULTS: dict[str, Any] = {
     "models": ["K", "T", "TCDE", "TFDE"],
     "noise_std": 0.1,
     "burn_in_steps": 0,
+    "burn_in_source": "pilot",
+    "kf_covariance": "model",
     "distributions": {},
     "episode": {},
     "pilot": {},
@@ -92,7 +109,27 @@ PAPER_DEFAULTS: dict[str, Any] = {
 }
 
 
+#: Models that exist in simulation only (label -> the Pilot's model): they are given the truth.
+ORACLE_MODELS = {"K+D": ModelKind.K}
+KF_COVARIANCES = ("model", "true_a")
+
 # --------------------------------------------------------------------------- experiment
+
+
+@dataclass(frozen=True)
+class GridModel:
+    """One model of the grid: its label (episodes.csv, tables), the Pilot's model, and whether
+    it is the oracle (the true field in the MPC prediction, :mod:`simbridge.sim.truth`)."""
+
+    value: str
+    kind: ModelKind
+    oracle: bool = False
+
+    @classmethod
+    def parse(cls, label: str) -> GridModel:
+        if label in ORACLE_MODELS:
+            return cls(label, ORACLE_MODELS[label], oracle=True)
+        return cls(ModelKind(label).value, ModelKind(label))
 
 
 @dataclass(frozen=True)
@@ -126,9 +163,11 @@ class Experiment:
     episodes: int
     disturbances: tuple[str, ...]
     observations: tuple[ObservationSetting, ...]
-    models: tuple[ModelKind, ...]
+    models: tuple[GridModel, ...]
     noise_std: float
     burn_in_steps: int
+    burn_in_source: str  # simbridge.sim.truth.BURN_IN_SOURCES
+    kf_covariance: str  # KF_COVARIANCES
     distributions: Distributions
     reach_radius_m: float
     fail_distance_m: float
@@ -183,6 +222,8 @@ class Experiment:
             "models": [m.value for m in self.models],
             "noise_std": self.noise_std,
             "burn_in_steps": self.burn_in_steps,
+            "burn_in_source": self.burn_in_source,
+            "kf_covariance": self.kf_covariance,
             "distributions": _jsonable(dataclasses.asdict(self.distributions)),
             "episode": {
                 "reach_radius": self.reach_radius_m,
@@ -220,8 +261,21 @@ class Experiment:
             data, source=f"{self.source} ({disturbance})", distributions=self.distributions
         )
 
-    def pilot_for(self, model: ModelKind, setting: ObservationSetting) -> PilotConfig:
-        return self.pilot.replace(model=model, state_estimator=setting.state_estimator)
+    def pilot_for(self, model: GridModel, setting: ObservationSetting) -> PilotConfig:
+        return self.pilot.replace(model=model.kind, state_estimator=setting.state_estimator)
+
+    def truth_for(self, model: GridModel) -> TruthAccess:
+        """What of the truth this model's Pilot is given (:mod:`simbridge.sim.truth`)."""
+        return TruthAccess(
+            field_in_prediction=model.oracle, kf_covariance_true_a=self.kf_covariance == "true_a"
+        )
+
+    def model(self, label: str) -> GridModel:
+        """The grid's model labelled ``label``."""
+        for m in self.models:
+            if m.value == label:
+                return m
+        raise ExperimentError(f"{self.source}: no model {label!r} in the grid")
 
 
 def _jsonable(value: Any) -> Any:
@@ -308,6 +362,12 @@ def _num(value: Any, where: str, *, minimum: float | None = None) -> float:
     return float(value)
 
 
+def _choice(value: Any, where: str, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise ExperimentError(f"{where}: expected one of {', '.join(choices)}, got {value!r}")
+    return value
+
+
 def _list(value: Any, where: str) -> list[Any]:
     if not isinstance(value, list) or not value:
         raise ExperimentError(f"{where}: expected a non-empty list, got {value!r}")
@@ -368,15 +428,17 @@ def _parse(data: Any, source: str) -> Experiment:
     models = []
     for i, v in enumerate(_list(d["models"], "models")):
         try:
-            models.append(ModelKind(v))
-        except ValueError:
-            choices = ", ".join(m.value for m in ModelKind)
+            models.append(GridModel.parse(v))
+        except (ValueError, TypeError):
+            choices = ", ".join([m.value for m in ModelKind] + list(ORACLE_MODELS))
             raise ExperimentError(f"models[{i}]: expected one of {choices}, got {v!r}") from None
 
     noise_std = _num(d["noise_std"], "noise_std", minimum=0.0)
     if noise_std == 0 and any(o.observation == "partial" for o in observations):
         raise ExperimentError("noise_std: partial observation needs noise_std > 0")
     burn_in = _int(d["burn_in_steps"], "burn_in_steps", 0)
+    burn_in_source = _choice(d["burn_in_source"], "burn_in_source", BURN_IN_SOURCES)
+    kf_covariance = _choice(d["kf_covariance"], "kf_covariance", KF_COVARIANCES)
 
     dist_data = d["distributions"]
     if not isinstance(dist_data, dict):
@@ -434,6 +496,8 @@ def _parse(data: Any, source: str) -> Experiment:
         models=tuple(models),
         noise_std=noise_std,
         burn_in_steps=burn_in,
+        burn_in_source=burn_in_source,
+        kf_covariance=kf_covariance,
         distributions=distributions,
         reach_radius_m=reach,
         fail_distance_m=fail,

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.nav.config import ModelKind, StateEstimatorKind
+from companion.nav.config import StateEstimatorKind
 from simbridge.errors import ExperimentError
 from simbridge.experiments.backends import (
     run_task_result,
@@ -236,7 +236,8 @@ def trajectory_results(
         ),
         experiment.observations[-1],
     )
-    available = [m for m in models if ModelKind(m) in experiment.models]
+    labels = [m.value for m in experiment.models]
+    available = [m for m in models if m in labels]
     if not available:
         available = [experiment.models[-1].value]
     out: dict[str, dict[str, Any]] = {}
@@ -269,7 +270,9 @@ def trajectory_results(
                 noise_std=spec.noise_std or 0.0,
                 burn_in_steps=experiment.burn_in_steps,
                 spec=spec,
-                pilot=experiment.pilot_for(ModelKind(m), setting),
+                pilot=experiment.pilot_for(experiment.model(m), setting),
+                burn_in_source=experiment.burn_in_source,
+                truth=experiment.truth_for(experiment.model(m)),
             )
             out[dist]["models"][m] = run_task_result(task)
     return out

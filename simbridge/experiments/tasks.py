@@ -20,6 +20,7 @@ from simbridge.experiments.spec import (
     Experiment,
 )
 from simbridge.sim.scenario import ScenarioSpec
+from simbridge.sim.truth import NO_TRUTH, TruthAccess
 
 __all__ = [
     "csv_line",
@@ -59,6 +60,8 @@ class EpisodeTask:
     burn_in_steps: int
     spec: ScenarioSpec
     pilot: PilotConfig
+    burn_in_source: str = "pilot"
+    truth: TruthAccess = NO_TRUTH
 
     @property
     def key(self) -> tuple[str, int, str, str, str]:
@@ -87,6 +90,8 @@ def expand(experiment: Experiment) -> list[EpisodeTask]:
                             burn_in_steps=experiment.burn_in_steps,
                             spec=spec,
                             pilot=experiment.pilot_for(model, setting),
+                            burn_in_source=experiment.burn_in_source,
+                            truth=experiment.truth_for(model),
                         )
                     )
     return tasks
@@ -133,12 +138,15 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     ("failed", "bool"),
     ("steps", "int"),
     ("cost", "float"),
+    ("mpc_cost", "float?"),
     ("model_error", "float?"),
     ("detected", "str?"),
     *((f"det_{p}", "float?") for p in _PARAM_COLUMNS),
     ("identified_step", "int?"),
     ("mpc_steps", "int?"),
     ("velocity_violation_steps", "int?"),
+    ("position_violation_steps", "int?"),
+    ("max_position_excess", "float?"),
     ("box_violation_steps", "int"),
     ("max_box_excess", "float"),
     ("mpc_box_violation_steps", "int?"),
@@ -190,12 +198,15 @@ def row_from_summary(task: EpisodeTask, summary: dict[str, Any]) -> dict[str, An
         "failed": bool(summary["failed"]),
         "steps": int(summary["steps"]),
         "cost": float(summary["cost"]),
+        "mpc_cost": summary.get("mpc_cost"),
         "model_error": summary["model_error"],
         "detected": summary["disturbance_detected"],
         **{f"det_{p}": det_params.get(p) for p in _PARAM_COLUMNS},
         "identified_step": summary.get("identified_step"),
         "mpc_steps": summary.get("mpc_steps"),
         "velocity_violation_steps": summary.get("velocity_violation_steps"),
+        "position_violation_steps": summary.get("position_violation_steps"),
+        "max_position_excess": summary.get("max_position_excess"),
         "box_violation_steps": int(summary["box_violation_steps"]),
         "max_box_excess": float(summary["max_box_excess"]),
         "mpc_box_violation_steps": summary.get("mpc_box_violation_steps"),

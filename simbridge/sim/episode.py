@@ -21,6 +21,7 @@ from companion.nav.updates import UpdateExecutor
 from simbridge.errors import SimbridgeError
 from simbridge.sim.physics import TruthVehicle, stage_cost
 from simbridge.sim.scenario import Scenario, episode_streams
+from simbridge.sim.truth import BURN_IN_SOURCES, NO_TRUTH, TruthAccess, make_pilot
 
 __all__ = ["EpisodeResult", "EpisodeStepper", "run_episode", "percentiles_us", "STATE_BOX"]
 
@@ -73,6 +74,7 @@ class EpisodeResult:
     mpc_max_box_excess: float = 0.0
     exploration_steps: int = 0  # steps with random exploration controls (counted in steps)
     exploration_cost: float = 0.0  # their share of ``cost``
+    mpc_cost: float = 0.0  # the rest: the cost from the first MPC step on
     update_counters: dict[str, int] = field(default_factory=dict)  # Pilot.update_counters
     #: Steps of data before the family in use became the true one and stayed so to the end
     #: (None: never, or no field to find, or a model without a field estimator).
@@ -80,6 +82,10 @@ class EpisodeResult:
     mpc_steps: int = 0  # steps the MPC controlled
     #: of those, steps whose true s_{n+1} has a velocity component above 1.005 x the bound
     velocity_violation_steps: int = 0
+    #: of those, steps whose true s_{n+1} has |x| or |y| above the MPC's position bound, and
+    #: the largest such excess (m)
+    position_violation_steps: int = 0
+    max_position_excess: float = 0.0
 
     def summary(self) -> dict[str, Any]:
         d = self.scenario.disturbance
@@ -95,6 +101,7 @@ class EpisodeResult:
             "cost": self.cost,
             "exploration_steps": self.exploration_steps,
             "exploration_cost": self.exploration_cost,
+            "mpc_cost": self.mpc_cost,
             "true_disturbance": d.kind.value,
             "true_params": d.as_dict(),
             "initial_state": list(self.scenario.initial_state),
@@ -113,6 +120,8 @@ class EpisodeResult:
             "identified_step": self.identified_step,
             "mpc_steps": self.mpc_steps,
             "velocity_violation_steps": self.velocity_violation_steps,
+            "position_violation_steps": self.position_violation_steps,
+            "max_position_excess": self.max_position_excess,
             "wall_s": self.wall_s,
         }
 
@@ -200,12 +209,32 @@ class EpisodeStepper:
         return s_next.copy()
 
 
+def _raw_burn_in(
+    pilot: Pilot, vehicle: TruthVehicle, steps: int, quant: Callable[[Any], np.ndarray]
+) -> None:
+    """The authors' burn-in (experiment.py): ``steps`` random commands, uniform in the actuator
+    box (the Pilot's exploration stream), and the samples (o_n, u_n, o_{n+1}) of RAW
+    observations straight into the Pilot's window: no KF, no identification.  The first
+    model then comes from the counted episode's first update (``Pilot.restart`` leaves n on an
+    identification step); with ``apply_delay_steps`` d > 0 the first d counted steps explore."""
+    bound = pilot.input_bound
+    obs = quant(vehicle.observe())
+    for _ in range(steps):
+        u = quant(pilot.rng.uniform(-bound, bound))
+        vehicle.step(u)
+        obs_next = quant(vehicle.observe())
+        pilot.window.append(obs, u, obs_next)
+        obs = obs_next
+
+
 def run_episode(
     scenario: Scenario,
     config: PilotConfig,
     *,
     seed: int,
     burn_in_steps: int = 0,
+    burn_in_source: str = "pilot",
+    truth: TruthAccess = NO_TRUTH,
     wire_float32: bool = False,
     keep_records: bool = False,
     executor: UpdateExecutor | None = None,
@@ -216,7 +245,13 @@ def run_episode(
     ``burn_in_steps`` > 0 is the authors' random-control warm-up: that many exploration steps
     from the initial state feed the estimators, then the vehicle is put back at its initial
     state and the counted episode starts (burn-in cost and steps are not counted).
+    ``burn_in_source`` says how (:data:`simbridge.sim.truth.BURN_IN_SOURCES`); ``truth`` what
+    of the truth the Pilot is given (:class:`simbridge.sim.truth.TruthAccess`).
     """
+    if burn_in_source not in BURN_IN_SOURCES:
+        raise SimbridgeError(
+            f"burn_in_source: expected one of {', '.join(BURN_IN_SOURCES)}, got {burn_in_source!r}"
+        )
     streams = episode_streams(seed)
     stepper = EpisodeStepper(scenario, noise_rng=streams.noise, wire_float32=wire_float32)
     vehicle = stepper.truth
@@ -224,13 +259,16 @@ def run_episode(
         from dataclasses import replace
 
         config = config.replace(exploration=replace(config.exploration, steps=burn_in_steps))
-    pilot = Pilot(config, rng=streams.exploration, executor=executor)
+    pilot = make_pilot(config, scenario, truth, rng=streams.exploration, executor=executor)
     quant = _q32 if wire_float32 else (lambda x: np.asarray(x, dtype=float))
 
     if burn_in_steps > 0:
-        for _ in range(burn_in_steps):
-            u, _rec = pilot.step(quant(vehicle.observe()))
-            vehicle.step(quant(u))
+        if burn_in_source == "raw":
+            _raw_burn_in(pilot, vehicle, burn_in_steps, quant)
+        else:
+            for _ in range(burn_in_steps):
+                u, _rec = pilot.step(quant(vehicle.observe()))
+                vehicle.step(quant(u))
         pilot.restart()
         vehicle.reset()
 
@@ -243,8 +281,10 @@ def run_episode(
     exploration_steps = 0
     exploration_cost = 0.0
     mpc_box_steps, mpc_max_excess = 0, 0.0
-    mpc_steps, velocity_violations = 0, 0
+    mpc_steps, velocity_violations, mpc_cost = 0, 0, 0.0
     v_bound = np.asarray(config.mpc.state_bound, dtype=float)[2:]
+    p_bound = np.asarray(config.mpc.state_bound, dtype=float)[:2]
+    position_violations, max_position_excess = 0, 0.0
     true_kind = scenario.disturbance.kind
     identified_step: int | None = None  # first step of the current run of the true family
     while not stepper.done:
@@ -271,8 +311,13 @@ def run_episode(
             exploration_cost += stepper.cost - cost_before
         else:  # the MPC's own steps, not the random exploration
             mpc_steps += 1
+            mpc_cost += stepper.cost - cost_before
             velocity = np.abs(stepper.states[-1][2:])
             velocity_violations += int(np.any(velocity > VELOCITY_VIOLATION_RATIO * v_bound))
+            position_excess = float(np.max(np.abs(stepper.states[-1][:2]) - p_bound))
+            if position_excess > 0:
+                position_violations += 1
+                max_position_excess = max(max_position_excess, position_excess)
             if stepper.last_box_excess > 0:
                 mpc_box_steps += 1
                 mpc_max_excess = max(mpc_max_excess, stepper.last_box_excess)
@@ -319,10 +364,13 @@ def run_episode(
         mpc_max_box_excess=mpc_max_excess,
         exploration_steps=exploration_steps,
         exploration_cost=exploration_cost,
+        mpc_cost=mpc_cost,
         update_counters=pilot.update_counters,
         identified_step=(
             identified_step if config.model.disturbance_estimator is not None else None
         ),
         mpc_steps=mpc_steps,
         velocity_violation_steps=velocity_violations,
+        position_violation_steps=position_violations,
+        max_position_excess=max_position_excess,
     )

@@ -7,7 +7,13 @@ from pathlib import Path
 import pytest
 
 from companion.errors import ConfigError
-from companion.nav.config import ModelKind, PilotConfig, StateEstimatorKind, load_pilot_config
+from companion.nav.config import (
+    ModelKind,
+    PilotConfig,
+    StateEstimatorKind,
+    load_mapping,
+    load_pilot_config,
+)
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -62,3 +68,23 @@ def test_config_is_frozen():
     cfg = PilotConfig()
     with pytest.raises(AttributeError):
         cfg.dt_s = 0.2  # type: ignore[misc]
+
+
+def test_full_process_noise_covariance_replaces_the_diagonal():
+    import numpy as np
+
+    from companion.nav.config import KalmanConfig
+
+    default = KalmanConfig()
+    np.testing.assert_array_equal(
+        default.process_noise_matrix(), np.diag(np.square(default.process_noise_std))
+    )
+    q = [[0.1, 0, 0.05, 0], [0, 0.1, 0, 0.05], [0.05, 0, 0.1, 0], [0, 0.05, 0, 0.1]]
+    cfg = load_mapping(PilotConfig, {"kalman": {"process_noise_covariance": q}}, source="c.yaml")
+    np.testing.assert_array_equal(cfg.kalman.process_noise_matrix(), np.array(q))
+    with pytest.raises(ConfigError, match="c.yaml: kalman.process_noise_covariance: expected a"):
+        load_mapping(
+            PilotConfig,
+            {"kalman": {"process_noise_covariance": [[1, 0, 0, 0]] * 4}},
+            source="c.yaml",
+        )

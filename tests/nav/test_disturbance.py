@@ -620,3 +620,65 @@ def test_fde_small_bounds() -> None:
     est = fde_fit(pos, acc, options=FdeOptions(param_bound=0.3, min_width_m=0.05))
     assert est.found and est.selected.kind is K.HCURRENT
     assert_params_close(est.selected.params, (0.2, 0.1, 0.25))
+
+
+# ------------------------------------------------------------------ the authors' FDE settings
+
+
+def _fit(kind, objective):
+    return FamilyFit(kind, (0.0,) * len(PARAM_NAMES_OF[kind]), objective, 0, True)
+
+
+PARAM_NAMES_OF = {K.CONSTANT: "ka", K.SWIRL: "kxy", K.HCURRENT: "kcw", K.VCURRENT: "kcw"}
+
+
+def test_tie_rule_constant_if_all_is_the_authors_rule():
+    """estimators.py: the constant field when (max - min)/min <= 1e-3, else the argmin."""
+    from companion.nav.disturbance import TieRule, _select
+
+    near = [_fit(K.SWIRL, 1.0), _fit(K.HCURRENT, 1.0005), _fit(K.CONSTANT, 1.0009)]
+    assert _select(near, TieRule.CONSTANT_IF_ALL, 1e-3).kind is K.CONSTANT
+    apart = [_fit(K.SWIRL, 1.0), _fit(K.HCURRENT, 1.0005), _fit(K.CONSTANT, 1.002)]
+    assert _select(apart, TieRule.CONSTANT_IF_ALL, 1e-3).kind is K.SWIRL
+    # ours: the simplest among the fits within the tolerance of the lowest
+    assert _select(apart, TieRule.SIMPLEST, 1e-3).kind is K.HCURRENT
+    assert _select(apart).kind is K.SWIRL  # default tolerance 1e-9
+    zeros = [_fit(K.SWIRL, 0.0), _fit(K.CONSTANT, 0.0)]
+    assert _select(zeros, TieRule.CONSTANT_IF_ALL, 1e-3).kind is K.CONSTANT
+
+
+def test_shared_warm_start_starts_every_family_from_the_last_selection(monkeypatch):
+    from companion.nav.disturbance import WarmStart
+
+    starts = {}
+    real = dist_mod._fit_family
+
+    def spy(kind, pos, acc, warm, opts):
+        starts[kind] = warm
+        return real(kind, pos, acc, warm, opts)
+
+    monkeypatch.setattr(dist_mod, "_fit_family", spy)
+    rng = np.random.default_rng(1)
+    pos = rng.uniform(-8, 8, (200, 2))
+    acc = field_accel(K.HCURRENT, np.array([1.0, 1.5, 4.0]), pos)
+    opts = FdeOptions(warm_start=WarmStart.SHARED)
+    first = fde_fit(pos, acc, options=opts)
+    assert set(starts.values()) == {(1.0, 1.0, 1.0)}  # estimators.py: np.ones(3)
+    assert first.selected.kind is K.HCURRENT
+    fde_fit(pos, acc, previous=first, options=opts)
+    assert set(starts.values()) == {tuple(first.selected.params)}
+    constant = DisturbanceEstimate(True, _fit(K.CONSTANT, 1.0), (), 10, 0.0, "ok")
+    constant = dataclasses.replace(
+        constant, selected=FamilyFit(K.CONSTANT, (0.7, 2.0), 1.0, 0, True)
+    )
+    fde_fit(pos, acc, previous=constant, options=opts)
+    assert set(starts.values()) == {(0.7, 2.0, 1.0)}  # (k, alpha) padded with 1
+
+
+def test_bad_tie_and_warm_start_options():
+    with pytest.raises(ConfigError, match="tie_rule must be one of"):
+        FdeOptions(tie_rule="lowest")
+    with pytest.raises(ConfigError, match="warm_start must be one of"):
+        FdeOptions(warm_start="global")
+    with pytest.raises(ConfigError, match="tie_tolerance must be in"):
+        FdeOptions(tie_tolerance=-1.0)

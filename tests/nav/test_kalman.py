@@ -68,3 +68,22 @@ def test_covariance_stays_symmetric_positive_semidefinite(seed, q_scale, r_scale
         kf.step(rng.normal(size=4), a, b, rng.normal(size=2))
         assert np.array_equal(kf.p, kf.p.T)
         assert np.linalg.eigvalsh(kf.p).min() >= -1e-9 * max(1.0, np.abs(kf.p).max())
+
+
+def test_covariance_can_follow_a_fixed_transition():
+    """The authors' KF: the state follows the model given, P the fixed (true) A."""
+    a_true, b = paper_matrices(0.1, 0.5)
+    a_est = a_true.copy()
+    a_est[2, 2] = 0.8
+    x, p, u, q = np.ones(4), np.eye(4), np.zeros(2), 0.01 * np.eye(4)
+    x1, p1 = kf_predict(x, p, a_est, b, u, q, covariance_a=a_true)
+    np.testing.assert_allclose(x1, a_est @ x)
+    np.testing.assert_allclose(p1, a_true @ p @ a_true.T + q)
+    kf = KalmanFilter(q=q, r=0.1 * np.eye(4), p0=np.eye(4))
+    kf.covariance_a = a_true
+    kf.reset(np.zeros(4))
+    kf.step(np.zeros(4), a_est, b, u)
+    ref = KalmanFilter(q=q, r=0.1 * np.eye(4), p0=np.eye(4))
+    ref.reset(np.zeros(4))
+    ref.step(np.zeros(4), a_true, b, u)
+    np.testing.assert_allclose(kf.p, ref.p)

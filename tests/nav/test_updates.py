@@ -340,3 +340,36 @@ def test_the_process_worker_stops_on_shutdown_and_a_raising_update_comes_back_as
 
 def _raises_everywhere(snapshot, config):
     return 1 / 0
+
+
+def test_eq21_on_the_whole_window_or_on_the_fdes_samples():
+    """identification.eq21_samples: eq. 21 on the FDE's last fde.max_samples (default, the
+    paper's M) or on the whole window (the authors' estimators.py)."""
+    from companion.nav.config import Eq21Samples, ResidualModel
+    from companion.nav.model import DisturbanceKind, field_accel, paper_matrices
+
+    rng = np.random.default_rng(0)
+    a, b = paper_matrices(0.1, 0.5)
+    s = rng.uniform(-5, 5, (500, 4))
+    u = rng.uniform(-2, 2, (500, 2))
+    d = field_accel(DisturbanceKind.CONSTANT, np.array([0.8, 1.0]), s[:, :2])
+    s_next = s @ a.T + u @ b.T
+    s_next[:, 2:] += 0.1 * d
+    snap = IdentificationSnapshot(
+        step=500, method=IdentificationMethod.PAPER, model_kind=ModelKind.TFDE, dt_s=0.1,
+        state=s, control=u, next_state=s_next, a=None, b=None,
+    )  # fmt: skip
+    base = PilotConfig(model=ModelKind.TFDE)
+    ident = replace(
+        base.identification,
+        method=IdentificationMethod.PAPER,
+        residual_model=ResidualModel.KNOWN,
+        disturbance_fit=DisturbanceFit.ALTERNATING,
+    )
+    fde = identify(snap, base.replace(identification=ident))
+    assert fde.least_squares.n_samples == base.fde.max_samples == 300
+    window = base.replace(identification=replace(ident, eq21_samples=Eq21Samples.WINDOW))
+    whole = identify(snap, window)
+    assert whole.least_squares.n_samples == 500
+    assert whole.field.kind is DisturbanceKind.CONSTANT
+    np.testing.assert_allclose(whole.a, a, atol=1e-9)

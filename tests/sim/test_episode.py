@@ -143,3 +143,105 @@ def test_episode_reports_time_to_identification_and_velocity_violations():
     assert 0 <= ep.velocity_violation_steps <= ep.mpc_steps
     assert _run("swirl", ModelKind.K).identified_step is None
     assert _run("none", ModelKind.TFDE).identified_step is None
+
+
+# --------------------------------------------------------------------------- simbridge-only
+
+
+def _scenario(data, seed=0, noise=0.0):
+    from simbridge.sim.scenario import parse_scenario
+
+    return parse_scenario(data, source="test").resolve(episode_streams(seed), noise_std=noise)
+
+
+STRONG_CONSTANT = {
+    "disturbance": {"type": "constant", "k": 1.8, "alpha": 0.3},
+    "initial_state": [-9.0, -6.0, 0.0, 0.0],
+}
+
+
+def test_oracle_gets_the_true_field_in_its_prediction_and_keeps_its_velocity():
+    """K+D: model K with the true field in the MPC prediction cuts K's true-velocity
+    violations under a field close to the actuator limit."""
+    from simbridge.sim.truth import TruthAccess
+
+    scenario = _scenario(STRONG_CONSTANT)
+    cfg = PilotConfig(model=ModelKind.K, state_estimator=StateEstimatorKind.NONE)
+    k = run_episode(scenario, cfg, seed=0)
+    oracle = run_episode(
+        scenario, cfg, seed=0, truth=TruthAccess(field_in_prediction=True), keep_records=True
+    )
+    assert k.reached and oracle.reached
+    assert k.velocity_violation_steps >= 10
+    assert oracle.velocity_violation_steps * 10 <= k.velocity_violation_steps
+    field = oracle.records[-1].disturbance
+    assert field.kind is DisturbanceKind.CONSTANT and field.params == pytest.approx((1.8, 0.3))
+    assert oracle.disturbance_detected is None and oracle.model_error is None  # still model K
+
+
+def test_truth_is_refused_to_an_estimating_model_and_bad_burn_in_source():
+    from simbridge.errors import SimbridgeError
+    from simbridge.sim.truth import TruthAccess
+
+    scenario = _scenario(STRONG_CONSTANT)
+    cfg = PilotConfig(model=ModelKind.TFDE, state_estimator=StateEstimatorKind.NONE)
+    with pytest.raises(SimbridgeError, match="known model K only"):
+        run_episode(scenario, cfg, seed=0, truth=TruthAccess(field_in_prediction=True))
+    with pytest.raises(SimbridgeError, match="burn_in_source: expected one of pilot, raw"):
+        run_episode(scenario, cfg, seed=0, burn_in_steps=5, burn_in_source="filtered")
+
+
+def test_kf_covariance_on_the_true_a():
+    """kf_covariance: the KF's P follows the TRUE A, whatever model the state follows."""
+    from companion.nav.model import paper_matrices
+    from simbridge.sim.truth import TruthAccess, make_pilot
+
+    scenario = _scenario(STRONG_CONSTANT, noise=0.1)
+    cfg = PilotConfig(model=ModelKind.T, state_estimator=StateEstimatorKind.KF)
+    rng = np.random.default_rng(0)
+    plain = make_pilot(cfg, scenario, TruthAccess(), rng=rng)
+    assert plain.kf.covariance_a is None
+    pilot = make_pilot(cfg, scenario, TruthAccess(kf_covariance_true_a=True), rng=rng)
+    a_true, _ = paper_matrices(scenario.dt_s, scenario.friction_per_s)
+    np.testing.assert_array_equal(pilot.kf.covariance_a, a_true)
+    ep = run_episode(
+        scenario, cfg, seed=0, burn_in_steps=100, truth=TruthAccess(kf_covariance_true_a=True)
+    )
+    assert ep.reached
+
+
+def test_raw_burn_in_fills_the_window_with_observations_and_runs_no_filter():
+    """burn_in_source=raw (the authors' experiment.py): the burn-in's samples are raw
+    observations, no KF step and no identification until the counted episode."""
+    from simbridge.sim.episode import _raw_burn_in
+    from simbridge.sim.physics import TruthVehicle
+    from simbridge.sim.truth import TruthAccess, make_pilot
+
+    scenario = _scenario(STRONG_CONSTANT, noise=0.1)
+    cfg = PilotConfig(model=ModelKind.TFDE, state_estimator=StateEstimatorKind.KF)
+    streams = episode_streams(0)
+    vehicle = TruthVehicle(scenario, noise_rng=streams.noise)
+    pilot = make_pilot(cfg, scenario, TruthAccess(), rng=streams.exploration)
+    _raw_burn_in(pilot, vehicle, 40, lambda x: np.asarray(x, dtype=float))
+    s, u, s_next = pilot.window.arrays()
+    assert s.shape == (40, 4) and np.all(np.abs(u) <= 2.0)
+    np.testing.assert_array_equal(s[1:], s_next[:-1])  # one chain of observations
+    assert np.max(np.abs(s_next[-1] - vehicle.state)) > 0  # noisy: observations, not states
+    assert pilot.started_updates == 0 and pilot.kf.x is None and pilot.a is None
+    # the first model comes from the counted episode's first update: applied at once (d = 0)
+    from dataclasses import replace
+
+    cfg = cfg.replace(identification=replace(cfg.identification, apply_delay_steps=0))
+    raw = run_episode(scenario, cfg, seed=0, burn_in_steps=100, burn_in_source="raw")
+    piloted = run_episode(scenario, cfg, seed=0, burn_in_steps=100)
+    assert raw.reached and piloted.reached
+    assert raw.exploration_steps == 0 and raw.mpc_cost == pytest.approx(raw.cost)
+    assert raw.update_counters["started_updates"] < piloted.update_counters["started_updates"]
+
+
+def test_mpc_cost_and_position_excursions():
+    ep = _run("constant", ModelKind.T)
+    assert ep.exploration_steps == 20
+    assert ep.mpc_cost + ep.exploration_cost == pytest.approx(ep.cost)
+    assert 0 <= ep.position_violation_steps <= ep.mpc_steps
+    assert (ep.max_position_excess > 0) == (ep.position_violation_steps > 0)
