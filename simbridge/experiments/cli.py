@@ -34,7 +34,16 @@ def register(
             "episode`) and write DIR/episodes.csv, summary.json, tables.md and figures/."
         ),
     )
-    p.add_argument("experiment", help="experiment file, e.g. config/experiments/paper.yaml")
+    p.add_argument(
+        "experiment", nargs="?", help="experiment file, e.g. config/experiments/paper.yaml"
+    )
+    p.add_argument(
+        "--all",
+        metavar="DIR",
+        default=None,
+        help="run every experiment file DIR/*.yaml into OUT/<file stem>/, all from one code "
+        "version (recorded in OUT/regenerate.json)",
+    )
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument(
         "--episodes",
@@ -68,12 +77,35 @@ def sweep_main(args: argparse.Namespace) -> int:
 
     if args.scheduler is not None and args.workers is not None:
         raise ExperimentError("--workers and --scheduler exclude each other (Dask sizes itself)")
-    experiment = load_experiment(args.experiment)
-    if args.episodes is not None:
-        experiment = experiment.with_episodes(args.episodes)
+    if (args.experiment is None) == (args.all is None):
+        raise ExperimentError("sweep: give either EXPERIMENT.yaml or --all DIR (one of them)")
 
     def log(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
+
+    if args.all is not None:
+        from simbridge.experiments.regenerate import INDEX_NAME, run_all
+
+        results = run_all(
+            args.all,
+            args.out,
+            episodes=args.episodes,
+            resume=args.resume,
+            log=log,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            figures=not args.no_figures,
+        )
+        for r in results:
+            print(
+                f"sweep {r.experiment.name}: {len(r.rows)} episodes ({r.ran} run now, "
+                f"{r.skipped} reused) in {r.wall_s:.1f} s wall -> {r.out_dir}"
+            )
+        print(f"wrote {args.out}/{INDEX_NAME} (one code fingerprint for all {len(results)} runs)")
+        return 0
+    experiment = load_experiment(args.experiment)
+    if args.episodes is not None:
+        experiment = experiment.with_episodes(args.episodes)
 
     result = run_sweep(
         experiment,

@@ -9,10 +9,11 @@ key                         meaning
 ``disturbance``             true family: ``none|swirl|hcurrent|vcurrent|constant``
 ``index``                   initial-state index (episodes sharing it share the common randoms)
 ``obs``, ``state``          ``T|P`` (total/partial observation), ``N|KF`` (state estimator)
-``model``                   ``K|T|TCDE|TFDE|TCDE+D|TFDE+D``
+``model``                   ``K|T|TCDE|TFDE|TCDE+D|TFDE+D``, and the oracle ``K+D``
 ``reached``, ``failed``     outcome (bool); neither means the 500-step timeout
 ``steps``                   counted steps (burn-in excluded)
 ``cost``                    total cost sum_n s_{n+1}^T Q s_{n+1} + u_n^T R u_n (eq. 8, 35)
+``mpc_cost``                the same from the first MPC step on (exploration left out)
 ``wall_s``                  wall time of the counted episode (s)
 ``model_error``             ||A - Â||_F^2 + ||B - B̂||_F^2 of the last model (None for K)
 ``detected``                last selected family (``none`` when no fit was ever accepted)
@@ -21,6 +22,9 @@ key                         meaning
 ``max_box_excess``          the largest excess over that box (m or m/s)
 ``mpc_box_violation_steps`` the same over the steps the MPC controlled (no exploration);
 ``mpc_max_box_excess``      None in files written before these columns existed
+``mpc_steps``               steps the MPC controlled; of those
+``velocity_violation_steps`` true |v_x| or |v_y| above 1.005 x the MPC's bound, and
+``position_violation_steps`` true |x| or |y| above the MPC's bound
 ==========================  ================================================================
 
 Definitions, and how we resolved what the paper leaves open
@@ -50,6 +54,10 @@ Definitions, and how we resolved what the paper leaves open
   N(0, 3)).  With *no* true disturbance the paper uses "the absolute value of the k parameter
   estimated": we report the mean |k̂| in m/s^2 (not %) over every TFDE episode with a fit.
 * **Reached fraction**: per model, over every episode of the experiment.
+* **Intervals and reach pairing** of every gain: :mod:`simbridge.experiments.intervals`.
+
+Size: the paper's metrics and the bound-violation statistics beside them (one module of small
+functions on the same rows); the interval machinery lives in :mod:`.intervals`.
 """
 
 from __future__ import annotations
@@ -86,7 +94,11 @@ __all__ = [
     "table1",
     "table2",
     "table3",
+    "table3_columns",
+    "TABLE3_COLUMNS",
+    "ORACLE_COLUMNS",
     "extra_model_gains",
+    "position_violations",
     "reached_fraction",
     "box_violations",
     "velocity_violation_share",
@@ -385,9 +397,21 @@ def _cost_table(
     return out
 
 
+#: Table 3's oracle columns, when the grid has the oracle K+D (simbridge.sim.truth).
+ORACLE_COLUMNS = (("gain_K+D_K", "K+D", "K"), ("gain_K+D_T", "K+D", "T"))
+
+
+def table3_columns(rows: Iterable[Row]) -> tuple[tuple[str, str, str], ...]:
+    """Table 3's columns for these rows: the paper's five, and the oracle's when it ran."""
+    has_oracle = any(r["model"] == "K+D" for r in rows)
+    return TABLE3_COLUMNS + (ORACLE_COLUMNS if has_oracle else ())
+
+
 def table3(rows: Iterable[Row]) -> list[dict[str, Any]]:
-    """Table 3 rows: cost gains T/K, TCDE/K, TFDE/K, TCDE/T, TFDE/T per cell."""
-    return _cost_table(rows, TABLE3_COLUMNS)
+    """Table 3 rows: cost gains T/K, TCDE/K, TFDE/K, TCDE/T, TFDE/T per cell (and K+D/K,
+    K+D/T when the grid has the oracle)."""
+    rows = list(rows)
+    return _cost_table(rows, table3_columns(rows))
 
 
 def _base_model(model: str) -> str | None:
@@ -400,8 +424,8 @@ def extra_model_gains(rows: Sequence[Row]) -> list[dict[str, Any]]:
     models = sorted({r["model"] for r in rows} - set(PAPER_MODELS))
     columns: list[tuple[str, str, str]] = []
     for m in models:
-        for other in ("K", "T", _base_model(m)):
-            if other is not None:
+        for other in dict.fromkeys(("K", "T", _base_model(m))):
+            if other is not None and other != m:
                 columns.append((f"gain_{m}_{other}", m, other))
     return _cost_table(rows, columns) if columns else []
 
@@ -453,6 +477,25 @@ def velocity_violations(rows: Iterable[Row]) -> list[dict[str, Any]]:
         {**_head(cell), **{m: velocity_violation_share(rs) for m, rs in by_model.items()}}
         for cell, by_model in cells(rows).items()
     ]
+
+
+def position_violations(rows: Iterable[Row]) -> list[dict[str, Any]]:
+    """Per cell and model, the share of MPC steps whose TRUE position has |x| or |y| above
+    the MPC's bound (columns ``position_violation_steps``, ``mpc_steps``), apart from the
+    velocity: ``{"obs", "state", "disturbance", "<MODEL>": share}``."""
+    out = []
+    for cell, by_model in cells(rows).items():
+        entry: dict[str, Any] = _head(cell)
+        for m, rs in by_model.items():
+            counted = [r for r in rs if r.get("position_violation_steps") not in (None, "")]
+            steps = sum(int(r["mpc_steps"]) for r in counted)
+            entry[m] = (
+                sum(int(r["position_violation_steps"]) for r in counted) / steps
+                if steps
+                else math.nan
+            )
+        out.append(entry)
+    return out
 
 
 def box_violations(

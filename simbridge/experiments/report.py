@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from simbridge.experiments import metrics
+from simbridge.experiments import intervals, metrics
 from simbridge.experiments.figures import DISTURBANCE_NAMES as _NAMES
 from simbridge.experiments.figures import write_figures
 
@@ -197,6 +197,57 @@ def _mean_costs(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+_INTERVAL_KEYS = (
+    "error_gain_ci",
+    "time_gain_ci",
+    "steps_gain_ci",
+    "steps_gain_both_reached",
+    "steps_gain_both_reached_ci",
+    "not_reached",
+)
+
+
+def _add_gain_intervals(
+    table: list[dict[str, Any]], by_cell: dict[Any, dict[str, list[Any]]], model: str
+) -> None:
+    """Table 1/2 rows (``model`` against T): the 95 % paired bootstrap interval of each gain
+    (:mod:`.intervals`), the steps gain over the initial states both reached, and the episodes
+    each side did not reach the target."""
+    for r in table:
+        by_model = by_cell.get((r["obs"], r["state"], r["disturbance"]), {})
+        t, td = by_model.get("T") or [], by_model.get(model) or []
+        r["error_gain_ci"] = intervals.bootstrap_gain(t, td, "model_error").ci
+        r["time_gain_ci"] = intervals.bootstrap_gain(t, td, "wall_s", population="reached").ci
+        r["steps_gain_ci"] = intervals.bootstrap_gain(t, td, "steps", population="reached").ci
+        both = intervals.bootstrap_gain(t, td, "steps", population="both")
+        r["steps_gain_both_reached"] = both.gain
+        r["steps_gain_both_reached_ci"] = both.ci
+        r["not_reached"] = {
+            "T": intervals.not_reached(t),
+            model: intervals.not_reached(td),
+        }
+
+
+def _comparisons(
+    by_cell: dict[Any, dict[str, list[Any]]], columns: Sequence[tuple[str, str, str]]
+) -> list[dict[str, Any]]:
+    """One :func:`intervals.paired_comparison` per cell and Table 3 column."""
+    out = []
+    for cell, by_model in by_cell.items():
+        for _key, first, second in columns:
+            a, b = by_model.get(first), by_model.get(second)
+            if a and b:
+                out.append(
+                    {
+                        "obs": cell[0],
+                        "state": cell[1],
+                        "disturbance": cell[2],
+                        **intervals.paired_comparison(a, b, first=first, second=second),
+                    }
+                )
+    return out
+
+
 def build_summary(
     experiment: Any,
     rows: Sequence[dict[str, Any]],
@@ -208,6 +259,17 @@ def build_summary(
     t1 = metrics.table1(rows)
     t2 = metrics.table2(rows)
     t3 = metrics.table3(rows)
+    by_cell = metrics.cells(rows)
+    _add_gain_intervals(t1, by_cell, "TFDE")
+    _add_gain_intervals(t2, by_cell, "TCDE")
+    columns3 = metrics.table3_columns(rows)
+    comparisons = _comparisons(by_cell, columns3)
+    for r in t3:
+        for c in comparisons:
+            if (c["obs"], c["state"], c["disturbance"]) == (r["obs"], r["state"], r["disturbance"]):
+                key = f"gain_{c['first']}_{c['second']}"
+                r[key + "_ci"] = c["gain_ci"]
+                r[key + "_significant"] = c["gain_significant"]
     summary: dict[str, Any] = {
         "table1": [
             {
@@ -224,6 +286,7 @@ def build_summary(
                     "error_gain",
                     "time_gain",
                     "steps_gain",
+                    *_INTERVAL_KEYS,
                 )
             }
             for r in t1
@@ -231,11 +294,20 @@ def build_summary(
         "table2": [
             {
                 k: r[k]
-                for k in ("obs", "state", "disturbance", "error_gain", "time_gain", "steps_gain")
+                for k in (
+                    "obs",
+                    "state",
+                    "disturbance",
+                    "error_gain",
+                    "time_gain",
+                    "steps_gain",
+                    *_INTERVAL_KEYS,
+                )
             }
             for r in t2
         ],
         "table3": t3,
+        "comparisons": comparisons,
         "reached_fraction": metrics.reached_fraction(rows),
         "episodes": len(rows),
         "wall_s": wall_s,
@@ -261,6 +333,7 @@ def build_summary(
         },
         "mean_cost": _mean_costs(rows),
         "velocity_violations": metrics.velocity_violations(rows),
+        "position_violations": metrics.position_violations(rows),
         "steps_time_paired": [
             {k: r[k] for k in ("obs", "state", "disturbance", "time_gain", "steps_gain")}
             for r in metrics.table1(rows, population="paired")
@@ -296,6 +369,11 @@ def _settings_lines(summary: dict[str, Any]) -> list[str]:
     p = exp["pilot"]
     changes = summary["pilot_changes"]
     dist = exp["distributions"]
+    fed = (
+        "as raw observations (no KF, no identification)"
+        if exp.get("burn_in_source") == "raw"
+        else "through the Pilot (KF and identification as in flight)"
+    )
     lines = [
         f"- experiment file `{summary['source']}` (`{exp['name']}`), seed base {exp['seed']}, "
         f"{exp['episodes']} initial states per disturbance",
@@ -308,7 +386,8 @@ def _settings_lines(summary: dict[str, Any]) -> list[str]:
         f"{dist['position_range']}]² × U[-{dist['velocity_range']}, {dist['velocity_range']}]²",
         f"- episode: reach radius {exp['episode']['reach_radius']} m, failure at "
         f"{exp['episode']['fail_distance']} m, at most {exp['episode']['max_steps']} steps",
-        f"- burn-in (authors' random-control warm-up, not counted): {exp['burn_in_steps']} steps",
+        f"- burn-in (authors' random-control warm-up, not counted): {exp['burn_in_steps']} steps"
+        + (f", fed {fed}" if exp["burn_in_steps"] else ""),
         f"- exploration {p['exploration']['steps']} steps; identification every "
         f"{p['identification']['every']} steps on at most {p['identification']['window']} samples "
         f"(first after {p['identification']['min_samples']}), zero threshold "
@@ -319,8 +398,13 @@ def _settings_lines(summary: dict[str, Any]) -> list[str]:
             else ", residual eq. 22 with the estimated Â, B̂"
         ),
         f"- KF: R = diag({', '.join(_f(v * v, 3) for v in p['kalman']['observation_noise_std'])}), "
-        f"Q = diag({', '.join(_f(v * v, 4) for v in p['kalman']['process_noise_std'])}), "
-        f"P0 = diag({', '.join(_f(v * v, 2) for v in p['kalman']['initial_std'])})",
+        f"Q = {_q_text(p['kalman'])}, "
+        f"P0 = diag({', '.join(_f(v * v, 2) for v in p['kalman']['initial_std'])})"
+        + (
+            "; covariance propagated with the TRUE A (simulation only)"
+            if exp.get("kf_covariance") == "true_a"
+            else ""
+        ),
         f"- MPC: N0 {p['mpc']['horizon']}, |u| <= {p['mpc']['input_bound'][0]}, state box "
         f"{p['mpc']['state_bound']}; FDE on at most {p['fde']['max_samples']} samples, "
         f"bounds ±{p['fde']['param_bound']}",
@@ -328,6 +412,13 @@ def _settings_lines(summary: dict[str, Any]) -> list[str]:
         + (", ".join(f"`{k}={v}`" for k, v in changes.items()) if changes else "none"),
     ]
     return lines
+
+
+def _q_text(kalman: dict[str, Any]) -> str:
+    full = kalman.get("process_noise_covariance")
+    if full:
+        return "[" + "; ".join(" ".join(_f(v, 3) for v in row) for row in full) + "]"
+    return f"diag({', '.join(_f(v * v, 4) for v in kalman['process_noise_std'])})"
 
 
 def _interval(ci: Sequence[Any] | None, digits: int = 2) -> str:
@@ -371,6 +462,83 @@ def _cell_table(
         name = _NAMES.get(r["disturbance"], r["disturbance"])
         out.append(f"| {r['obs']} | {r['state']} | {name} | " + " | ".join(cells(r, pp)) + " |")
     return out + [""]
+
+
+def _has_values(rows: Sequence[dict[str, Any]] | None, models: Sequence[str]) -> bool:
+    return any(r.get(m) is not None for r in rows or () for m in models)
+
+
+def _is_gain(key: str) -> bool:
+    return not key.endswith(("_ci", "_significant"))
+
+
+def _gain_ci(gain: Any, ci: Sequence[Any] | None) -> str:
+    """``gain [lo, hi]`` with ``*`` when the interval excludes zero."""
+    mark = "*" if intervals.excludes_zero(ci) else ""
+    return f"{_f(gain)}{mark} {_interval(ci)}"
+
+
+def _interval_table(name: str, model: str, rows: Sequence[dict[str, Any]]) -> list[str]:
+    """Table 1/2's gains with their 95 % paired bootstrap intervals and reach failures."""
+    out = _cell_table(
+        f"### {name} — 95 % paired bootstrap intervals ({model} against T)",
+        [
+            "Error gain",
+            "Time gain",
+            "Steps gain",
+            "Steps gain, both reached",
+            f"Not reached T / {model}",
+        ],
+        rows,
+        lambda r, _pp: [
+            _gain_ci(r["error_gain"], r.get("error_gain_ci")),
+            _gain_ci(r["time_gain"], r.get("time_gain_ci")),
+            _gain_ci(r["steps_gain"], r.get("steps_gain_ci")),
+            _gain_ci(r.get("steps_gain_both_reached"), r.get("steps_gain_both_reached_ci")),
+            " / ".join(str((r.get("not_reached") or {}).get(m, "—")) for m in ("T", model)),
+        ],
+    )
+    return out + [
+        "Intervals: 95 % percentile bootstrap over the initial states, both models resampled "
+        "together (the common-random-number pairing kept); `*` where the interval excludes "
+        "zero. Time and steps gains average each model's episodes that reached the target; "
+        "'both reached' keeps only the initial states both reached, so a failure is not dropped "
+        "from one side only.",
+        "",
+    ]
+
+
+def _comparison_table(comparisons: Sequence[dict[str, Any]]) -> list[str]:
+    if not comparisons:
+        return []
+    out = [
+        "### Table 3 — paired comparisons (95 % bootstrap intervals over initial states)",
+        "",
+        "| Obs | State | Disturbance | A/B | Gain, all episodes | Gain from the first MPC "
+        "step | Not reached A / B | Both reached | Gain, both reached |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for c in comparisons:
+        name = _NAMES.get(c["disturbance"], c["disturbance"])
+        nr = c.get("not_reached") or {}
+        out.append(
+            f"| {c['obs']} | {c['state']} | {name} | {c['comparison']} | "
+            f"{_gain_ci(c['gain'], c.get('gain_ci'))} | "
+            f"{_gain_ci(c.get('gain_mpc'), c.get('gain_mpc_ci'))} | "
+            f"{nr.get(c['first'], '—')} / {nr.get(c['second'], '—')} | {c['both_reached']} | "
+            f"{_gain_ci(c.get('gain_both_reached'), c.get('gain_both_reached_ci'))} |"
+        )
+    return out + [
+        "",
+        "Gain A/B = 100 (C_B − C_A) / C_B in %. 'All episodes': the mean total cost over every "
+        "episode whatever its outcome (Table 3). 'From the first MPC step': the same on the cost "
+        "after the random exploration (column `mpc_cost`; the exploration is the same for "
+        "every model with common random numbers, and with it half of the cost). 'Not reached': "
+        "episodes that failed (20 m, which stops the cost) or timed out (500 steps of cost). "
+        "'Both reached': the gain over the initial states both models reached. `*`: the 95 % "
+        "interval excludes zero. `summary.json` key `comparisons`.",
+        "",
+    ]
 
 
 def render_tables(summary: dict[str, Any]) -> str:
@@ -445,6 +613,7 @@ def render_tables(summary: dict[str, Any]) -> str:
             "episodes that reached the target.",
             "",
         ]
+        out += _interval_table("Table 1", "TFDE", summary["table1"])
     if summary["table2"]:
         out += _cell_table(
             "## Table 2 — CDE (TCDE against T)",
@@ -453,15 +622,29 @@ def render_tables(summary: dict[str, Any]) -> str:
             lambda r, pp: _paired(r, pp, ("error_gain", "time_gain", "steps_gain")),
             paper=p2,
         )
+        out += _interval_table("Table 2", "TCDE", summary["table2"])
     if summary["table3"]:
-        cols3 = [c[0] for c in metrics.TABLE3_COLUMNS]
+        cols3 = [k for k in summary["table3"][0] if k.startswith("gain_") and _is_gain(k)]
         out += _cell_table(
             "## Table 3 — total cost gains",
-            ["T/K", "TCDE/K", "TFDE/K", "TCDE/T", "TFDE/T"],
+            [k[5:].replace("_", "/") for k in cols3],
             summary["table3"],
-            lambda r, pp: _paired(r, pp, cols3),
+            lambda r, pp: [
+                _pair(
+                    _f(r[k]) + ("*" if r.get(k + "_significant") else ""),
+                    _f(pp[i]) if pp and i < len(pp) else None,
+                )
+                for i, k in enumerate(cols3)
+            ],
             paper=p3,
         )
+        out += [
+            "`*`: the 95 % paired bootstrap interval of the gain excludes zero (table below); "
+            "only those gains are findings. Gain A/B = 100 (C_B − C_A) / C_B over every "
+            "episode of the cell, whatever its outcome.",
+            "",
+        ]
+        out += _comparison_table(summary.get("comparisons") or [])
     if summary["our_models"]:
         keys = [k for k in summary["our_models"][0] if k.startswith("gain_")]
         out += _cell_table(
@@ -494,7 +677,7 @@ def render_tables(summary: dict[str, Any]) -> str:
         "## The same over all counted steps (including the random exploration)",
     )
     out.append("")
-    if any(len(r) > 3 for r in summary.get("velocity_violations", [])):
+    if _has_values(summary.get("velocity_violations"), exp["models"]):
         out += _cell_table(
             "## True velocity above its bound (share of MPC steps with a |v_i| above 1.005 × "
             "the bound)",
@@ -502,6 +685,26 @@ def render_tables(summary: dict[str, Any]) -> str:
             summary["velocity_violations"],
             lambda r, _pp: [_f(r.get(m), 3) for m in exp["models"]],
         )
+        out += [
+            "Of the steps the MPC controlled (the random exploration left out), the share whose "
+            "TRUE next state has a velocity component above 1.005 × the MPC's bound (2 m/s): "
+            "what the disturbance-aware models (+D) and the oracle K+D (the true field in the "
+            "prediction) are for. `summary.json` key `velocity_violations`.",
+            "",
+        ]
+    if _has_values(summary.get("position_violations"), exp["models"]):
+        out += _cell_table(
+            "## True position outside its bound (share of MPC steps with |x| or |y| above "
+            "the bound)",
+            exp["models"],
+            summary["position_violations"],
+            lambda r, _pp: [_f(r.get(m), 3) for m in exp["models"]],
+        )
+        out += [
+            "The position excursions on their own (|x| or |y| above 10 m, the MPC's soft state "
+            "box), over the same MPC steps. `summary.json` key `position_violations`.",
+            "",
+        ]
     out += _cell_table(
         "## Mean total cost per model",
         exp["models"],

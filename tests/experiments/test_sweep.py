@@ -82,11 +82,40 @@ def test_paper_yaml_is_the_papers_grid():
 
 def test_authors_file_extends_paper_with_burn_in_and_kf():
     exp = load_experiment(EXPERIMENTS / "paper-authors.yaml")
-    assert exp.burn_in_steps == 500
+    assert exp.burn_in_steps == 500 and exp.burn_in_source == "raw"
+    assert exp.kf_covariance == "true_a"
     assert exp.pilot.kalman.initial_std == (3.0, 3.0, 2.0, 2.0)
     assert exp.pilot.kalman.observation_noise_std[0] ** 2 == pytest.approx(0.5)
+    q = exp.pilot.kalman.process_noise_matrix()
+    assert q[0, 0] == 0.1 and q[0, 2] == q[2, 0] == 0.05 and q[0, 1] == 0.0
+    fde, ident = exp.pilot.fde, exp.pilot.identification
+    assert (fde.tie_rule.value, fde.tie_tolerance, fde.warm_start.value) == (
+        "constant_if_all",
+        1e-3,
+        "shared",
+    )
+    assert fde.max_samples == 1000 and ident.window == 1000
+    assert ident.eq21_samples.value == "window" and ident.residual_model.value == "known"
     assert exp.n_episodes == 6000
     assert "kalman.initial_std" in exp.pilot_changes()
+    # every authors' setting names its file in their repository
+    text = (EXPERIMENTS / "paper-authors.yaml").read_text()
+    for key in ("burn_in_steps", "burn_in_source", "kf_covariance", "process_noise_covariance",
+                "eq21_samples", "tie_rule", "warm_start", "max_samples", "residual_model"):
+        (line,) = [ln for ln in text.splitlines() if ln.strip().startswith(key + ":")]
+        assert ".py" in line, line
+
+
+def test_oracle_model_is_known_kinematics_given_the_true_field():
+    exp = parse_experiment({**SMALL, "models": ["K", "K+D"]}, source="o.yaml")
+    oracle = exp.model("K+D")
+    assert oracle.oracle and oracle.kind.value == "K"
+    assert exp.pilot_for(oracle, exp.observations[0]).model.value == "K"
+    assert exp.truth_for(oracle).field_in_prediction
+    assert not exp.truth_for(exp.model("K")).field_in_prediction
+    tasks = expand(exp)
+    assert {t.model for t in tasks} == {"K", "K+D"}
+    assert all(t.truth.field_in_prediction == (t.model == "K+D") for t in tasks)
 
 
 @pytest.mark.parametrize(
@@ -107,6 +136,27 @@ def test_authors_file_extends_paper_with_burn_in_and_kf():
         ({"episode": {"max_step": 3}}, "episode.max_step: unknown key"),
         ({"noise_std": 0.0}, "noise_std: partial observation needs"),
         ({"burn_in_steps": 2.5}, "burn_in_steps: expected an integer"),
+        ({"burn_in_source": "filtered"}, "burn_in_source: expected one of pilot, raw"),
+        ({"kf_covariance": True}, "kf_covariance: expected one of model, true_a"),
+        ({"models": ["K", "T+D"]}, "models[1]: expected one of"),
+        ({"pilot": {"fde": {"tie_rule": "lowest"}}}, "pilot.fde.tie_rule: expected one of"),
+        ({"pilot": {"fde": {"warm_start": "global"}}}, "pilot.fde.warm_start: expected one of"),
+        ({"pilot": {"fde": {"tie_tolerance": 2.0}}}, "tie_tolerance must be in [0, 1)"),
+        ({"pilot": {"identification": {"eq21_samples": "all"}}}, "pilot.identification.eq21"),
+        (
+            {"pilot": {"kalman": {"process_noise_covariance": [[1.0, 2.0], [2.0, 1.0]]}}},
+            "pilot.kalman.process_noise_covariance: expected 4 rows of 4 numbers",
+        ),
+        (
+            {"pilot": {"kalman": {"process_noise_covariance": [[0.1, 0, 0, 0]] * 3
+                                  + [[0.2, 0, 0, 0.1]]}}},
+            "pilot.kalman.process_noise_covariance: expected a symmetric matrix",
+        ),
+        (
+            {"pilot": {"kalman": {"process_noise_covariance": [[1.0, 2.0, 0, 0], [2.0, 1.0, 0, 0],
+                                                               [0, 0, 1.0, 0], [0, 0, 0, 1.0]]}}},
+            "expected a positive definite matrix",
+        ),
     ],
 )
 def test_bad_experiment_names_file_and_key(tmp_path, data, needle):
@@ -196,24 +246,35 @@ def test_small_sweep_writes_every_output(small_run):
         "error_gain",
         "time_gain",
         "steps_gain",
+        "error_gain_ci",
+        "time_gain_ci",
+        "steps_gain_ci",
+        "steps_gain_both_reached",
+        "steps_gain_both_reached_ci",
+        "not_reached",
     }
     assert len(t1["true_family_ci"]) == 2 and len(t1["p_error_ci"]) == 2
+    assert set(t1["not_reached"]) == {"T", "TFDE"} and len(t1["steps_gain_ci"]) == 2
     assert summary["velocity_violations"] and "K" in summary["velocity_violations"][0]
     assert len(t1["detected"]) == 4
     t3 = summary["table3"][0]
-    assert set(t3) == {
-        "obs",
-        "state",
-        "disturbance",
-        "gain_T_K",
-        "gain_TCDE_K",
-        "gain_TFDE_K",
-        "gain_TCDE_T",
-        "gain_TFDE_T",
+    gains = {"gain_T_K", "gain_TCDE_K", "gain_TFDE_K", "gain_TCDE_T", "gain_TFDE_T"}
+    present = {"gain_T_K", "gain_TFDE_K", "gain_TFDE_T"}  # no TCDE in this grid
+    assert set(t3) == {"obs", "state", "disturbance"} | gains | {
+        f"{k}{suffix}" for k in present for suffix in ("_ci", "_significant")
     }
+    comparisons = summary["comparisons"]
+    assert {c["comparison"] for c in comparisons} == {"T/K", "TFDE/K", "TFDE/T"}
+    c = comparisons[0]
+    assert set(c["not_reached"]) == {c["first"], c["second"]}
+    assert c["episodes"] == 2 and 0 <= c["both_reached"] <= 2
+    assert len(c["gain_ci"]) == 2 and "gain_mpc" in c and "gain_both_reached_ci" in c
+    assert summary["position_violations"] and "K" in summary["position_violations"][0]
     assert summary["table2"] == []  # no TCDE in this grid
     tables = (out / "tables.md").read_text()
     assert "## Table 1" in tables and "## Table 3" in tables
+    assert "95 % paired bootstrap intervals" in tables and "paired comparisons" in tables
+    assert "True velocity above its bound" in tables and "True position outside" in tables
     assert "(93.31)" in tables  # the paper's value beside ours (T/N constant error gain)
     assert f"{exp.n_episodes} episodes, wall time" in tables
     assert "burn-in" in tables
@@ -362,3 +423,51 @@ def test_read_rows_accepts_a_file_without_the_newer_optional_columns(small_run, 
     assert len(rows) == len(result.rows)
     assert all(r["mpc_box_violation_steps"] is None for r in rows)
     assert rows[0]["cost"] == result.rows[0]["cost"]
+
+
+def test_sweep_all_runs_every_file_with_one_code_fingerprint(tmp_path, capsys):
+    from simbridge.experiments.sweep import code_fingerprint
+
+    exps = tmp_path / "exps"
+    exps.mkdir()
+    base = {
+        **SMALL,
+        "disturbances": ["constant"],
+        "models": ["K", "T"],
+        "observations": [["total", "none"]],
+    }
+    _write(exps, {**base, "name": "a"}, "a.yaml")
+    # same per-episode settings, one more model: starts from a's rows
+    _write(exps, {"extends": "a.yaml", "name": "b", "models": ["K", "T", "K+D"]}, "b.yaml")
+    out = tmp_path / "runs"
+    args = ["sweep", "--all", str(exps), "--out", str(out), "--episodes", "1", "--workers", "1"]
+    assert simbridge_main([*args, "--no-figures"]) == 0
+    assert "one code fingerprint for all 2 runs" in capsys.readouterr().out
+    index = json.loads((out / "regenerate.json").read_text())
+    assert index["code"] == code_fingerprint() and index["complete"]
+    assert [e["name"] for e in index["experiments"]] == ["a", "b"]
+    a, b = index["experiments"]
+    assert (a["ran"], a["reused"]) == (2, 0) and (b["ran"], b["reused"]) == (1, 2)
+    rows_a = _deterministic(read_rows(out / "a" / "episodes.csv"))
+    rows_b = _deterministic(read_rows(out / "b" / "episodes.csv"))
+    assert [r for r in rows_b if r["model"] != "K+D"] == rows_a
+    for name in ("a", "b"):
+        assert json.loads((out / name / "sweep.json").read_text())["code"] == index["code"]
+        assert (out / name / "tables.md").exists()
+    # a second --all without --resume refuses to overwrite
+    assert simbridge_main([*args, "--no-figures"]) == 2
+    assert "--resume" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["sweep", "--out", "x"], "either EXPERIMENT.yaml or --all DIR"),
+        (["sweep", "a.yaml", "--all", ".", "--out", "x"], "either EXPERIMENT.yaml or --all"),
+        (["sweep", "--all", "no-such-dir", "--out", "x"], "no-such-dir is not a directory"),
+    ],
+)
+def test_sweep_all_bad_arguments(argv, needle, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert simbridge_main(argv) == 2
+    assert needle in capsys.readouterr().err
