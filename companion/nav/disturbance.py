@@ -83,6 +83,7 @@ from companion.nav.model import (
 __all__ = [
     "TieRule",
     "WarmStart",
+    "FdeSolver",
     "FdeOptions",
     "FamilyFit",
     "DisturbanceEstimate",
@@ -133,6 +134,17 @@ class WarmStart(enum.StrEnum):
     SHARED = "shared"
 
 
+class FdeSolver(enum.StrEnum):
+    """How a non-constant family is fitted."""
+
+    #: k eliminated (variable projection), L-BFGS-B over the centre (and width) on the
+    #: objective divided by its zero-field value, tight relative tolerances
+    PROJECTED = "projected"
+    #: L-BFGS-B over all three parameters on the mean-square objective with scipy's default
+    #: ftol (absolute below 1) and gtol 1e-10, to convergence (the authors' bfgs_estimate)
+    FULL = "full"
+
+
 @dataclass(frozen=True)
 class FdeOptions:
     """Settings of :func:`fde_fit` (validated on construction; errors name the field).
@@ -163,6 +175,7 @@ class FdeOptions:
     * ``tie_rule``, ``tie_tolerance``: near-ties of the selection (:class:`TieRule`), relative
       to the lowest objective.
     * ``warm_start``: :class:`WarmStart`.
+    * ``solver``: :class:`FdeSolver`.
     """
 
     max_iter: int = 30
@@ -182,9 +195,14 @@ class FdeOptions:
     tie_rule: TieRule = TieRule.SIMPLEST
     tie_tolerance: float = 1e-9
     warm_start: WarmStart = WarmStart.PER_FAMILY
+    solver: FdeSolver = FdeSolver.PROJECTED
 
     def __post_init__(self) -> None:
-        for name, kind in (("tie_rule", TieRule), ("warm_start", WarmStart)):
+        for name, kind in (
+            ("tie_rule", TieRule),
+            ("warm_start", WarmStart),
+            ("solver", FdeSolver),
+        ):
             try:
                 object.__setattr__(self, name, kind(getattr(self, name)))
             except ValueError:
@@ -675,6 +693,8 @@ def _fit_family(
     else:
         problem = _SwirlProblem(pos, acc, bound)
         bounds = [(-bound, bound)] * 3
+    if opts.solver is FdeSolver.FULL and warm is not None:
+        return _fit_family_full(kind, problem, pos, warm, bounds)
     use_grid = warm is None or opts.grid_on_warm_start
     x0 = _start_points(kind, problem, pos, acc, warm, opts, use_grid)
     max_iter = opts.max_iter if warm is not None else opts.cold_max_iter
@@ -706,6 +726,31 @@ def _fit_family(
         if not math.isfinite(f0):
             return None
         x, f_x = x0, f0
+    return FamilyFit(kind, canonical_params(kind, x), f_x, int(res.nit), bool(res.success))
+
+
+def _fit_family_full(
+    kind: DisturbanceKind,
+    problem: _CurrentProblem | _SwirlProblem,
+    pos: np.ndarray,
+    warm: tuple[float, ...],
+    bounds: list[tuple[float, float]],
+) -> FamilyFit | None:
+    """:attr:`FdeSolver.FULL`: L-BFGS-B over (k, theta) from ``warm`` on the mean-square
+    objective (eq. 23 / M), scipy's default ftol and maxiter, gtol 1e-10."""
+    m = max(pos.shape[0], 1)
+    lo, hi = np.array(bounds).T
+    x0 = np.clip(np.asarray(warm, dtype=float)[:3], lo, hi)
+
+    def fun(p: np.ndarray) -> tuple[float, np.ndarray]:
+        f, g = problem(p)
+        return f / m, g / m
+
+    res = minimize(fun, x0, jac=True, method="L-BFGS-B", bounds=bounds, options={"gtol": 1e-10})
+    x = res.x if np.all(np.isfinite(res.x)) else x0
+    f_x, _ = problem(x)
+    if not math.isfinite(f_x):
+        return None
     return FamilyFit(kind, canonical_params(kind, x), f_x, int(res.nit), bool(res.success))
 
 

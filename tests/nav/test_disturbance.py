@@ -682,3 +682,23 @@ def test_bad_tie_and_warm_start_options():
         FdeOptions(warm_start="global")
     with pytest.raises(ConfigError, match="tie_tolerance must be in"):
         FdeOptions(tie_tolerance=-1.0)
+
+
+def test_full_solver_fits_all_three_parameters_like_the_authors():
+    from companion.nav.disturbance import FdeSolver, WarmStart
+
+    rng = np.random.default_rng(4)
+    pos = rng.uniform(-8, 8, (300, 2))
+    true = (1.2, 1.5, -2.0)
+    acc = field_accel(K.SWIRL, np.array(true), pos)
+    opts = FdeOptions(solver=FdeSolver.FULL, warm_start=WarmStart.SHARED)
+    est = fde_fit(pos, acc, options=opts)
+    assert est.selected.kind is K.SWIRL
+    assert_params_close(est.selected.params, true)
+    # no field: every family's k stays ~0 and the authors' tie rule picks the constant
+    zero = fde_fit(pos, np.zeros_like(acc) + 1e-15 * rng.normal(size=acc.shape),
+                   options=dataclasses.replace(opts, tie_rule="constant_if_all",
+                                               tie_tolerance=1e-3))
+    assert zero.selected.kind is K.CONSTANT
+    with pytest.raises(ConfigError, match="solver must be one of"):
+        FdeOptions(solver="newton")
