@@ -60,13 +60,15 @@ def test_shipped_experiment_files_load(path):
     assert expand(exp)  # the grid is not empty
 
 
-def test_ablations_change_one_setting_of_paper_yaml():
+def test_ablations_change_one_setting_of_the_file_they_extend():
     paper = load_experiment(EXPERIMENTS / "paper.yaml")
     for path in EXPERIMENTS.glob("ablation-*.yaml"):
         exp = load_experiment(path)
-        mine, base = exp.pilot_changes(), paper.pilot_changes()
+        parent = load_experiment(EXPERIMENTS / yaml.safe_load(path.read_text())["extends"])
+        mine, base = exp.pilot_changes(), parent.pilot_changes()
         changed = {k for k in mine.keys() | base.keys() if mine.get(k) != base.get(k)}
-        changed |= {"burn_in_steps"} if exp.burn_in_steps != paper.burn_in_steps else set()
+        for key in ("burn_in_steps", "burn_in_source", "kf_covariance"):
+            changed |= {key} if getattr(exp, key) != getattr(parent, key) else set()
         assert 1 <= len(changed) <= 2, (path.name, changed)  # min_samples goes with exploration
         assert exp.seed == paper.seed  # pairs with paper.yaml's episodes
 
