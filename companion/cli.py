@@ -64,6 +64,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="exploration seed: the Pilot draws what 'simbridge episode --seed N' draws",
     )
+    p.add_argument(
+        "--goal",
+        metavar="N,E",
+        default=None,
+        help="go to and hold north N, east E (metres, the vehicle's local NED frame; default "
+        "the config's navigation.goal, the origin); it must be inside navigation.area",
+    )
     p.add_argument("--target-system", type=int, default=1, help="vehicle system id (default 1)")
     p.add_argument(
         "--time-budget",
@@ -135,12 +142,20 @@ def _run(args: argparse.Namespace) -> int:
     from companion.mavlink.link import MavlinkLink, load_signing_key
     from companion.mavlink.transport import SerialTransport, open_transport, parse_endpoint
     from companion.nav.config import load_pilot_config
+    from companion.nav.navigation import NavigationConfig, parse_goal
     from companion.nav.pilot import Pilot
     from companion.nav.updates import make_executor
     from companion.runner import LinkSettings, Runner, SetpointMode, exploration_rng
 
     logging.basicConfig(level=logging.WARNING, format="companion: %(levelname)s: %(message)s")
     config = load_pilot_config(args.config)
+    if args.goal is not None:
+        goal = parse_goal(args.goal)
+        try:
+            navigation = NavigationConfig(area=config.navigation.area, goal=goal)
+        except CompanionError as exc:
+            raise type(exc)(f"--goal {args.goal}: {exc}") from None
+        config = config.replace(navigation=navigation)
     settings = LinkSettings(
         heartbeat_period_s=args.heartbeat_period,
         link_loss_timeout_s=args.link_timeout,
@@ -170,6 +185,7 @@ def _run(args: argparse.Namespace) -> int:
         "link": where,
         "config": str(args.config or "built-in defaults"),
         "model": config.model.value,
+        "goal_ne_m": ",".join(f"{v:g}" for v in config.navigation.goal),
         "state_estimator": config.state_estimator.value,
         "seed": "" if args.seed is None else str(args.seed),
         "setpoint_mode": settings.setpoint_mode.value,

@@ -10,6 +10,7 @@ __all__ = [
     "LinkError",
     "HandshakeTimeout",
     "RecorderError",
+    "GoalOutsideArea",
 ]
 
 
@@ -38,3 +39,8 @@ class RecorderError(CompanionError, ValueError):
     directory or file that cannot be created or written at the start (the message names it and
     the errno), or a writer that could not start.  A write that fails later never raises: see
     ``companion.log.writer``."""
+
+
+class GoalOutsideArea(CompanionError, ValueError):
+    """A goal (or a mission item) outside the operating area (``navigation.area``); the message
+    names the point, the area and the axis that is out of range."""

@@ -37,6 +37,11 @@ mpc:
   horizon: 20               # N0
   q_diag: [100, 100, 1, 1]
   r_diag: [0.1, 0.1]
-  state_bound: [10, 10, 2, 2]
+  state_bound: [10, 10, 2, 2] # |x|, |y| (keep 10: the positions come from navigation.area), |v|
   input_bound: [2, 2]
   time_budget_s: 0.05
+navigation:                 # where the vehicle may go and where it goes (local NED, metres)
+  area:                     # the operating area: the MPC's position box, in world coordinates
+    north: [-10, 10]
+    east: [-10, 10]
+  goal: [0, 0]              # go to and hold (north, east); --goal N,E overrides; inside the area

@@ -27,6 +27,7 @@ import yaml
 from companion.errors import ConfigError
 from companion.nav.disturbance import FdeOptions
 from companion.nav.mpc import MpcSettings
+from companion.nav.navigation import NavigationConfig
 from companion.nav.trajectory import TrajectoryOptions
 
 __all__ = [
@@ -194,8 +195,15 @@ class PilotConfig:
     mpc: MpcSettings = field(default_factory=MpcSettings)
     fde: FdeOptions = field(default_factory=FdeOptions)
     trajectory: TrajectoryOptions = field(default_factory=TrajectoryOptions)
+    navigation: NavigationConfig = field(default_factory=NavigationConfig)
 
     def __post_init__(self) -> None:
+        if tuple(self.mpc.state_bound[:2]) != (10.0, 10.0):
+            raise ConfigError(
+                f"mpc.state_bound: the position entries ({list(self.mpc.state_bound[:2])}) are "
+                "replaced by navigation.area (north and east limits, metres); keep them 10 and "
+                "set navigation.area instead"
+            )
         if not (self.dt_s > 0 and math.isfinite(self.dt_s)):
             raise ConfigError(f"dt_s: expected a positive number of seconds, got {self.dt_s}")
         if not (self.known_friction_per_s >= 0 and math.isfinite(self.known_friction_per_s)):

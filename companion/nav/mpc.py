@@ -2,11 +2,17 @@
 
 Problem (eq. 8 with the paper's N0, Q, R and boxes of Section 4.1.3, plus two additions)::
 
-    min   sum_{k=1..N} s_k^T Q s_k + sum_{k=0..N-1} u_k^T R u_k
+    min   sum_{k=1..N} (s_k - s_ref)^T Q (s_k - s_ref) + sum_{k=0..N-1} u_k^T R u_k
           + sum_{k=1..N} sum_i (rho1 sigma_{k,i} + rho2 sigma_{k,i}^2)
     s.t.  s_{k+1} = A s_k + B u_k + c_k                    k = 0..N-1,  s_0 = state0
-          |s_{k,i}| <= state_bound_i + sigma_{k,i},  sigma >= 0   k = 1..N  (soft state box)
+          lo_i - sigma_{k,i} <= s_{k,i} <= hi_i + sigma_{k,i},  sigma >= 0   k = 1..N  (soft box)
           |u_{k,j}| <= input_bound_j                                 (hard input box)
+
+* ``s_ref = (north, east, 0, 0)`` is the goal (:meth:`MpcController.set_goal`; the origin by
+  default, the paper's target).  It enters the QP's linear cost only (``c_s = -2 Q s_ref`` per
+  stage); the constant ``s_ref^T Q s_ref`` is left out of the solver's objective.
+* The box is the operating area in world coordinates for the positions (``area``: north and
+  east ``[lo, hi]``; without one, ``|x|, |y| <= state_bound[0:2]``) and ``|v| <= state_bound[2:]``.
 
 * ``c_k`` (``offset``, shape ``(N, 4)``) is an affine term per prediction step: zero in the paper;
   the offset-free variant passes the estimated disturbance ``d(s)`` there.
@@ -38,7 +44,8 @@ changed dimension or pattern corrupts the solver silently.  Therefore:
   paper's sparse A, B this costs ~10% against storing only its non-zeros).
 * :meth:`MpcController.solve` changes one vector only: ``state0`` and ``offset`` enter the
   right-hand side ``b`` of the dynamics equalities (``b_0 = A s0 + c_0``, ``b_k = c_k``); shapes
-  are checked here (``ShapeError``) before anything reaches PIQP.
+  are checked here (``ShapeError``) before anything reaches PIQP.  A new goal changes the cost
+  vector ``c`` too, passed to the solver with the next ``update`` (no re-factorisation).
 * The solve is budgeted by ``max_iter`` and timed with ``time.perf_counter`` around
   ``update + solve``; ``deadline_missed`` reports ``solve_time_s > time_budget_s`` (a solved but
   late solution is still used: waiting is already paid for and the stale plan is worse).
@@ -72,6 +79,7 @@ import scipy.sparse as sp
 
 from companion.errors import CompanionError, ConfigError, ShapeError
 from companion.nav.model import N_INPUT, N_STATE
+from companion.nav.navigation import AreaConfig, goal_state
 
 __all__ = [
     "MpcSettings",
@@ -317,15 +325,20 @@ class PreparedModel:
     b_vec: np.ndarray  # the equality right-hand side the solver was set up with
     condensed: _Condensed
     owner: int  # id() of the controller that made it (the QP's sizes and weights are its own)
+    c: np.ndarray | None = None  # the cost vector the solver was set up with (the goal's)
 
 
 class MpcController:
     """Receding-horizon controller: :meth:`set_model` once per model, :meth:`solve` every step."""
 
-    def __init__(self, settings: MpcSettings | None = None) -> None:
+    def __init__(
+        self, settings: MpcSettings | None = None, *, area: AreaConfig | None = None
+    ) -> None:
         self._settings = settings if settings is not None else MpcSettings()
         st = self._settings
         n = st.horizon
+        sb = st.state_bound
+        self.area = area if area is not None else AreaConfig((-sb[0], sb[0]), (-sb[1], sb[1]))
         self._n_var = n * _STAGE
         self._n_eq = n * N_STATE
         self._a: np.ndarray | None = None
@@ -336,7 +349,10 @@ class MpcController:
         self._last_state0: np.ndarray | None = None
         self._last_offset: np.ndarray | None = None
         self._ub = np.array(st.input_bound)
-        self._sb = np.array(st.state_bound)
+        # The state box (4,) per component: positions from the area, velocities symmetric.
+        self._box_hi = np.concatenate([self.area.upper_ne_m, np.array(sb[2:])])
+        self._box_lo = np.concatenate([self.area.lower_ne_m, -np.array(sb[2:])])
+        self._goal = np.zeros(N_STATE)
         # Vectors and matrices that do not depend on the model.
         self._p = self._hessian()
         self._c = np.zeros(self._n_var)
@@ -348,6 +364,32 @@ class MpcController:
         x_l[:, _SIG] = 0.0
         self._x_l, self._x_u = x_l.ravel(), x_u.ravel()
         self._b_vec = np.zeros(self._n_eq)
+        self._solver_c: np.ndarray | None = None  # the cost vector the solver has
+
+    # ------------------------------------------------------------------ goal
+    @property
+    def goal_ne_m(self) -> np.ndarray:
+        """``(2,)`` the (north, east) goal the cost is taken around."""
+        return self._goal[:2].copy()
+
+    def set_goal(self, goal_ne_m: tuple[float, float] | np.ndarray) -> None:
+        """Track ``goal_ne_m`` ``(2,)`` (metres, local NED) from the next :meth:`solve` on.
+
+        Only the QP's cost vector changes (``c_s = -2 Q s_ref`` on every stage); the matrices
+        and the solver's factorisation stay.  A goal outside :attr:`area` raises
+        :class:`~companion.nav.navigation.GoalOutsideArea`; a wrong shape ``ShapeError``.
+        """
+        goal = _checked("goal_ne_m", goal_ne_m, (2,))
+        self.area.check_goal(goal)
+        ref = goal_state(goal)
+        if np.array_equal(ref, self._goal):
+            return
+        c = self._c.copy()  # a new array: a worker's prepare_model may be reading the old one
+        c.reshape(self.settings.horizon, _STAGE)[:, _S] = (
+            0.0 - 2.0 * np.array(self.settings.q_diag) * ref
+        )
+        self._goal = ref
+        self._c = c
 
     # ------------------------------------------------------------------ model
     @property
@@ -395,12 +437,13 @@ class MpcController:
         s.eps_duality_gap_rel = st.eps_duality_gap_rel
         s.kkt_solver = piqp.KKTSolver.sparse_ldlt
         b_vec = np.zeros(self._n_eq)
+        c = self._c  # read once: set_goal replaces the array, never writes into it
         solver.setup(
-            self._p, self._c, aeq, b_vec, self._g, self._h_l, self._h_u,
+            self._p, c, aeq, b_vec, self._g, self._h_l, self._h_u,
             self._x_l, self._x_u,
         )  # fmt: skip
         solver.solve()  # the first solve of a fresh solver allocates: pay it here, off the step
-        return PreparedModel(a, b, solver, b_vec, _condense(a, b, st.horizon), id(self))
+        return PreparedModel(a, b, solver, b_vec, _condense(a, b, st.horizon), id(self), c)
 
     def install(self, prepared: PreparedModel) -> None:
         """Use a model made by this controller's :meth:`prepare_model`."""
@@ -409,6 +452,7 @@ class MpcController:
         self._a, self._b = prepared.a, prepared.b
         self._b_vec = prepared.b_vec
         self._solver = prepared.solver
+        self._solver_c = prepared.c
         self._condensed = prepared.condensed
 
     def reset(self) -> None:
@@ -463,7 +507,11 @@ class MpcController:
         if solver.settings.max_iter != iter_limit:
             solver.settings.max_iter = int(iter_limit)
         t0 = time.perf_counter()
-        solver.update(b=b_vec)
+        if self._solver_c is self._c:
+            solver.update(b=b_vec)
+        else:  # the goal changed since this solver last saw the cost vector
+            solver.update(b=b_vec, c=self._c)
+            self._solver_c = self._c
         status = solver.solve()
         elapsed = time.perf_counter() - t0
         status_name = status.name
@@ -513,7 +561,7 @@ class MpcController:
             max_slack = math.nan
         else:
             plan_s = self._rollout(s0, plan_u, off)
-            excess = np.abs(plan_s[1:]) - self._sb
+            excess = _box_excess(plan_s[1:], self._box_lo, self._box_hi)
             max_slack = max(0.0, float(np.max(excess))) if np.all(np.isfinite(excess)) else math.nan
         return self._finish(
             found=False, plan_u=plan_u, plan_s=plan_s, status=MpcStatus.FALLBACK,
@@ -597,26 +645,27 @@ class MpcController:
         qb = np.tile(st.q_diag, n)
         rb = np.tile(st.r_diag, n)
         free = cond.sx @ s0 + cond.sc @ off.ravel()  # predicted states with u = 0
+        err = free - np.tile(self._goal, n)  # their error from the goal
         n_u = n * N_INPUT
         n_sig = 0 if hard_state_box else n * N_STATE
         h_uu = 2.0 * (cond.su.T @ (qb[:, None] * cond.su)) + np.diag(2.0 * rb)
         p = np.zeros((n_u + n_sig, n_u + n_sig))
         p[:n_u, :n_u] = 0.5 * (h_uu + h_uu.T)
         c = np.zeros(n_u + n_sig)
-        c[:n_u] = 2.0 * cond.su.T @ (qb * free)
-        constant = float(free @ (qb * free))
-        w = np.tile(st.state_bound, n)
+        c[:n_u] = 2.0 * cond.su.T @ (qb * err)
+        constant = float(err @ (qb * err))
+        hi, lo = np.tile(self._box_hi, n), np.tile(self._box_lo, n)
         x_l = np.concatenate([-np.tile(st.input_bound, n), np.zeros(n_sig)])
         x_u = np.concatenate([np.tile(st.input_bound, n), np.full(n_sig, np.inf)])
         if hard_state_box:
             g = cond.su
-            h_l, h_u = -w - free, w - free
+            h_l, h_u = lo - free, hi - free
         else:
             p[n_u:, n_u:] = np.eye(n_sig) * 2.0 * st.slack_quadratic_penalty
             c[n_u:] = st.slack_linear_penalty
             eye = np.eye(n_sig)
             g = np.block([[cond.su, -eye], [-cond.su, -eye]])
-            h_u = np.concatenate([w - free, w + free])
+            h_u = np.concatenate([hi - free, free - lo])
             h_l = np.full(2 * n_sig, -np.inf)
         return DenseQP(
             P=_readonly(p), c=_readonly(c), G=_readonly(g), h_l=_readonly(h_l),
@@ -649,7 +698,8 @@ class MpcController:
                     vals += [sign, -1.0]
                     r += 1
         g = sp.csc_matrix((vals, (rows, cols)), shape=(r, self._n_var))
-        h_u = np.repeat(np.tile(self._sb, n), 2)
+        # per component: s_i - sigma_i <= hi_i, then -s_i - sigma_i <= -lo_i
+        h_u = np.tile(np.column_stack([self._box_hi, -self._box_lo]).ravel(), n)
         return g, np.full(r, -np.inf), h_u
 
     def _dynamics_matrix(self, a: np.ndarray, b: np.ndarray) -> sp.csc_matrix:
@@ -678,6 +728,12 @@ class MpcController:
         )
         # coo -> csc keeps explicit zeros: the pattern is the same for every model.
         return m.tocsc()
+
+
+def _box_excess(states: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``(k, 4)`` how far each state component is beyond the box ``[lo, hi]`` (negative
+    inside)."""
+    return np.maximum(states - hi, lo - states)
 
 
 def _condense(a: np.ndarray, b: np.ndarray, n: int) -> _Condensed:

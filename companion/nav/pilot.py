@@ -12,7 +12,9 @@
    after this step's command is computed; with d = 0 it is computed and applied here, before
    the control, as the paper's pipeline does;
 4. during exploration (the first E steps, and until a first model is accepted) the command is
-   uniform random in the actuator box; afterwards it is the MPC's u_0;
+   uniform random in the actuator box; afterwards it is the MPC's u_0, the cost taken on
+   ``s - s_ref`` for the goal (``navigation.goal``, :meth:`Pilot.set_goal`) inside the
+   operating area (``navigation.area``, the MPC's position box);
 5. the :class:`StepRecord` holds everything the step decided, for logs and replay.
 
 The same object is driven by ``simbridge episode``, ``simbridge sweep`` and the MAVLink
@@ -94,6 +96,7 @@ class StepRecord:
     timing_s: dict[str, float] = field(default_factory=dict)
     deadline_missed: bool = False
     identification_started_at: int | None = None  # the step the applied update started at
+    goal: np.ndarray | None = None  # (2,) the (north, east) goal of this step's control, m
 
 
 class Pilot:
@@ -112,7 +115,8 @@ class Pilot:
         self.dt_s = config.dt_s
         self.model_kind = config.model
         self.input_bound = np.asarray(config.mpc.input_bound, dtype=float)
-        self.mpc = MpcController(config.mpc)
+        self.mpc = MpcController(config.mpc, area=config.navigation.area)
+        self.mpc.set_goal(config.navigation.goal)
         self.window = SampleWindow(config.identification.window)
         kc = config.kalman
         self.kf: KalmanFilter | None = None
@@ -159,6 +163,16 @@ class Pilot:
         if self.kf is not None:
             self.kf.x = None
         self.n = max(self.n, self.config.exploration.steps)
+
+    @property
+    def goal_ne_m(self) -> np.ndarray:
+        """``(2,)`` the (north, east) goal in metres, local NED."""
+        return self.mpc.goal_ne_m
+
+    def set_goal(self, goal_ne_m: tuple[float, float] | np.ndarray) -> None:
+        """Go to ``goal_ne_m`` from the next step on: only the MPC's cost vector changes.
+        A goal outside ``navigation.area`` raises ``GoalOutsideArea`` naming it."""
+        self.mpc.set_goal(np.asarray(goal_ne_m, dtype=float))
 
     def step(self, observation: np.ndarray) -> tuple[np.ndarray, StepRecord]:
         """One control step for observation ``(4,)``; returns command ``(2,)`` and the record."""
@@ -270,6 +284,7 @@ class Pilot:
             # simulation) is not the control step's time
             deadline_missed=(t_control - t_start) > cfg.mpc.time_budget_s,
             identification_started_at=None if applied is None else applied.started,
+            goal=self.mpc.goal_ne_m,
         )
         return command, record
 

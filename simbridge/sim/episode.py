@@ -98,6 +98,7 @@ class EpisodeResult:
             "true_disturbance": d.kind.value,
             "true_params": d.as_dict(),
             "initial_state": list(self.scenario.initial_state),
+            "target": list(self.scenario.target_ne_m),
             "disturbance_detected": self.disturbance_detected,
             "disturbance_params": self.disturbance_params,
             "model_error": self.model_error,
@@ -148,6 +149,8 @@ class EpisodeStepper:
         self.commands: list[np.ndarray] = []
         self.observations: list[np.ndarray] = []
         self._obs: np.ndarray | None = None
+        # the cost's reference: None for the origin keeps the paper's arithmetic exactly
+        self._reference = None if scenario.target_ne_m == (0.0, 0.0) else scenario.target_state
 
     @property
     def done(self) -> bool:
@@ -182,7 +185,7 @@ class EpisodeStepper:
         if u.shape != (2,) or not np.all(np.isfinite(u)):
             raise SimbridgeError(f"EpisodeStepper.advance: command must be finite (2,), got {u}")
         s_next = self.truth.step(u)
-        self.cost += stage_cost(s_next, u)
+        self.cost += stage_cost(s_next, u, self._reference)
         self.states.append(s_next)
         self.commands.append(u)
         self.observations.append(obs)
@@ -220,10 +223,12 @@ def run_episode(
     streams = episode_streams(seed)
     stepper = EpisodeStepper(scenario, noise_rng=streams.noise, wire_float32=wire_float32)
     vehicle = stepper.truth
-    if burn_in_steps > 0:
-        from dataclasses import replace
+    from dataclasses import replace
 
+    if burn_in_steps > 0:
         config = config.replace(exploration=replace(config.exploration, steps=burn_in_steps))
+    if config.navigation.goal != scenario.target_ne_m:  # the scenario's target is the goal
+        config = config.replace(navigation=replace(config.navigation, goal=scenario.target_ne_m))
     pilot = Pilot(config, rng=streams.exploration, executor=executor)
     quant = _q32 if wire_float32 else (lambda x: np.asarray(x, dtype=float))
 

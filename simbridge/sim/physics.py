@@ -18,9 +18,13 @@ PAPER_R_DIAG = np.array([0.1, 0.1])
 ACTUATOR_LIMIT_M_S2 = 2.0
 
 
-def stage_cost(next_state: np.ndarray, control: np.ndarray) -> float:
-    """The paper's cost of one step, ``s_{n+1}^T Q s_{n+1} + u_n^T R u_n`` (eq. 8, 35)."""
-    return float(PAPER_Q_DIAG @ np.square(next_state) + PAPER_R_DIAG @ np.square(control))
+def stage_cost(
+    next_state: np.ndarray, control: np.ndarray, reference: np.ndarray | None = None
+) -> float:
+    """The paper's cost of one step, ``e^T Q e + u_n^T R u_n`` with ``e = s_{n+1} - s_ref``
+    (eq. 8, 35); ``reference`` ``(4,)`` is ``s_ref`` (None: the origin, the paper's target)."""
+    err = next_state if reference is None else np.asarray(next_state) - reference
+    return float(PAPER_Q_DIAG @ np.square(err) + PAPER_R_DIAG @ np.square(control))
 
 
 class TruthVehicle:
@@ -68,4 +72,6 @@ class TruthVehicle:
 
     @property
     def distance_m(self) -> float:
-        return float(np.hypot(self.state[0], self.state[1]))
+        """Distance from the scenario's target, m."""
+        tn, te = self.scenario.target_ne_m
+        return float(np.hypot(self.state[0] - tn, self.state[1] - te))

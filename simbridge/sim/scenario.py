@@ -5,6 +5,7 @@ Shape (``config/scenarios/<type>.yaml``)::
     disturbance: {type: swirl, k: 1.2, x0: 2.0, y0: -3.0}
     initial_state: [7.0, 6.0, 0.0, -0.5]
     observation: {noise_std: 0.1}      # 0 means total observation
+    target: [0.0, 0.0]                 # optional: the goal (north, east) m, default the origin
     dynamics: {dt: 0.1, friction: 0.5}                           # optional
     episode: {reach_radius: 1.0, fail_distance: 20.0, max_steps: 500}  # optional
 
@@ -12,6 +13,8 @@ Types and keys: none; constant (k, alpha); hcurrent (k, y0, width); vcurrent (k,
 swirl (k, x0, y0).  A parameter or the initial state left out is sampled with the seed from the
 paper's distributions (Section 4.1.1: k ~ U[-1.5, 1.5], x0, y0 ~ N(0, 3), alpha ~ U[0, 2π),
 width ~ N(5, 1)); initial states follow the authors' code: U[-10, 10]^2 x U[-2, 2]^2.
+The reach test (``reach_radius``), the failure distance and the cost are taken relative to the
+``target`` (the paper's target is the origin).
 """
 
 from __future__ import annotations
@@ -106,6 +109,12 @@ class Scenario:
     fail_distance_m: float = 20.0
     max_steps: int = 500
     name: str = "scenario"
+    target_ne_m: tuple[float, float] = (0.0, 0.0)
+
+    @property
+    def target_state(self) -> np.ndarray:
+        """``(4,)`` the reference state: at rest on the target."""
+        return np.array([self.target_ne_m[0], self.target_ne_m[1], 0.0, 0.0])
 
     def with_noise(self, noise_std: float) -> Scenario:
         from dataclasses import replace
@@ -117,6 +126,7 @@ class Scenario:
             "disturbance": {"type": self.disturbance.kind.value, **self.disturbance.as_dict()},
             "initial_state": list(self.initial_state),
             "observation": {"noise_std": self.noise_std},
+            "target": list(self.target_ne_m),
             "dynamics": {"dt": self.dt_s, "friction": self.friction_per_s},
             "episode": {
                 "reach_radius": self.reach_radius_m,
@@ -141,6 +151,7 @@ class ScenarioSpec:
     max_steps: int = 500
     name: str = "scenario"
     distributions: Distributions = field(default_factory=Distributions)
+    target_ne_m: tuple[float, float] = (0.0, 0.0)
 
     def resolve(self, streams: EpisodeStreams, *, noise_std: float | None = None) -> Scenario:
         """Fill in what the file left out, from the seed's scenario and initial streams.
@@ -163,10 +174,11 @@ class ScenarioSpec:
         }
         disturbance = Disturbance.from_dict(self.kind, values)  # type: ignore[arg-type]
         rng0 = streams.initial
+        target = np.array(self.target_ne_m)
         while True:
             pos = rng0.uniform(-dist.position_range, dist.position_range, size=2)
             vel = rng0.uniform(-dist.velocity_range, dist.velocity_range, size=2)
-            if np.hypot(*pos) > self.reach_radius_m:
+            if np.hypot(*(pos - target)) > self.reach_radius_m:
                 break
         s0 = self.initial_state if self.initial_state is not None else (*pos, *vel)
         noise = noise_std if noise_std is not None else self.noise_std
@@ -180,6 +192,7 @@ class ScenarioSpec:
             fail_distance_m=self.fail_distance_m,
             max_steps=self.max_steps,
             name=self.name,
+            target_ne_m=self.target_ne_m,
         )
 
 
@@ -219,7 +232,9 @@ def parse_scenario(
 
 def _parse(data: Any, source: str, distributions: Distributions) -> ScenarioSpec:
     top = _mapping(
-        data, "scenario", ("disturbance", "initial_state", "observation", "dynamics", "episode")
+        data,
+        "scenario",
+        ("disturbance", "initial_state", "observation", "target", "dynamics", "episode"),
     )
     if "disturbance" not in top:
         raise ScenarioError("disturbance: missing (expected e.g. {type: swirl, k: 1.2, ...})")
@@ -252,6 +267,12 @@ def _parse(data: Any, source: str, distributions: Distributions) -> ScenarioSpec
                 f"initial_state: expected a list of 4 numbers [x, y, vx, vy], got {s0!r}"
             )
         initial = tuple(_number(v, f"initial_state[{i}]") for i, v in enumerate(s0))
+    target = (0.0, 0.0)
+    if top.get("target") is not None:
+        t = top["target"]
+        if not isinstance(t, list) or len(t) != 2:
+            raise ScenarioError(f"target: expected [north, east] in metres, got {t!r}")
+        target = (_number(t[0], "target[0]"), _number(t[1], "target[1]"))
     noise_std: float | None = None
     if top.get("observation") is not None:
         obs = _mapping(top["observation"], "observation", ("noise_std",))
@@ -268,8 +289,10 @@ def _parse(data: Any, source: str, distributions: Distributions) -> ScenarioSpec
     fail = _number(ep.get("fail_distance", 20.0), "episode.fail_distance", positive=True)
     if not fail > reach:
         raise ScenarioError(f"episode.fail_distance: expected > reach_radius ({reach}), got {fail}")
-    if initial is not None and math.hypot(initial[0], initial[1]) >= fail:
-        raise ScenarioError(f"initial_state: starts at or beyond fail_distance ({fail} m)")
+    if initial is not None and math.hypot(initial[0] - target[0], initial[1] - target[1]) >= fail:
+        raise ScenarioError(
+            f"initial_state: starts at or beyond fail_distance ({fail} m) from the target"
+        )
     return ScenarioSpec(
         kind=kind,
         params=params,
@@ -282,6 +305,7 @@ def _parse(data: Any, source: str, distributions: Distributions) -> ScenarioSpec
         max_steps=max_steps,
         name=Path(source).stem,
         distributions=distributions,
+        target_ne_m=target,
     )
 
 

@@ -253,7 +253,11 @@ def run_pair(
     extra_companion: list[str] | None = None,
 ) -> dict[str, Any]:
     """Start the companion then the vehicle on a free loopback port, wait for the episode,
-    stop the companion; returns both summaries and the output files."""
+    stop the companion; returns both summaries and the output files.  The scenario's
+    ``target`` is the companion's ``--goal``."""
+    from simbridge.sim.scenario import load_scenario
+
+    target = load_scenario(scenario).target_ne_m
     port = free_udp_port()
     workdir.mkdir(parents=True, exist_ok=True)
     vjson, cjson = workdir / "vehicle.json", workdir / "companion.json"
@@ -273,6 +277,7 @@ def run_pair(
         *key,
         *(["--config", config] if config else []),
         *(["--lockstep"] if lockstep else []),  # wait for updates: the run stays deterministic
+        *(["--goal", f"{target[0]!r},{target[1]!r}"] if target != (0.0, 0.0) else []),
         *(extra_companion or []),
     ]
     vcmd = [

@@ -143,3 +143,41 @@ def test_episode_reports_time_to_identification_and_velocity_violations():
     assert 0 <= ep.velocity_violation_steps <= ep.mpc_steps
     assert _run("swirl", ModelKind.K).identified_step is None
     assert _run("none", ModelKind.TFDE).identified_step is None
+
+
+# --------------------------------------------------------------------------- targets
+
+
+def test_an_episode_flies_to_the_scenario_target_and_costs_relative_to_it(tmp_path, capsys):
+    import yaml
+
+    from companion.errors import ConfigError
+    from simbridge.sim.physics import stage_cost
+    from simbridge.sim.scenario import parse_scenario
+
+    data = {
+        "disturbance": {"type": "constant", "k": 0.5, "alpha": 1.0},
+        "initial_state": [-6.0, 6.0, 0.0, 0.0],
+        "target": [7.0, -5.0],
+    }
+    scenario = parse_scenario(data, source="t.yaml").resolve(episode_streams(3))
+    result = run_episode(scenario, PilotConfig(model=ModelKind.TFDE), seed=3)
+    assert result.reached and not result.failed
+    end = result.states[-1]
+    assert np.hypot(end[0] - 7.0, end[1] - -5.0) < 1.0
+    ref = np.array([7.0, -5.0, 0.0, 0.0])
+    cost = sum(
+        stage_cost(s, u, ref) for s, u in zip(result.states[1:], result.commands, strict=True)
+    )
+    assert result.cost == pytest.approx(cost, rel=1e-12)
+    assert result.summary()["target"] == [7.0, -5.0]
+
+    outside = parse_scenario({**data, "target": [12.0, 0.0]}, source="t.yaml")
+    with pytest.raises(ConfigError, match=r"goal \(north 12 m, east 0 m\) is outside"):
+        run_episode(outside.resolve(episode_streams(0)), PilotConfig(), seed=0)
+
+    path = tmp_path / "target.yaml"
+    path.write_text(yaml.safe_dump(data), encoding="utf-8")
+    assert simbridge_main(["episode", "--scenario", str(path), "--seed", "3", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["target"] == [7.0, -5.0] and summary["reached"]

@@ -110,3 +110,34 @@ def test_unknown_name_lists_known_names():
 def test_default_scenario_is_embedded():
     spec = load_scenario(None)
     assert spec.kind is DisturbanceKind.SWIRL and math.isclose(spec.params["k"], 1.2)
+
+
+# --------------------------------------------------------------------------- target
+
+
+def test_target_key_defaults_to_the_origin_and_is_validated():
+    from simbridge.errors import ScenarioError
+    from simbridge.sim.scenario import parse_scenario
+
+    base = {"disturbance": {"type": "none"}, "initial_state": [1.0, 2.0, 0.0, 0.0]}
+    assert parse_scenario(base, source="s.yaml").target_ne_m == (0.0, 0.0)
+    spec = parse_scenario({**base, "target": [5, -3.5]}, source="s.yaml")
+    assert spec.target_ne_m == (5.0, -3.5)
+    assert spec.resolve(episode_streams(0)).as_dict()["target"] == [5.0, -3.5]
+    for bad in ([1.0], "north", [1.0, None], [1.0, float("nan")]):
+        with pytest.raises(ScenarioError, match=r"s\.yaml: target"):
+            parse_scenario({**base, "target": bad}, source="s.yaml")
+    with pytest.raises(ScenarioError, match="from the target"):
+        parse_scenario({**base, "target": [25.0, 0.0]}, source="s.yaml")
+
+
+def test_sampled_initial_states_keep_out_of_the_reach_radius_of_the_target():
+    from simbridge.sim.scenario import parse_scenario
+
+    spec = parse_scenario(
+        {"disturbance": {"type": "none"}, "target": [3.0, 3.0], "episode": {"reach_radius": 4.0}},
+        source="s.yaml",
+    )
+    for seed in range(30):
+        s0 = spec.resolve(episode_streams(seed)).initial_state
+        assert np.hypot(s0[0] - 3.0, s0[1] - 3.0) > 4.0
