@@ -195,7 +195,22 @@ def _run(args: argparse.Namespace) -> int:
     }
     attachments = {"companion.yaml": Path(args.config).read_bytes()} if args.config else {}
     recorder = _recorder(log_path, metadata=metadata, attachments=attachments)
-    runner = Runner(link, pilot, dt_s=config.dt_s, settings=settings, recorder=recorder)
+    from companion.navigator import MissionNavigator
+
+    navigator = MissionNavigator(
+        set_goal=pilot.set_goal,
+        target_system=settings.target_system,
+        target_component=settings.target_component,
+        say=lambda level, text: runner.say(level, text),
+    )
+    runner = Runner(
+        link,
+        pilot,
+        dt_s=config.dt_s,
+        settings=settings,
+        recorder=recorder,
+        navigator=navigator,
+    )
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: runner.request_stop())
     runner.say(

@@ -13,9 +13,13 @@ States (:class:`RunnerState`)::
   setpoint echoes that ``time_boot_ms`` (the lockstep frame counter).  A repeated observation
   (the vehicle resending while it waits) gets the cached setpoint again, never a second step.
   ODOMETRY and SIM_STATE never drive a step (SIM_STATE is truth; the companion never uses it).
-* PAUSED: someone else disarmed the vehicle or left GUIDED; we stop sending and do not fight
-  the operator; back to ACTIVE when it is armed in GUIDED again.  After a link loss or a vehicle
-  restart (``time_boot_ms`` going backwards) the whole handshake is redone.
+* Missions: with a :class:`~companion.navigator.MissionNavigator` the runner hands it every
+  message and each step's state estimate, and sends what it returns (mission download,
+  MISSION_ITEM_REACHED); the navigator moves the Pilot's goal.  AUTO (3) is flown like GUIDED.
+* PAUSED: someone else disarmed the vehicle or left GUIDED (or AUTO); we stop sending and do
+  not fight the operator; back to ACTIVE when it is armed in GUIDED (or AUTO) again.  After a
+  link loss or a vehicle restart (``time_boot_ms`` going backwards) the whole handshake is
+  redone.
 * Whenever control resumes after an interruption the Pilot is ``restart()``-ed so no sample of
   its identification window links across the gap.
 
@@ -68,8 +72,10 @@ __all__ = [
 TYPE_MASK_ACCEL = 0x0C3F
 TYPE_MASK_VELOCITY = 0x0DC7
 #: ArduSub custom modes.
+MODE_AUTO = 3
 MODE_GUIDED = 4
 MODE_MANUAL = 19
+_FLOWN_MODES = (MODE_GUIDED, MODE_AUTO)  # AUTO: we are the mission's navigator
 
 
 class SetpointMode(enum.StrEnum):
@@ -183,6 +189,7 @@ class Runner:
         recorder: Any = None,
         clock: Callable[[], float] = time.monotonic,
         say: Callable[[str, str], None] = _stderr,
+        navigator: Any = None,
     ) -> None:
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise ConfigError(f"dt_s: expected a positive number of seconds, got {dt_s}")
@@ -191,6 +198,7 @@ class Runner:
         self.dt_s = dt_s
         self.settings = settings or LinkSettings()
         self.recorder = recorder
+        self.navigator = navigator  # a MissionNavigator, or None
         self.recorder_stats: dict[str, Any] | None = None
         self.clock = clock
         self._say = say
@@ -296,6 +304,7 @@ class Runner:
             "recorder": self._recorder_stats(),
             # late_updates, skipped_updates, failed_updates (and started, applied, rejected)
             **dict(getattr(self.pilot, "update_counters", None) or {}),
+            **({} if self.navigator is None else {"mission_reached": list(self.navigator.reached)}),
         }
 
     def _recorder_stats(self) -> dict[str, Any] | None:
@@ -307,6 +316,8 @@ class Runner:
     # ------------------------------------------------------------------ messages
 
     def _on_message(self, msg: Message) -> None:
+        if self.navigator is not None:
+            self.link.send(*self.navigator.on_message(msg, self.clock()))
         if isinstance(msg, Heartbeat):
             self._on_heartbeat(msg)
         elif isinstance(msg, CommandAck):
@@ -327,7 +338,7 @@ class Runner:
         ):
             return
         self.vehicle = hb
-        guided = hb.armed and hb.custom_mode == MODE_GUIDED
+        guided = hb.armed and hb.custom_mode in _FLOWN_MODES
         if self.state is RunnerState.WAITING:
             self.say(
                 "info",
@@ -396,6 +407,9 @@ class Runner:
         setpoint = self._setpoint(t_ms, np.asarray(command, dtype=float), record)
         self.link.send(setpoint)
         latency = self.clock() - item.received_s
+        if self.navigator is not None:
+            estimate = np.asarray(record.state_estimate, dtype=float)[:2]
+            self.link.send(*self.navigator.on_estimate(estimate, t_ms / 1000.0))
         self._last_t_ms = t_ms
         self._cached_setpoint = setpoint
         self.steps += 1
@@ -466,6 +480,8 @@ class Runner:
             ),
             _HandshakeStep("arming", cmd(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)),
         ]
+        if self.vehicle is not None and self.vehicle.custom_mode == MODE_AUTO:
+            del self._steps[2]  # flying a mission: we navigate it in AUTO, not in GUIDED
         self.state = RunnerState.HANDSHAKE
         self.handshakes += 1
         self._send_step(self.clock())
@@ -490,6 +506,8 @@ class Runner:
 
     def _timers(self, now: float) -> None:
         s = self.settings
+        if self.navigator is not None:
+            self.link.send(*self.navigator.tick(now))
         if now >= self._next_heartbeat_s:
             self.link.send(
                 Heartbeat(
@@ -591,6 +609,7 @@ class Runner:
                     "time_boot_ms": t_ms,
                     "latency_s": latency_s,
                     "setpoint_mode": self.settings.setpoint_mode.value,
+                    **({} if self.navigator is None else {"mission": self.navigator.status()}),
                 },
             )
         except Exception as exc:  # noqa: BLE001

@@ -40,6 +40,18 @@ __all__ = [
     "Attitude",
     "GlobalPositionInt",
     "AutopilotVersion",
+    "MissionCount",
+    "MissionRequestInt",
+    "MissionRequestList",
+    "MissionItemInt",
+    "MissionAck",
+    "MissionClearAll",
+    "MissionCurrent",
+    "MissionItemReached",
+    "MissionSetCurrent",
+    "HomePosition",
+    "GpsGlobalOrigin",
+    "GLOBAL_FRAMES",
     "Other",
     "Message",
     "SIM_ORIGIN_DEG",
@@ -204,6 +216,117 @@ class AutopilotVersion:
     flight_sw_version: int = 0
 
 
+# --- the mission protocol (https://mavlink.io/en/services/mission.html); every request carries
+# its mission_type (MAV_MISSION_TYPE_MISSION 0, FENCE 1, RALLY 2).
+
+
+@dataclass(frozen=True, slots=True)
+class MissionCount:
+    target_system: int
+    target_component: int
+    count: int
+    mission_type: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class MissionRequestInt:
+    """MISSION_REQUEST_INT; the deprecated MISSION_REQUEST is decoded into this too (the
+    protocol answers both with MISSION_ITEM_INT)."""
+
+    target_system: int
+    target_component: int
+    seq: int
+    mission_type: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class MissionRequestList:
+    target_system: int
+    target_component: int
+    mission_type: int = 0
+
+
+#: Frames whose x, y are latitude, longitude (degrees x 1e7 in MISSION_ITEM_INT).
+GLOBAL_FRAMES = frozenset({0, 3, 5, 6})  # GLOBAL, GLOBAL_RELATIVE_ALT, and their _INT forms
+
+
+@dataclass(frozen=True, slots=True)
+class MissionItemInt:
+    """MISSION_ITEM_INT: ``x``, ``y`` are latitude, longitude in degrees x 1e7 for the global
+    frames (local frames: metres x 1e4), ``z`` the altitude in metres (up).  The deprecated
+    MISSION_ITEM (float x, y) is decoded into this with the same scaling."""
+
+    target_system: int
+    target_component: int
+    seq: int
+    frame: int
+    command: int
+    current: int = 0
+    autocontinue: int = 1
+    params: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    x: int = 0
+    y: int = 0
+    z: float = 0.0
+    mission_type: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class MissionAck:
+    target_system: int
+    target_component: int
+    type: int  # MAV_MISSION_RESULT
+    mission_type: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class MissionClearAll:
+    target_system: int
+    target_component: int
+    mission_type: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class MissionCurrent:
+    """MISSION_CURRENT: ``total`` excludes the home item (``seq == total`` on the last item);
+    ``mission_state`` is a MISSION_STATE, ``mission_mode`` 1 when in mission mode (AUTO)."""
+
+    seq: int
+    total: int = 0
+    mission_state: int = 0
+    mission_mode: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class MissionItemReached:
+    seq: int
+
+
+@dataclass(frozen=True, slots=True)
+class MissionSetCurrent:
+    target_system: int
+    target_component: int
+    seq: int
+
+
+@dataclass(frozen=True, slots=True)
+class HomePosition:
+    lat_e7: int
+    lon_e7: int
+    alt_mm: int = 0
+    x_m: float = 0.0  # home in the local NED frame
+    y_m: float = 0.0
+    z_m: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class GpsGlobalOrigin:
+    """GPS_GLOBAL_ORIGIN: the latitude, longitude of the local NED frame's origin."""
+
+    lat_e7: int
+    lon_e7: int
+    alt_mm: int = 0
+
+
 @dataclass(frozen=True, slots=True)
 class Other:
     """A valid message we do not model (e.g. PARAM_REQUEST_LIST); kept by name only."""
@@ -228,6 +351,17 @@ Message = (
     | Attitude
     | GlobalPositionInt
     | AutopilotVersion
+    | MissionCount
+    | MissionRequestInt
+    | MissionRequestList
+    | MissionItemInt
+    | MissionAck
+    | MissionClearAll
+    | MissionCurrent
+    | MissionItemReached
+    | MissionSetCurrent
+    | HomePosition
+    | GpsGlobalOrigin
     | Other
 )
 
@@ -237,16 +371,31 @@ _EARTH_RADIUS_M = 6378137.0
 _DEG_PER_M = 180.0 / (math.pi * _EARTH_RADIUS_M)
 
 
-def local_to_global_deg(north_m: float, east_m: float) -> tuple[float, float]:
-    lat0, lon0 = SIM_ORIGIN_DEG
+def local_to_global_deg(
+    north_m: float, east_m: float, origin_deg: tuple[float, float] = SIM_ORIGIN_DEG
+) -> tuple[float, float]:
+    """(north, east) metres around ``origin_deg`` -> (lat, lon) degrees (flat earth)."""
+    lat0, lon0 = origin_deg
     return lat0 + north_m * _DEG_PER_M, lon0 + east_m * _DEG_PER_M / math.cos(math.radians(lat0))
 
 
-def global_to_local_m(lat_deg: float, lon_deg: float) -> tuple[float, float]:
-    lat0, lon0 = SIM_ORIGIN_DEG
+def global_to_local_m(
+    lat_deg: float, lon_deg: float, origin_deg: tuple[float, float] = SIM_ORIGIN_DEG
+) -> tuple[float, float]:
+    """(lat, lon) degrees -> (north, east) metres around ``origin_deg`` (flat earth)."""
+    lat0, lon0 = origin_deg
     return (lat_deg - lat0) / _DEG_PER_M, (lon_deg - lon0) / _DEG_PER_M * math.cos(
         math.radians(lat0)
     )
+
+
+def _legacy_item(w: Any) -> MissionItemInt:
+    """MISSION_ITEM (float x, y) -> MissionItemInt with the _INT scaling of its frame."""
+    scale = 1e7 if w.frame in GLOBAL_FRAMES else 1e4
+    x, y = (round(v * scale) if math.isfinite(v) else 2**31 - 1 for v in (w.x, w.y))
+    return MissionItemInt(w.target_system, w.target_component, w.seq, w.frame, w.command,
+                          w.current, w.autocontinue, (w.param1, w.param2, w.param3, w.param4),
+                          x, y, w.z, w.mission_type)  # fmt: skip
 
 
 def _t3(a: Any, b: Any, c: Any) -> tuple[float, float, float]:
@@ -260,12 +409,27 @@ def _text(raw: Any) -> str:
 def _sim_state_args(msg: SimState) -> tuple[Any, ...]:
     lat, lon = local_to_global_deg(msg.x_m, msg.y_m)
     return (
-        1.0, 0.0, 0.0, 0.0,                         # q1..q4: level, heading north
-        0.0, 0.0, 0.0,                              # roll, pitch, yaw
-        msg.xacc_m_s2, msg.yacc_m_s2, 0.0, *_ZERO3,  # accelerations, gyros
-        lat, lon, 0.0, 0.0, 0.0,                    # position, alt, std devs
-        msg.vx_m_s, msg.vy_m_s, 0.0,                # vn, ve, vd
-        int(round(lat * 1e7)), int(round(lon * 1e7)),
+        1.0,
+        0.0,
+        0.0,
+        0.0,  # q1..q4: level, heading north
+        0.0,
+        0.0,
+        0.0,  # roll, pitch, yaw
+        msg.xacc_m_s2,
+        msg.yacc_m_s2,
+        0.0,
+        *_ZERO3,  # accelerations, gyros
+        lat,
+        lon,
+        0.0,
+        0.0,
+        0.0,  # position, alt, std devs
+        msg.vx_m_s,
+        msg.vy_m_s,
+        0.0,  # vn, ve, vd
+        int(round(lat * 1e7)),
+        int(round(lon * 1e7)),
     )
 
 
@@ -358,6 +522,49 @@ _CODECS: tuple[_Codec, ...] = (
            lambda m: (m.capabilities, m.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                       0, 0, 0),
            lambda w: AutopilotVersion(w.capabilities, w.flight_sw_version)),
+    _Codec("mission_count", MissionCount,
+           lambda m: (m.target_system, m.target_component, m.count, m.mission_type),
+           lambda w: MissionCount(w.target_system, w.target_component, w.count, w.mission_type)),
+    _Codec("mission_request_int", MissionRequestInt,
+           lambda m: (m.target_system, m.target_component, m.seq, m.mission_type),
+           lambda w: MissionRequestInt(w.target_system, w.target_component, w.seq,
+                                       w.mission_type)),
+    _Codec("mission_request", None, None,
+           lambda w: MissionRequestInt(w.target_system, w.target_component, w.seq,
+                                       w.mission_type)),
+    _Codec("mission_request_list", MissionRequestList,
+           lambda m: (m.target_system, m.target_component, m.mission_type),
+           lambda w: MissionRequestList(w.target_system, w.target_component, w.mission_type)),
+    _Codec("mission_item_int", MissionItemInt,
+           lambda m: (m.target_system, m.target_component, m.seq, m.frame, m.command, m.current,
+                      m.autocontinue, *m.params, m.x, m.y, m.z, m.mission_type),
+           lambda w: MissionItemInt(w.target_system, w.target_component, w.seq, w.frame,
+                                    w.command, w.current, w.autocontinue,
+                                    (w.param1, w.param2, w.param3, w.param4), w.x, w.y, w.z,
+                                    w.mission_type)),
+    _Codec("mission_item", None, None, _legacy_item),
+    _Codec("mission_ack", MissionAck,
+           lambda m: (m.target_system, m.target_component, m.type, m.mission_type),
+           lambda w: MissionAck(w.target_system, w.target_component, w.type, w.mission_type)),
+    _Codec("mission_clear_all", MissionClearAll,
+           lambda m: (m.target_system, m.target_component, m.mission_type),
+           lambda w: MissionClearAll(w.target_system, w.target_component, w.mission_type)),
+    _Codec("mission_current", MissionCurrent,
+           lambda m: (m.seq, m.total, m.mission_state, m.mission_mode),
+           lambda w: MissionCurrent(w.seq, w.total, w.mission_state, w.mission_mode)),
+    _Codec("mission_item_reached", MissionItemReached,
+           lambda m: (m.seq,),
+           lambda w: MissionItemReached(w.seq)),
+    _Codec("mission_set_current", MissionSetCurrent,
+           lambda m: (m.target_system, m.target_component, m.seq),
+           lambda w: MissionSetCurrent(w.target_system, w.target_component, w.seq)),
+    _Codec("home_position", HomePosition,
+           lambda m: (m.lat_e7, m.lon_e7, m.alt_mm, m.x_m, m.y_m, m.z_m, [1.0, 0.0, 0.0, 0.0],
+                      0.0, 0.0, 0.0),
+           lambda w: HomePosition(w.latitude, w.longitude, w.altitude, w.x, w.y, w.z)),
+    _Codec("gps_global_origin", GpsGlobalOrigin,
+           lambda m: (m.lat_e7, m.lon_e7, m.alt_mm),
+           lambda w: GpsGlobalOrigin(w.latitude, w.longitude, w.altitude)),
 )
 # fmt: on
 

@@ -7,6 +7,7 @@ wire's float32 quantisation to observations and commands, as MAVLink does).
 
 from __future__ import annotations
 
+import enum
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -22,13 +23,28 @@ from simbridge.errors import SimbridgeError
 from simbridge.sim.physics import TruthVehicle, stage_cost
 from simbridge.sim.scenario import Scenario, episode_streams
 
-__all__ = ["EpisodeResult", "EpisodeStepper", "run_episode", "percentiles_us", "STATE_BOX"]
+__all__ = [
+    "EpisodeResult",
+    "EpisodeStepper",
+    "Until",
+    "run_episode",
+    "percentiles_us",
+    "STATE_BOX",
+]
 
 #: The MPC's state box |x|,|y| <= 10 m, |v| <= 2 m/s, to report how often the truth leaves it.
 STATE_BOX = np.array([10.0, 10.0, 2.0, 2.0])
 #: A true velocity component above this multiple of the MPC's bound counts as a violation
 #: (0.5 % above: solver round-off at the bound is not one).
 VELOCITY_VIOLATION_RATIO = 1.005
+
+
+class Until(enum.StrEnum):
+    """When an episode ends by itself (``simbridge run --until``)."""
+
+    REACHED = "reached"  # within reach_radius of the target, or failed, or the step cap
+    MISSION = "mission"  # the mission is complete (``complete_mission``), or the step cap
+    NEVER = "never"  # only when stopped
 
 
 def percentiles_us(seconds: list[float] | np.ndarray) -> dict[str, float | None]:
@@ -133,9 +149,16 @@ class EpisodeStepper:
     """
 
     def __init__(
-        self, scenario: Scenario, *, noise_rng: np.random.Generator, wire_float32: bool = True
+        self,
+        scenario: Scenario,
+        *,
+        noise_rng: np.random.Generator,
+        wire_float32: bool = True,
+        until: Until = Until.REACHED,
     ) -> None:
         self.scenario = scenario
+        self.until = Until(until)
+        self.mission_complete = False
         self.truth = TruthVehicle(scenario, noise_rng=noise_rng)
         self._quant = _q32 if wire_float32 else (lambda x: np.asarray(x, dtype=float))
         self.n = 0
@@ -154,15 +177,28 @@ class EpisodeStepper:
 
     @property
     def done(self) -> bool:
+        until = self.until
+        if until is Until.NEVER:
+            return False
+        if until is Until.MISSION:
+            return self.mission_complete or self.n >= self.scenario.max_steps
         return self.reached or self.failed or self.n >= self.scenario.max_steps
 
     @property
     def end_reason(self) -> str | None:
+        if not self.done:
+            return None
+        if self.until is Until.MISSION:
+            return "mission_complete" if self.mission_complete else "step_cap"
         if self.reached:
             return "reached"
         if self.failed:
             return "failed"
-        return "step_cap" if self.n >= self.scenario.max_steps else None
+        return "step_cap"
+
+    def complete_mission(self) -> None:
+        """The vehicle's mission is complete: with ``until=mission`` the episode ends."""
+        self.mission_complete = True
 
     def observe(self) -> np.ndarray:
         """o_n ``(4,)``, drawn once per step (repeated calls return the same draw)."""
@@ -198,7 +234,7 @@ class EpisodeStepper:
         dist = self.truth.distance_m
         if dist < self.scenario.reach_radius_m:
             self.reached = True
-        elif dist >= self.scenario.fail_distance_m:
+        elif dist >= self.scenario.fail_distance_m and self.until is Until.REACHED:
             self.failed = True
         return s_next.copy()
 

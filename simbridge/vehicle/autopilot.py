@@ -26,6 +26,14 @@ POSITION_TARGET_LOCAL_NED.  Failsafes: no valid setpoint for ``setpoint_timeout_
 thrust, system_status CRITICAL, STATUSTEXT; no companion heartbeat for ``heartbeat_timeout_s``
 -> disarm.
 
+Missions (:mod:`simbridge.vehicle.mission` keeps them): the mission protocol with a ground
+station, HOME_POSITION and GPS_GLOBAL_ORIGIN (the local origin) every telemetry period,
+MISSION_CURRENT then and on every change.  MAV_CMD_MISSION_START (or AUTO, custom mode 3)
+starts the mission; the companion, as the navigator, flies it with setpoints (accepted in AUTO
+as in GUIDED) and reports each item with MISSION_ITEM_REACHED; the vehicle then broadcasts
+MISSION_ITEM_REACHED and the next MISSION_CURRENT, as ArduSub does.  ``until=mission`` ends the
+episode when the last item is reached.
+
 Size: one module on purpose. The vehicle is one state machine (modes, arming, failsafes,
 streams, lockstep and real-time stepping) over one set of fields; split up, each part would reach
 into the others' state.
@@ -44,14 +52,25 @@ import numpy as np
 from companion.mavlink.link import Inbound, MavlinkLink
 from companion.mavlink.messages import (
     MAV,
+    SIM_ORIGIN_DEG,
     Attitude,
     AutopilotVersion,
     CommandAck,
     CommandLong,
     GlobalPositionInt,
+    GpsGlobalOrigin,
     Heartbeat,
+    HomePosition,
     LocalPositionNed,
     Message,
+    MissionAck,
+    MissionClearAll,
+    MissionCount,
+    MissionItemInt,
+    MissionItemReached,
+    MissionRequestInt,
+    MissionRequestList,
+    MissionSetCurrent,
     Odometry,
     PositionTargetLocalNed,
     SetMode,
@@ -62,15 +81,29 @@ from companion.mavlink.messages import (
     SystemTime,
     local_to_global_deg,
 )
+from companion.nav.navigation import AreaConfig
 from simbridge.errors import SimbridgeError
 from simbridge.sim.episode import EpisodeStepper, percentiles_us
 from simbridge.sim.physics import ACTUATOR_LIMIT_M_S2
+from simbridge.vehicle.mission import MissionState, MissionStore
 
 __all__ = ["VehicleSettings", "EpisodeStepper", "Vehicle", "MODE_GUIDED", "MODE_MANUAL"]
 
+MODE_AUTO = 3
 MODE_GUIDED = 4
 MODE_MANUAL = 19
-_MODE_NAMES = {MODE_GUIDED: "GUIDED", MODE_MANUAL: "MANUAL"}
+_MODE_NAMES = {MODE_AUTO: "AUTO", MODE_GUIDED: "GUIDED", MODE_MANUAL: "MANUAL"}
+#: Modes in which the companion's setpoints drive the vehicle (AUTO: it is the navigator).
+_CONTROL_MODES = (MODE_GUIDED, MODE_AUTO)
+_MISSION_MESSAGES = (
+    MissionCount,
+    MissionItemInt,
+    MissionRequestList,
+    MissionRequestInt,
+    MissionClearAll,
+    MissionAck,
+    MissionSetCurrent,
+)
 _TYPE_MASK_ACCEL = 0x003F  # after clearing the yaw bits 0x0C00
 _TYPE_MASK_VELOCITY = 0x01C7
 _YAW_BITS = 0x0C00
@@ -84,6 +117,9 @@ _WALL_STREAMS = (
     MAV.MAVLINK_MSG_ID_SYSTEM_TIME,
     MAV.MAVLINK_MSG_ID_ATTITUDE,
     MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    MAV.MAVLINK_MSG_ID_HOME_POSITION,
+    MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
+    MAV.MAVLINK_MSG_ID_MISSION_CURRENT,
 )
 
 
@@ -153,9 +189,11 @@ class Vehicle:
         clock: Callable[[], float] = time.monotonic,
         say: Callable[[str, str], None] = _stdout,
         epoch_unix_us: int | None = None,
+        mission: MissionStore | None = None,
     ) -> None:
         self.link = link
         self.stepper = stepper
+        self.mission = mission or MissionStore(home_deg=SIM_ORIGIN_DEG, area=AreaConfig())
         self.settings = s = settings or VehicleSettings()
         self.recorder = recorder
         self.clock = clock
@@ -267,6 +305,8 @@ class Vehicle:
             "handler_errors": self.handler_errors,
             "link": self.link.counters.as_dict(),
             "box_violation_steps": st.box_violation_steps,
+            "until": st.until.value,
+            "mission": self.mission.summary(),
             "answer_latency_us": percentiles_us(self.answer_s),
             "wall_s": wall,
             "steps_per_s": st.n / wall if wall > 0 else None,
@@ -291,6 +331,11 @@ class Vehicle:
         elif isinstance(msg, SetMode):
             result = self._set_mode(msg.base_mode, msg.custom_mode, now)
             self._ack(item, MAV.MAVLINK_MSG_ID_SET_MODE, result)
+        elif isinstance(msg, _MISSION_MESSAGES):
+            sender = (item.system_id, item.component_id)
+            self._out.extend(self.mission.handle(msg, sender, now, auto=self.mode == MODE_AUTO))
+        elif isinstance(msg, MissionItemReached) and item.system_id == self.settings.system_id:
+            self._on_item_reached(msg.seq, now)  # our companion, the navigator, got there
 
     def _ack(self, item: Inbound, command: int, result: int) -> None:
         self._out.append(CommandAck(command, result, item.system_id, item.component_id))
@@ -318,6 +363,18 @@ class Vehicle:
             )
             self._send_requested(_as_int(p[0]))
             return
+        elif c == MAV.MAV_CMD_MISSION_START:
+            result = self._start_mission(_as_int(p[0]), now)
+        elif c == MAV.MAV_CMD_DO_SET_MISSION_CURRENT:
+            seq = _as_int(p[0])
+            out = self.mission.set_current(-1 if seq is None else seq, auto=self.mode == MODE_AUTO)
+            self._out.extend(out)
+            ok = out and not isinstance(out[0], StatusText)
+            result = MAV.MAV_RESULT_ACCEPTED if ok else MAV.MAV_RESULT_DENIED
+        elif c == MAV.MAV_CMD_GET_HOME_POSITION:
+            self._ack(item, c, MAV.MAV_RESULT_ACCEPTED)
+            self._send_requested(MAV.MAVLINK_MSG_ID_HOME_POSITION)
+            return
         elif c == MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._ack(item, c, MAV.MAV_RESULT_ACCEPTED)
             self._send_requested(MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
@@ -330,8 +387,16 @@ class Vehicle:
         if base_mode is None or not base_mode & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return MAV.MAV_RESULT_DENIED
         if custom_mode not in _MODE_NAMES:
-            self.event("warning", f"mode {custom_mode} not supported (MANUAL 19, GUIDED 4)")
+            self.event("warning", f"mode {custom_mode} not supported (MANUAL 19, GUIDED 4, AUTO 3)")
             return MAV.MAV_RESULT_DENIED
+        if custom_mode == MODE_AUTO and self.mode != MODE_AUTO:
+            ok, text = self.mission.start()  # entering AUTO starts (or resumes) the mission
+            self.event("info" if ok else "warning", text if ok else f"AUTO refused: {text}")
+            if not ok:
+                return MAV.MAV_RESULT_DENIED
+            self._out.append(self.mission.current_message(auto=True))
+        elif custom_mode != MODE_AUTO and self.mode == MODE_AUTO:
+            self.mission.leave_auto()
         if custom_mode != self.mode:
             self.mode = custom_mode
             self._control_since_s = now
@@ -359,6 +424,41 @@ class Vehicle:
             return MAV.MAV_RESULT_ACCEPTED
         return MAV.MAV_RESULT_DENIED
 
+    def _start_mission(self, first: int | None, now: float) -> int:
+        """MAV_CMD_MISSION_START: (re)start at ``first`` (0: the first item) and switch to
+        AUTO, as ArduSub does."""
+        if self.stepper.done:
+            self.event("warning", "mission start refused: the episode is over")
+            return MAV.MAV_RESULT_DENIED
+        if self.mode == MODE_AUTO:
+            self.mission.leave_auto()
+        ok, text = self.mission.start(first or 0)
+        self.event("info" if ok else "warning", text if ok else f"mission start refused: {text}")
+        if not ok:
+            return MAV.MAV_RESULT_DENIED
+        if self.mode != MODE_AUTO:
+            self.mode = MODE_AUTO
+            self._control_since_s = now
+            self.event("info", "mode AUTO")
+            self._next_heartbeat_s = now
+        self._out.append(self.mission.current_message(auto=True))
+        return MAV.MAV_RESULT_ACCEPTED
+
+    def _on_item_reached(self, seq: int, now: float) -> None:
+        out = self.mission.item_reached(seq, auto=self.mode == MODE_AUTO)
+        if not out:
+            return
+        self._out.extend(out)
+        wp = self.mission.waypoint(seq)
+        s = self.stepper.truth.state
+        if wp is not None:
+            miss = math.hypot(s[0] - wp.north_m, s[1] - wp.east_m)
+            self.event("info", f"Reached item #{seq} ({miss:.2f} m off)")
+        if self.mission.state is MissionState.COMPLETE and not self.stepper.done:
+            self.stepper.complete_mission()
+            if self.stepper.done:
+                self._finish(now)
+
     def _set_interval(self, msg_id: int | None, interval_us: float) -> int:
         if msg_id is None or not math.isfinite(interval_us):
             return MAV.MAV_RESULT_DENIED
@@ -384,7 +484,7 @@ class Vehicle:
         if parsed is None:
             self.link.counters.rejected_setpoint += 1
             return
-        if not (self.armed and self.mode == MODE_GUIDED) or self.stepper.done:
+        if not (self.armed and self.mode in _CONTROL_MODES) or self.stepper.done:
             self.setpoints_ignored += 1
             return
         if self.settings.lockstep and sp.time_boot_ms > self.t_ms:
@@ -499,16 +599,20 @@ class Vehicle:
         st.advance(u)
         self._record(n, t_ms, state, st.truth.last_field.copy(), st.commands[-1], noise)
         if st.done:
-            # the terminal state s_N (no command follows): with it the truth log's cost is the
-            # episode's and `companion inspect --truth` sees the target reached
-            s_end = st.truth.state.copy()
-            self._record(st.n, self.t_ms, s_end, st.truth.field_at(s_end), np.zeros(2), np.zeros(4))
-            self._end(now)
+            self._finish(now)
             return
         st.observe()
         self._out.extend(self._step_messages())
         self._new_observation = True
         self._next_resend_s = now + self.settings.resend_period_s
+
+    def _finish(self, now: float) -> None:
+        # the terminal state s_N (no command follows): with it the truth log's cost is the
+        # episode's and `companion inspect --truth` sees the target reached
+        st = self.stepper
+        s_end = st.truth.state.copy()
+        self._record(st.n, self.t_ms, s_end, st.truth.field_at(s_end), np.zeros(2), np.zeros(4))
+        self._end(now)
 
     def _end(self, now: float) -> None:
         st = self.stepper
@@ -517,6 +621,7 @@ class Vehicle:
             "reached": "reached the target",
             "failed": "FAILED (too far)",
             "step_cap": "hit the step cap",
+            "mission_complete": "completed the mission",
         }[st.end_reason or "step_cap"]
         self.event("info", f"episode over: {what} after {st.n} steps, cost {st.cost:.0f}")
         if self.armed:
@@ -531,7 +636,7 @@ class Vehicle:
 
     def _timers(self, now: float) -> None:
         s = self.settings
-        controlling = self.armed and self.mode == MODE_GUIDED and not self.stepper.done
+        controlling = self.armed and self.mode in _CONTROL_MODES and not self.stepper.done
         if controlling and not self.failsafe:
             since = max(self._last_setpoint_s, self._control_since_s)
             if now - since > s.setpoint_timeout_s:
@@ -553,6 +658,7 @@ class Vehicle:
             )
         if self.started and not s.lockstep and not self.stepper.done and now >= self._next_step_s:
             self._tick(now)
+        self._out.extend(self.mission.tick(now))
         if now >= self._next_heartbeat_s:
             self._out.append(self._heartbeat())
             self._next_heartbeat_s = now + s.heartbeat_period_s
@@ -567,7 +673,7 @@ class Vehicle:
 
     def _tick(self, now: float) -> None:
         """Real time: integrate one step with whatever applies now."""
-        controlling = self.armed and self.mode == MODE_GUIDED and not self.failsafe
+        controlling = self.armed and self.mode in _CONTROL_MODES and not self.failsafe
         sp = self._latest if controlling else None
         if controlling and (sp is None or sp.t_ms != self.t_ms):
             self.missing_setpoints += 1
@@ -625,7 +731,7 @@ class Vehicle:
             | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED
             | MAV.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         )
-        if self.mode == MODE_GUIDED:
+        if self.mode in _CONTROL_MODES:
             base |= MAV.MAV_MODE_FLAG_GUIDED_ENABLED
         if self.armed:
             base |= MAV.MAV_MODE_FLAG_SAFETY_ARMED
@@ -684,6 +790,13 @@ class Vehicle:
             )
         if mid == MAV.MAVLINK_MSG_ID_ATTITUDE:
             return Attitude(t_ms, 0.0, 0.0, math.atan2(obs[3], obs[2]))
+        if mid == MAV.MAVLINK_MSG_ID_MISSION_CURRENT:
+            return self.mission.current_message(auto=self.mode == MODE_AUTO)
+        if mid in (MAV.MAVLINK_MSG_ID_HOME_POSITION, MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN):
+            lat, lon = (round(v * 1e7) for v in self.mission.home_deg)
+            if mid == MAV.MAVLINK_MSG_ID_HOME_POSITION:
+                return HomePosition(lat, lon)
+            return GpsGlobalOrigin(lat, lon)
         lat, lon = local_to_global_deg(obs[0], obs[1])
         heading = round(math.degrees(math.atan2(obs[3], obs[2])) % 360 * 100) % 36000
         return GlobalPositionInt(

@@ -89,6 +89,25 @@ def _add_run(sub: Any) -> None:
         default=0.3,
         help="s to keep answering after the episode ends (default 0.3)",
     )
+    p.add_argument(
+        "--until",
+        choices=["reached", "mission", "never"],
+        default="reached",
+        help="reached: end within the scenario's reach radius of its target, or on failure "
+        "(default); mission: end when the uploaded mission is complete; never: run until "
+        "stopped (SIGINT/SIGTERM); reached and mission also end at the step cap",
+    )
+    p.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        help="step cap (default: the scenario's episode.max_steps, 500)",
+    )
+    p.add_argument(
+        "--config",
+        default=None,
+        help="companion YAML whose navigation.area bounds uploaded missions (default +-10 m)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
@@ -115,17 +134,29 @@ def _truth_recorder(
 
 
 def _run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     import yaml
 
     from companion.mavlink.link import MavlinkLink, load_signing_key
+    from companion.mavlink.messages import SIM_ORIGIN_DEG
     from companion.mavlink.transport import open_transport, parse_endpoint
+    from companion.nav.config import load_pilot_config
+    from simbridge.sim.episode import Until
     from simbridge.sim.scenario import episode_streams, load_scenario, observation_noise
     from simbridge.vehicle.autopilot import EpisodeStepper, Vehicle, VehicleSettings
+    from simbridge.vehicle.mission import MissionStore
 
     spec = load_scenario(args.scenario)
     noise = observation_noise(spec, args.observation)
     streams = episode_streams(args.seed)
     scenario = spec.resolve(streams, noise_std=noise)
+    if args.max_steps is not None:
+        if args.max_steps < 1:
+            raise SimbridgeError(f"--max-steps: expected an integer >= 1, got {args.max_steps}")
+        scenario = replace(scenario, max_steps=args.max_steps)
+    area = load_pilot_config(args.config).navigation.area
+    mission = MissionStore(home_deg=SIM_ORIGIN_DEG, area=area, system_id=1, component_id=1)
     settings = VehicleSettings(
         lockstep=args.lockstep,
         setpoint_timeout_s=args.setpoint_timeout,
@@ -154,6 +185,7 @@ def _run(args: argparse.Namespace) -> int:
         "reach_radius_m": str(scenario.reach_radius_m),
         "outputs": ", ".join(map(str, endpoints)),
         "signing": "on" if key else "off",
+        "until": args.until,
     }
     attachments = {"scenario.yaml": yaml.safe_dump(scenario.as_dict()).encode("utf-8")}
     recorder, log_path = _truth_recorder(
@@ -161,10 +193,11 @@ def _run(args: argparse.Namespace) -> int:
     )
     vehicle = Vehicle(
         link,
-        EpisodeStepper(scenario, noise_rng=streams.noise),
+        EpisodeStepper(scenario, noise_rng=streams.noise, until=Until(args.until)),
         settings=settings,
         recorder=recorder,
         epoch_unix_us=epoch_us,
+        mission=mission,
     )
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, _frame: vehicle.request_stop(signal.Signals(signum).name))
@@ -198,6 +231,10 @@ def format_run(s: dict[str, Any]) -> str:
     )
     link = s["link"]
     rate = f", {s['steps_per_s']:.0f} steps/s" if s.get("steps_per_s") else ""
+    m = s.get("mission") or {}
+    if s.get("until") == "mission" or m.get("items"):
+        done = "complete" if m.get("complete") else "not complete"
+        outcome += f"; mission {done}, {m.get('reached_items', 0)} of {m.get('items', 0)} items"
     return "\n".join(
         [
             f"run {s['scenario']} ({s['mode']}): {outcome} after {s['steps']} steps, "
@@ -296,6 +333,7 @@ def run_pair(
         *logs,
         *key,
         *(["--lockstep"] if lockstep else []),
+        *(["--config", config] if config else []),
         *(extra_vehicle or []),
     ]
     env = _child_env()

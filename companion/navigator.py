@@ -1,0 +1,242 @@
+"""The companion as the mission's navigator: the vehicle keeps the mission, we fly it.
+
+:class:`MissionNavigator` watches what the vehicle says and drives the Pilot's goal:
+
+* the vehicle in AUTO (HEARTBEAT custom mode 3), or its MISSION_CURRENT turning ACTIVE, or a
+  change of the mission's size: download the mission (:class:`~companion.mavlink.mission.
+  MissionDownload`, exactly as a ground station does);
+* GPS_GLOBAL_ORIGIN (HOME_POSITION until it comes) is the local frame's origin: the items'
+  latitude, longitude become (north, east) metres;
+* the goal is the vehicle's current item (MISSION_CURRENT.seq) while the mission is ACTIVE or
+  COMPLETE (after the last item the goal stays: the vehicle holds station there);
+* within the item's acceptance radius (param2; 0 means ``default_radius_m``) of the state
+  estimate for its hold time (param1, on the vehicle's clock ``time_boot_ms``) the item is
+  reached: we send MISSION_ITEM_REACHED(seq) to the vehicle (again every ``resend_s`` until its
+  MISSION_CURRENT moves on), and the vehicle broadcasts it and the next MISSION_CURRENT.
+
+Pure apart from the ``set_goal`` and ``say`` callables: messages in, messages out, times passed
+in.  Items that are not MAV_CMD_NAV_WAYPOINT in a global frame, or outside our operating area,
+are not flown: the navigator says so and holds its current goal.  z (depth) is not ours: the
+vehicle's depth hold keeps it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from companion.errors import GoalOutsideArea
+from companion.mavlink.messages import (
+    GLOBAL_FRAMES,
+    MAV,
+    GpsGlobalOrigin,
+    Heartbeat,
+    HomePosition,
+    Message,
+    MissionAck,
+    MissionCount,
+    MissionCurrent,
+    MissionItemInt,
+    MissionItemReached,
+    global_to_local_m,
+)
+from companion.mavlink.mission import DownloadState, MissionDownload
+
+__all__ = ["MissionWaypoint", "MissionNavigator", "MODE_AUTO"]
+
+#: ArduSub's AUTO custom mode.
+MODE_AUTO = 3
+_ACTIVE = MAV.MISSION_STATE_ACTIVE
+_COMPLETE = MAV.MISSION_STATE_COMPLETE
+
+
+@dataclass(frozen=True)
+class MissionWaypoint:
+    """One flown item in the local NED frame."""
+
+    seq: int
+    north_m: float
+    east_m: float
+    acceptance_radius_m: float
+    hold_s: float
+
+
+class MissionNavigator:
+    """See the module docstring.  ``set_goal((north, east))`` moves the Pilot's goal."""
+
+    def __init__(
+        self,
+        *,
+        set_goal: Callable[[tuple[float, float]], None],
+        target_system: int = 1,
+        target_component: int = 1,
+        say: Callable[[str, str], None] = lambda level, text: None,
+        default_radius_m: float = 1.0,
+        resend_s: float = 0.5,
+    ) -> None:
+        self._set_goal = set_goal
+        self._say = say
+        self.default_radius_m = default_radius_m
+        self.resend_s = resend_s
+        self.download = MissionDownload(
+            target_system=target_system, target_component=target_component
+        )
+        self.origin_deg: tuple[float, float] | None = None
+        self._origin_from_home = True
+        self._raw: list[MissionItemInt] = []
+        self.waypoints: dict[int, MissionWaypoint] = {}
+        self.total: int | None = None  # items after home, as downloaded
+        self.current: int | None = None  # the vehicle's current item
+        self.mission_state = 0
+        self.auto = False
+        self.goal_seq: int | None = None  # the item our goal is on
+        self._arrived_t_s: float | None = None
+        self._reported: tuple[int, float] | None = None  # (seq, t_s) of our last report
+        self._refused: set[int] = set()
+        self.reached: list[int] = []
+
+    # ------------------------------------------------------------------ inputs
+
+    def on_message(self, msg: Message, now_s: float) -> list[Message]:
+        out: list[Message] = []
+        if isinstance(msg, Heartbeat):
+            auto = msg.custom_mode == MODE_AUTO
+            if auto and not self.auto:
+                out += self._download(now_s, "the vehicle is in AUTO")
+            self.auto = auto
+        elif isinstance(msg, MissionCurrent):
+            started = msg.mission_state == _ACTIVE and self.mission_state != _ACTIVE
+            changed = (
+                msg.mission_state == _ACTIVE
+                and self.total is not None
+                and (msg.total != self.total)
+            )
+            self.mission_state = msg.mission_state
+            if msg.seq != self.current or started:
+                self._arrived_t_s = None
+                self._reported = None
+            self.current = msg.seq
+            if (started or changed) and not self.download.busy:
+                out += self._download(now_s, "the mission started" if started else "new mission")
+            self._update_goal()
+        elif isinstance(msg, GpsGlobalOrigin | HomePosition):
+            from_home = isinstance(msg, HomePosition)
+            if from_home and self.origin_deg is not None and not self._origin_from_home:
+                return out  # GPS_GLOBAL_ORIGIN is the local frame's origin; home only until then
+            origin = (msg.lat_e7 * 1e-7, msg.lon_e7 * 1e-7)
+            if origin != self.origin_deg:
+                self.origin_deg = origin
+                self._origin_from_home = from_home
+                self._convert()
+        elif isinstance(msg, MissionCount | MissionItemInt | MissionAck):
+            out += self.download.handle(msg, now_s)
+            self._after_download()
+        return out
+
+    def on_estimate(self, position_ne_m: np.ndarray, t_s: float) -> list[Message]:
+        """After a Pilot step: the state estimate ``(2,)`` at vehicle time ``t_s``."""
+        seq = self.goal_seq
+        if self.mission_state != _ACTIVE or seq is None or seq != self.current:
+            return []
+        wp = self.waypoints[seq]
+        if self._reported is not None and self._reported[0] == seq:
+            if t_s - self._reported[1] >= self.resend_s:  # the vehicle did not move on yet
+                self._reported = (seq, t_s)
+                return [MissionItemReached(seq)]
+            return []
+        distance = math.hypot(position_ne_m[0] - wp.north_m, position_ne_m[1] - wp.east_m)
+        if self._arrived_t_s is None:
+            if distance > wp.acceptance_radius_m:
+                return []
+            self._arrived_t_s = t_s
+        if t_s - self._arrived_t_s + 1e-9 < wp.hold_s:
+            return []
+        self._reported = (seq, t_s)
+        self.reached.append(seq)
+        self._say(
+            "info", f"mission item {seq} reached ({distance:.2f} m off), held {wp.hold_s:g} s"
+        )
+        return [MissionItemReached(seq)]
+
+    def tick(self, now_s: float) -> list[Message]:
+        out = self.download.tick(now_s)
+        if out and self.download.state is DownloadState.FAILED:
+            self._say("warning", f"mission download failed: {self.download.failed}")
+        return out
+
+    # ------------------------------------------------------------------ state for logs
+
+    def status(self) -> dict[str, Any]:
+        """Plain values for the log: the waypoints (seq, north, east, radius), the current item
+        and the goal's item."""
+        return {
+            "waypoints": [
+                [w.seq, w.north_m, w.east_m, w.acceptance_radius_m]
+                for w in sorted(self.waypoints.values(), key=lambda w: w.seq)
+            ],
+            "current": self.current,
+            "goal_seq": self.goal_seq,
+            "state": self.mission_state,
+        }
+
+    # ------------------------------------------------------------------ internals
+
+    def _download(self, now_s: float, why: str) -> list[Message]:
+        self._say("info", f"{why}: downloading the mission")
+        return self.download.start(now_s)
+
+    def _after_download(self) -> None:
+        d = self.download
+        if d.state is DownloadState.DONE:
+            d.state = DownloadState.IDLE
+            self._raw = list(d.items)
+            self.total = max(len(self._raw) - 1, 0)
+            self._refused = set()
+            self._convert()
+            self._say("info", f"mission downloaded: {self.total} items after home")
+        elif d.state is DownloadState.FAILED:
+            self._say("warning", f"mission download failed: {d.failed}")
+            d.state = DownloadState.IDLE
+
+    def _convert(self) -> None:
+        if self.origin_deg is None:
+            return
+        self.waypoints = {}
+        for item in self._raw[1:]:  # item 0 is home
+            if item.command != MAV.MAV_CMD_NAV_WAYPOINT or item.frame not in GLOBAL_FRAMES:
+                self._refuse(item.seq, f"command {item.command} in frame {item.frame}")
+                continue
+            north, east = global_to_local_m(item.x * 1e-7, item.y * 1e-7, self.origin_deg)
+            radius = float(item.params[1]) if item.params[1] > 0 else self.default_radius_m
+            self.waypoints[item.seq] = MissionWaypoint(
+                item.seq, north, east, radius, max(float(item.params[0]), 0.0)
+            )
+        self.goal_seq = None
+        self._update_goal()
+
+    def _update_goal(self) -> None:
+        seq = self.current
+        if self.mission_state not in (_ACTIVE, _COMPLETE) or seq is None:
+            return
+        if seq == self.goal_seq or seq not in self.waypoints:
+            return
+        wp = self.waypoints[seq]
+        try:
+            self._set_goal((wp.north_m, wp.east_m))
+        except GoalOutsideArea as exc:
+            self._refuse(seq, str(exc))
+            return
+        self.goal_seq = seq
+        self._arrived_t_s = None
+        self._say(
+            "info", f"mission item {seq}: goal north {wp.north_m:.2f} m, east {wp.east_m:.2f} m"
+        )
+
+    def _refuse(self, seq: int, why: str) -> None:
+        if seq not in self._refused:
+            self._refused.add(seq)
+            self._say("warning", f"mission item {seq} not flown ({why}): holding the last goal")

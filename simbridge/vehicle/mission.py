@@ -1,0 +1,354 @@
+"""The vehicle's mission store and mission state, as an ArduSub autopilot keeps them.
+
+Pure: :class:`MissionStore` takes typed messages (``handle``), the time (``tick``) and the
+vehicle's mission commands (``start``, ``item_reached``, ``set_current``, ``leave_auto``) and
+returns the messages to send; no sockets, no clock of its own.  The MAVLink vehicle
+(:mod:`simbridge.vehicle.autopilot`) feeds it.
+
+The protocol (https://mavlink.io/en/services/mission.html), for ``mission_type`` MISSION:
+
+* upload: MISSION_COUNT -> MISSION_REQUEST_INT 0..count-1 (each re-requested every
+  ``item_timeout_s``, ``retries`` times) -> MISSION_ACK.  Items go to a staging list; the stored
+  mission is replaced only when the last item is accepted.  A bad item ends the upload with the
+  matching MAV_MISSION_RESULT and the previous mission kept; so does a timeout (the vehicle
+  sends MAV_MISSION_OPERATION_CANCELLED) or a MISSION_ACK from the uploader mid-way.  An item
+  with the wrong seq is dropped and the expected one re-requested.  MISSION_COUNT 0 clears.
+* download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT (or MISSION_REQUEST)
+  -> MISSION_ITEM_INT.
+* MISSION_CLEAR_ALL -> MISSION_ACK ACCEPTED.  Fence and rally lists are empty: their downloads
+  get count 0, uploads of more than 0 items MAV_MISSION_UNSUPPORTED.
+
+As ArduPilot: item 0 is home (not validated on upload, returned as the current home on
+download, never flown); ``MISSION_CURRENT.total`` is the number of items after it.  Accepted
+items: MAV_CMD_NAV_WAYPOINT in MAV_FRAME_GLOBAL(_INT) or GLOBAL_RELATIVE_ALT(_INT), positions
+relative to home; param1 hold time (s, >= 0), param2 acceptance radius (m, >= 0; 0 means
+``default_radius_m``).  Rejections: another command MAV_MISSION_UNSUPPORTED, another frame
+MAV_MISSION_UNSUPPORTED_FRAME, latitude (north) outside the area MAV_MISSION_INVALID_PARAM5_X,
+longitude (east) MAV_MISSION_INVALID_PARAM6_Y, a bad hold or radius INVALID_PARAM1 / PARAM2.
+The altitude (z) is not checked: the Pilot is 2-D and depth is the vehicle's depth hold.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, replace
+
+from companion.mavlink.messages import (
+    GLOBAL_FRAMES,
+    MAV,
+    Message,
+    MissionAck,
+    MissionClearAll,
+    MissionCount,
+    MissionCurrent,
+    MissionItemInt,
+    MissionItemReached,
+    MissionRequestInt,
+    MissionRequestList,
+    MissionSetCurrent,
+    StatusText,
+    global_to_local_m,
+)
+from companion.nav.navigation import AreaConfig
+from simbridge.errors import SimbridgeError
+
+__all__ = ["MissionState", "Waypoint", "MissionStore", "MissionSettings"]
+
+_MISSION = MAV.MAV_MISSION_TYPE_MISSION
+_FLOWN_COMMANDS = frozenset({MAV.MAV_CMD_NAV_WAYPOINT})
+
+
+class MissionState(enum.IntEnum):
+    """MISSION_STATE of MISSION_CURRENT."""
+
+    NO_MISSION = MAV.MISSION_STATE_NO_MISSION
+    NOT_STARTED = MAV.MISSION_STATE_NOT_STARTED
+    ACTIVE = MAV.MISSION_STATE_ACTIVE
+    PAUSED = MAV.MISSION_STATE_PAUSED
+    COMPLETE = MAV.MISSION_STATE_COMPLETE
+
+
+@dataclass(frozen=True)
+class MissionSettings:
+    """Timeouts of the upload (the protocol's recommendations) and the default radius."""
+
+    item_timeout_s: float = 0.25
+    retries: int = 5
+    default_radius_m: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("item_timeout_s", "default_radius_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise SimbridgeError(f"mission {name}: expected a positive number, got {value!r}")
+        if self.retries < 1:
+            raise SimbridgeError(f"mission retries: expected >= 1, got {self.retries}")
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """A stored MAV_CMD_NAV_WAYPOINT in the local NED frame (metres from home)."""
+
+    seq: int
+    north_m: float
+    east_m: float
+    hold_s: float
+    acceptance_radius_m: float
+
+
+@dataclass
+class _Upload:
+    partner: tuple[int, int]  # (system, component) of the uploader
+    count: int
+    items: list[MissionItemInt]
+    requested_s: float
+    tries: int
+
+
+class MissionStore:
+    """One vehicle's mission (items 0..count-1, 0 = home) and its state; see the module doc."""
+
+    def __init__(
+        self,
+        *,
+        home_deg: tuple[float, float],
+        area: AreaConfig,
+        settings: MissionSettings | None = None,
+        system_id: int = 1,
+        component_id: int = 1,
+    ) -> None:
+        self.home_deg = home_deg
+        self.area = area
+        self.settings = settings or MissionSettings()
+        self.system_id = system_id
+        self.component_id = component_id
+        self.items: tuple[MissionItemInt, ...] = ()  # committed, item 0 = home
+        self.waypoints: tuple[Waypoint, ...] = ()  # items 1.. in the local frame
+        self.current = 0
+        self.state = MissionState.NO_MISSION
+        self.reached: list[int] = []  # seqs reached in this run of the mission, in order
+        self._upload: _Upload | None = None
+        self.uploads_accepted = 0
+        self.uploads_rejected = 0
+
+    # ------------------------------------------------------------------ what it holds
+
+    @property
+    def total(self) -> int:
+        """Items after home (MISSION_CURRENT.total)."""
+        return max(len(self.items) - 1, 0)
+
+    def waypoint(self, seq: int) -> Waypoint | None:
+        return self.waypoints[seq - 1] if 1 <= seq <= len(self.waypoints) else None
+
+    def current_message(self, *, auto: bool) -> MissionCurrent:
+        total = self.total if self.items else 65535  # UINT16_MAX: no mission on the vehicle
+        return MissionCurrent(self.current, total, int(self.state), 1 if auto else 0)
+
+    def summary(self) -> dict[str, object]:
+        return {
+            "items": self.total,
+            "reached_items": len(self.reached),
+            "complete": self.state is MissionState.COMPLETE,
+        }
+
+    # ------------------------------------------------------------------ protocol
+
+    def handle(
+        self, msg: Message, sender: tuple[int, int], now_s: float, *, auto: bool = False
+    ) -> list[Message]:
+        """React to one mission-protocol message from ``sender`` (system, component)."""
+        if isinstance(msg, MissionCount):
+            return self._on_count(msg, sender, now_s)
+        if isinstance(msg, MissionItemInt):
+            return self._on_item(msg, sender, now_s)
+        if isinstance(msg, MissionRequestList):
+            count = len(self.items) if msg.mission_type == _MISSION else 0
+            return [MissionCount(*sender, count, msg.mission_type)]
+        if isinstance(msg, MissionRequestInt):
+            return self._on_request(msg, sender)
+        if isinstance(msg, MissionClearAll):
+            if msg.mission_type == _MISSION:
+                self._upload = None
+                self._replace(())
+            return [MissionAck(*sender, MAV.MAV_MISSION_ACCEPTED, msg.mission_type)]
+        if isinstance(msg, MissionAck):
+            upload = self._upload
+            if upload is not None and upload.partner == sender:
+                self._upload = None  # the uploader cancelled: keep the previous mission
+                self.uploads_rejected += 1
+            return []
+        if isinstance(msg, MissionSetCurrent):
+            return self.set_current(msg.seq, auto=auto)
+        if isinstance(msg, MissionItemReached):
+            return self.item_reached(msg.seq, auto=auto)
+        return []
+
+    def tick(self, now_s: float) -> list[Message]:
+        """Re-request the awaited item, or cancel the upload after ``retries`` silent tries."""
+        up = self._upload
+        if up is None or now_s - up.requested_s < self.settings.item_timeout_s:
+            return []
+        if up.tries >= self.settings.retries:
+            self._upload = None
+            self.uploads_rejected += 1
+            return [
+                MissionAck(*up.partner, MAV.MAV_MISSION_OPERATION_CANCELLED, _MISSION),
+                StatusText(MAV.MAV_SEVERITY_WARNING, "Mission upload timed out"),
+            ]
+        up.tries += 1
+        up.requested_s = now_s
+        return [MissionRequestInt(*up.partner, len(up.items), _MISSION)]
+
+    def _on_count(self, msg: MissionCount, sender: tuple[int, int], now_s: float) -> list[Message]:
+        if msg.mission_type != _MISSION:
+            result = MAV.MAV_MISSION_ACCEPTED if msg.count == 0 else MAV.MAV_MISSION_UNSUPPORTED
+            return [MissionAck(*sender, result, msg.mission_type)]
+        if msg.count == 0:
+            self._upload = None
+            self._replace(())
+            return [MissionAck(*sender, MAV.MAV_MISSION_ACCEPTED, _MISSION)]
+        if msg.count > 1000:
+            return [MissionAck(*sender, MAV.MAV_MISSION_NO_SPACE, _MISSION)]
+        # a new MISSION_COUNT restarts any upload in progress (as ArduPilot does)
+        self._upload = _Upload(sender, msg.count, [], now_s, 1)
+        return [MissionRequestInt(*sender, 0, _MISSION)]
+
+    def _on_item(
+        self, item: MissionItemInt, sender: tuple[int, int], now_s: float
+    ) -> list[Message]:
+        up = self._upload
+        if item.mission_type != _MISSION:
+            return []
+        if up is None or up.partner != sender:
+            return []  # not uploading (e.g. a retransmission after the ack): store nothing
+        expected = len(up.items)
+        if item.seq != expected:  # out of sequence: drop it, ask again for the one we need
+            up.requested_s, up.tries = now_s, up.tries + 1
+            return [MissionRequestInt(*sender, expected, _MISSION)]
+        result, text = self.check_item(item)
+        if result != MAV.MAV_MISSION_ACCEPTED:
+            self._upload = None
+            self.uploads_rejected += 1
+            return [
+                MissionAck(*sender, result, _MISSION),
+                StatusText(MAV.MAV_SEVERITY_WARNING, f"Mission item {item.seq}: {text}"[:50]),
+            ]
+        up.items.append(item)
+        if len(up.items) < up.count:
+            up.requested_s, up.tries = now_s, 1
+            return [MissionRequestInt(*sender, len(up.items), _MISSION)]
+        self._upload = None
+        self.uploads_accepted += 1
+        self._replace(tuple(up.items))
+        return [MissionAck(*sender, MAV.MAV_MISSION_ACCEPTED, _MISSION)]
+
+    def check_item(self, item: MissionItemInt) -> tuple[int, str]:
+        """``(MAV_MISSION_RESULT, reason)`` for one uploaded item (seq 0, home, is not checked)."""
+        if item.seq == 0:
+            return MAV.MAV_MISSION_ACCEPTED, ""
+        if item.command not in _FLOWN_COMMANDS:
+            return MAV.MAV_MISSION_UNSUPPORTED, f"command {item.command} unsupported"
+        if item.frame not in GLOBAL_FRAMES:
+            return MAV.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {item.frame} unsupported"
+        hold, radius = item.params[0], item.params[1]
+        if not (math.isfinite(hold) and hold >= 0):
+            return MAV.MAV_MISSION_INVALID_PARAM1, f"hold {hold} s"
+        if not (math.isfinite(radius) and radius >= 0):
+            return MAV.MAV_MISSION_INVALID_PARAM2, f"radius {radius} m"
+        north, east = self._local(item)
+        axis = self.area.outside_axis(north, east)
+        if axis == "north":
+            return MAV.MAV_MISSION_INVALID_PARAM5_X, f"north {north:.1f} m outside area"
+        if axis == "east":
+            return MAV.MAV_MISSION_INVALID_PARAM6_Y, f"east {east:.1f} m outside area"
+        return MAV.MAV_MISSION_ACCEPTED, ""
+
+    def _local(self, item: MissionItemInt) -> tuple[float, float]:
+        return global_to_local_m(item.x * 1e-7, item.y * 1e-7, self.home_deg)
+
+    def _on_request(self, msg: MissionRequestInt, sender: tuple[int, int]) -> list[Message]:
+        if msg.mission_type != _MISSION or not 0 <= msg.seq < len(self.items):
+            return [MissionAck(*sender, MAV.MAV_MISSION_INVALID_SEQUENCE, msg.mission_type)]
+        item = self.items[msg.seq]
+        if msg.seq == 0:  # home, as it is now
+            lat, lon = self.home_deg
+            item = replace(
+                item,
+                frame=MAV.MAV_FRAME_GLOBAL_INT,
+                command=MAV.MAV_CMD_NAV_WAYPOINT,
+                x=round(lat * 1e7),
+                y=round(lon * 1e7),
+                z=0.0,
+            )
+        return [
+            replace(
+                item,
+                target_system=sender[0],
+                target_component=sender[1],
+                current=int(msg.seq == self.current),
+            )
+        ]
+
+    def _replace(self, items: tuple[MissionItemInt, ...]) -> None:
+        self.items = items
+        default = self.settings.default_radius_m
+        self.waypoints = tuple(
+            Waypoint(
+                it.seq,
+                *self._local(it),
+                hold_s=float(it.params[0]),
+                acceptance_radius_m=float(it.params[1]) if it.params[1] > 0 else default,
+            )
+            for it in items[1:]
+        )
+        self.current = 0
+        self.reached = []
+        self.state = MissionState.NOT_STARTED if self.total > 0 else MissionState.NO_MISSION
+
+    # ------------------------------------------------------------------ mission commands
+
+    def start(self, first: int = 0) -> tuple[bool, str]:
+        """MAV_CMD_MISSION_START (or entering AUTO): fly from ``first`` (0: item 1)."""
+        if self.total == 0:
+            return False, "no mission to start"
+        if not 0 <= first <= self.total:
+            return False, f"first item {first} not in 1..{self.total}"
+        if self.state in (MissionState.PAUSED,) and first == 0:
+            self.state = MissionState.ACTIVE  # resume where it was
+            return True, f"mission resumed at item {self.current}"
+        self.current = max(first, 1)
+        self.reached = []
+        self.state = MissionState.ACTIVE
+        return True, f"mission started at item {self.current}"
+
+    def leave_auto(self) -> None:
+        """The vehicle left AUTO: an active mission pauses (resumed by entering AUTO)."""
+        if self.state is MissionState.ACTIVE:
+            self.state = MissionState.PAUSED
+
+    def item_reached(self, seq: int, *, auto: bool) -> list[Message]:
+        """The navigator reached item ``seq`` (after its hold): broadcast it and move on.  A
+        report for another item than the current one (a retransmission) changes nothing."""
+        if self.state is not MissionState.ACTIVE or seq != self.current:
+            return []
+        self.reached.append(seq)
+        out: list[Message] = [MissionItemReached(seq)]
+        if seq >= self.total:
+            self.state = MissionState.COMPLETE  # hold station at the last item
+            out.append(StatusText(MAV.MAV_SEVERITY_INFO, f"Mission complete at item {seq}"))
+        else:
+            self.current = seq + 1
+        out.append(self.current_message(auto=auto))
+        return out
+
+    def set_current(self, seq: int, *, auto: bool) -> list[Message]:
+        """MISSION_SET_CURRENT / MAV_CMD_DO_SET_MISSION_CURRENT: broadcast MISSION_CURRENT on
+        success, a STATUSTEXT on failure (the protocol's acknowledgement)."""
+        if not 1 <= seq <= self.total:
+            return [StatusText(MAV.MAV_SEVERITY_WARNING, f"Mission item {seq} does not exist")]
+        self.current = seq
+        if self.state is MissionState.COMPLETE:
+            self.state = MissionState.ACTIVE if auto else MissionState.PAUSED
+        return [self.current_message(auto=auto)]

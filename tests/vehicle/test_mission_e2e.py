@@ -1,0 +1,300 @@
+"""Missions end to end: a ground station written with pymavlink (here, not our link code)
+uploads a mission to a real ``simbridge run`` process over loopback UDP, and a real companion
+process flies it.  Also the rejections over the wire: an item outside the area, an unsupported
+command, an upload interrupted halfway."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from companion.mavlink.messages import local_to_global_deg
+from simbridge.vehicle.cli import free_udp_port
+
+pytestmark = pytest.mark.e2e
+
+MAV = mavutil.mavlink
+#: home + 3 waypoints (north, east, acceptance radius m, hold s), in a constant current
+WAYPOINTS = [(5.0, 5.0, 1.0, 1.0), (-5.0, 6.0, 0.8, 1.0), (-4.0, -6.0, 1.0, 2.0)]
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    root = str(Path(__file__).resolve().parents[2])
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+class Procs:
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.started: list[subprocess.Popen[bytes]] = []
+        self.logs: list[Path] = []
+
+    def start(self, name: str, *args: str) -> subprocess.Popen[bytes]:
+        module = "companion.cli" if name.startswith("companion") else "simbridge.cli"
+        log = self.tmp / f"{name}.log"
+        with open(log, "wb") as out:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", module, *args],
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                env=_env(),
+                cwd=self.tmp,
+            )
+        self.started.append(proc)
+        self.logs.append(log)
+        return proc
+
+    def text(self) -> str:
+        return "\n".join(
+            f"--- {p.name}\n{p.read_text(errors='replace')[-4000:]}" for p in self.logs
+        )
+
+
+@pytest.fixture
+def procs(tmp_path):
+    p = Procs(tmp_path)
+    try:
+        yield p
+    finally:
+        for proc in p.started:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(5)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+
+
+class PymavlinkGcs:
+    """A ground station on pymavlink's ``mavutil`` (sysid 255, compid 190) bound to a port
+    the vehicle sends to; it answers the vehicle's address."""
+
+    def __init__(self, port: int) -> None:
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{port}",
+            source_system=255,
+            source_component=190,
+            dialect="ardupilotmega",
+        )
+        self.seen: list = []
+        self.positions: list[tuple[float, float, float]] = []  # (time s, north, east)
+        self.reached: list[int] = []
+        self.current: list[int] = []
+        self.texts: list[str] = []
+
+    def recv(self, timeout_s: float = 0.1):
+        m = self.conn.recv_match(blocking=True, timeout=timeout_s)
+        if m is None or m.get_srcSystem() != 1 or m.get_srcComponent() != 1:
+            return None
+        kind = m.get_type()
+        if kind == "LOCAL_POSITION_NED":
+            self.positions.append((m.time_boot_ms / 1000, m.x, m.y))
+        elif kind == "MISSION_ITEM_REACHED":
+            self.reached.append(m.seq)
+        elif kind == "MISSION_CURRENT":
+            if not self.current or self.current[-1] != m.seq:
+                self.current.append(m.seq)
+        elif kind == "STATUSTEXT":
+            self.texts.append(m.text)
+        return m
+
+    def wait_for(self, predicate, timeout_s: float, what: str, procs: Procs):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            m = self.recv(0.05)
+            if m is not None and predicate(m):
+                return m
+        raise AssertionError(f"timed out waiting for {what}\n{procs.text()}")
+
+    def item(self, seq: int, north: float, east: float, *, radius=1.0, hold=0.0, command=None):
+        lat, lon = local_to_global_deg(north, east)
+        return self.conn.mav.mission_item_int_encode(
+            1, 1, seq, MAV.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            command or MAV.MAV_CMD_NAV_WAYPOINT, 0, 1, hold, radius, 0.0, 0.0,
+            round(lat * 1e7), round(lon * 1e7), -2.0,
+        )  # fmt: skip
+
+    def upload(self, items, procs: Procs, *, stop_after: int | None = None) -> int | None:
+        """The mission protocol's upload; returns the MISSION_ACK type (None when we stopped
+        answering after ``stop_after`` items and no ack came)."""
+        self.conn.mav.mission_count_send(1, 1, len(items), MAV.MAV_MISSION_TYPE_MISSION)
+        sent = 0
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            m = self.recv(0.1)
+            if m is None:
+                continue
+            kind = m.get_type()
+            if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and m.target_system == 255:
+                if stop_after is not None and m.seq >= stop_after:
+                    continue  # the link "drops": the vehicle must time out
+                self.conn.mav.send(items[m.seq])
+                sent = max(sent, m.seq + 1)
+            elif kind == "MISSION_ACK" and m.target_system == 255:
+                return m.type
+        raise AssertionError(f"no MISSION_ACK to the upload\n{procs.text()}")
+
+    def download(self, procs: Procs) -> list:
+        self.conn.mav.mission_request_list_send(1, 1, MAV.MAV_MISSION_TYPE_MISSION)
+        count = self.wait_for(
+            lambda m: m.get_type() == "MISSION_COUNT" and m.target_system == 255, 5, "COUNT", procs
+        ).count
+        items = []
+        for seq in range(count):
+            self.conn.mav.mission_request_int_send(1, 1, seq, MAV.MAV_MISSION_TYPE_MISSION)
+            items.append(
+                self.wait_for(
+                    lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == s,
+                    5,
+                    f"item {seq}",
+                    procs,
+                )
+            )
+        self.conn.mav.mission_ack_send(1, 1, MAV.MAV_MISSION_ACCEPTED, MAV.MAV_MISSION_TYPE_MISSION)
+        return items
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def _mission(gcs: PymavlinkGcs):
+    home = gcs.item(0, 0.0, 0.0)
+    return [home] + [
+        gcs.item(i + 1, n, e, radius=r, hold=h) for i, (n, e, r, h) in enumerate(WAYPOINTS)
+    ]
+
+
+def _vehicle(procs: Procs, companion_port: int, gcs_port: int, tmp: Path, *extra: str):
+    return procs.start(
+        "vehicle",
+        "run", "--scenario", "constant", "--observation", "total", "--lockstep",
+        "--out", f"udpout:127.0.0.1:{gcs_port}", "--out", f"udpout:127.0.0.1:{companion_port}",
+        "--no-log", "--summary-json", str(tmp / "vehicle.json"), *extra,
+    )  # fmt: skip
+
+
+def test_a_pymavlink_ground_station_uploads_and_the_companion_flies_it_in_a_current(
+    procs, tmp_path
+):
+    gcs_port, companion_port = free_udp_port(), free_udp_port()
+    gcs = PymavlinkGcs(gcs_port)
+    try:
+        procs.start(
+            "companion",
+            "--udp", f"127.0.0.1:{companion_port}", "--lockstep", "--seed", "0", "--no-log",
+            "--summary-json", str(tmp_path / "companion.json"),
+        )  # fmt: skip
+        vehicle = _vehicle(
+            procs, companion_port, gcs_port, tmp_path, "--until", "mission", "--max-steps", "4000"
+        )
+        gcs.wait_for(lambda m: m.get_type() == "HEARTBEAT", 20, "the vehicle", procs)
+        home = gcs.wait_for(lambda m: m.get_type() == "HOME_POSITION", 10, "HOME_POSITION", procs)
+        assert (home.latitude, home.longitude) == (0, 0)
+        gcs.wait_for(lambda m: m.get_type() == "GPS_GLOBAL_ORIGIN", 10, "the origin", procs)
+        assert gcs.upload(_mission(gcs), procs) == MAV.MAV_MISSION_ACCEPTED
+        back = gcs.download(procs)
+        assert [m.seq for m in back] == [0, 1, 2, 3]
+        got = [v for m in back[1:] for v in (m.param1, m.param2)]
+        assert got == pytest.approx([v for _n, _e, r, h in WAYPOINTS for v in (h, r)])
+        gcs.wait_for(  # the companion armed it: the episode runs
+            lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED,
+            30,
+            "the companion to arm the vehicle",
+            procs,
+        )
+        gcs.conn.mav.command_long_send(1, 1, MAV.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
+        ack = gcs.wait_for(
+            lambda m: m.get_type() == "COMMAND_ACK" and m.command == MAV.MAV_CMD_MISSION_START,
+            5,
+            "the MISSION_START ack",
+            procs,
+        )
+        assert ack.result == MAV.MAV_RESULT_ACCEPTED
+        deadline = time.monotonic() + 240
+        while vehicle.poll() is None and time.monotonic() < deadline:
+            gcs.recv(0.05)
+        assert vehicle.poll() == 0, procs.text()
+    finally:
+        while gcs.recv(0.05) is not None:
+            pass
+        gcs.close()
+
+    summary = json.loads((tmp_path / "vehicle.json").read_text())
+    assert summary["end_reason"] == "mission_complete", procs.text()
+    assert summary["mission"] == {"items": 3, "reached_items": 3, "complete": True}
+    assert gcs.reached == [1, 2, 3], procs.text()
+    assert [s for s in gcs.current if s > 0] == [1, 2, 3]
+    # every waypoint passed within its acceptance radius, in order (LOCAL_POSITION_NED)
+    t_prev = -math.inf
+    for n, e, radius, _hold in WAYPOINTS:
+        inside = [
+            t for t, x, y in gcs.positions if t > t_prev and math.hypot(x - n, y - e) <= radius
+        ]
+        assert inside, f"waypoint ({n}, {e}) never within {radius} m after t={t_prev}"
+        t_prev = inside[0]
+    # the truth too: the vehicle's own record of every state
+    states = summary["states"]
+    for n, e, radius, _hold in WAYPOINTS:
+        assert min(math.hypot(s[0] - n, s[1] - e) for s in states) <= radius
+
+
+@pytest.fixture
+def idle_vehicle(procs, tmp_path):
+    """A vehicle nobody flies: uploads only (it waits disarmed at n = 0)."""
+    gcs_port = free_udp_port()
+    gcs = PymavlinkGcs(gcs_port)
+    _vehicle(procs, free_udp_port(), gcs_port, tmp_path)
+    gcs.wait_for(lambda m: m.get_type() == "HEARTBEAT", 20, "the vehicle", procs)
+    try:
+        yield gcs
+    finally:
+        gcs.close()
+
+
+def _count(gcs: PymavlinkGcs, procs: Procs) -> int:
+    gcs.conn.mav.mission_request_list_send(1, 1, MAV.MAV_MISSION_TYPE_MISSION)
+    return gcs.wait_for(
+        lambda m: m.get_type() == "MISSION_COUNT" and m.target_system == 255, 5, "COUNT", procs
+    ).count
+
+
+def test_rejections_over_the_wire_keep_the_previous_mission(idle_vehicle, procs):
+    gcs = idle_vehicle
+    good = _mission(gcs)
+    assert gcs.upload(good, procs) == MAV.MAV_MISSION_ACCEPTED
+    assert _count(gcs, procs) == 4
+
+    outside = good[:2] + [gcs.item(2, 12.0, 0.0), gcs.item(3, 0.0, 0.0)]
+    assert gcs.upload(outside, procs) == MAV.MAV_MISSION_INVALID_PARAM5_X
+    east = good[:2] + [gcs.item(2, 0.0, -10.5)]
+    assert gcs.upload(east, procs) == MAV.MAV_MISSION_INVALID_PARAM6_Y
+    unsupported = good[:2] + [gcs.item(2, 1.0, 1.0, command=MAV.MAV_CMD_NAV_LOITER_TURNS)]
+    assert gcs.upload(unsupported, procs) == MAV.MAV_MISSION_UNSUPPORTED
+    assert _count(gcs, procs) == 4  # nothing of those was kept
+
+    t0 = time.monotonic()
+    result = gcs.upload(good[:3] + [gcs.item(3, 2.0, 2.0)], procs, stop_after=2)
+    assert result == MAV.MAV_MISSION_OPERATION_CANCELLED  # the vehicle timed out the upload
+    assert time.monotonic() - t0 < 5.0
+    back = gcs.download(procs)
+    assert len(back) == 4 and back[3].x == good[3].x  # the previous mission, intact
+    assert any("timed out" in t for t in gcs.texts)
+
+    gcs.conn.mav.mission_clear_all_send(1, 1, MAV.MAV_MISSION_TYPE_MISSION)
+    ack = gcs.wait_for(lambda m: m.get_type() == "MISSION_ACK", 5, "the clear ack", procs)
+    assert ack.type == MAV.MAV_MISSION_ACCEPTED and _count(gcs, procs) == 0
+    gcs.conn.mav.command_long_send(1, 1, MAV.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
+    ack = gcs.wait_for(lambda m: m.get_type() == "COMMAND_ACK", 5, "the start ack", procs)
+    assert ack.result == MAV.MAV_RESULT_DENIED  # no mission to start
