@@ -2,8 +2,8 @@
 
 :class:`MissionNavigator` watches what the vehicle says and drives the Pilot's goal:
 
-* the vehicle in AUTO (HEARTBEAT custom mode 3), or its MISSION_CURRENT turning ACTIVE, or a
-  change of the mission's size: download the mission (:class:`~companion.mavlink.mission.
+* its MISSION_CURRENT turning ACTIVE (a start or restart), a change of the mission's size, or
+  the vehicle in AUTO (HEARTBEAT custom mode 3) before we have a mission: download the mission (:class:`~companion.mavlink.mission.
   MissionDownload`, exactly as a ground station does);
 * GPS_GLOBAL_ORIGIN (HOME_POSITION until it comes) is the local frame's origin: the items'
   latitude, longitude become (north, east) metres;
@@ -105,7 +105,7 @@ class MissionNavigator:
         out: list[Message] = []
         if isinstance(msg, Heartbeat):
             auto = msg.custom_mode == MODE_AUTO
-            if auto and not self.auto:
+            if auto and not self.auto and self.total is None and not self.download.busy:
                 out += self._download(now_s, "the vehicle is in AUTO")
             self.auto = auto
         elif isinstance(msg, MissionCurrent):

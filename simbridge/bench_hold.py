@@ -1,0 +1,203 @@
+"""``simbridge bench-hold``: station keeping, measured.
+
+For each shipped field type (``config/scenarios/<type>.yaml``: its field, initial state and
+target), each model (default K, T, TFDE, TFDE+D) and each observation (total: no noise;
+partial: the file's noise, 0.1 m and m/s), the companion's default Pilot (KF, trajectory
+identification, updates applied 5 steps after they start, computed inline so runs are
+deterministic) flies from the initial state to the target; once within the reach radius it
+keeps flying for ``settle_s + window_s`` and the hold error is the true distance to the target
+over the last ``window_s`` (15 s): its RMS, its maximum, and the norm of its mean (the steady
+offset).  A run that does not reach within ``max_steps`` counts as not reached.  Each figure is
+the median over the seeds (noise and exploration streams of ``episode_streams(seed)``).
+
+In-process (no MAVLink), the same Pilot and physics as ``simbridge episode``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = ["HoldResult", "hold_run", "register"]
+
+FIELDS = ("none", "swirl", "hcurrent", "vcurrent", "constant")
+MODELS = ("K", "T", "TFDE", "TFDE+D")
+OBSERVATIONS = ("total", "partial")
+
+
+@dataclass(frozen=True)
+class HoldResult:
+    field: str
+    model: str
+    observation: str
+    seed: int
+    reached: bool
+    reach_step: int | None
+    rms_m: float | None  # over the window
+    max_m: float | None
+    offset_m: float | None  # |mean(position - target)| over the window
+
+
+def hold_error_stats(positions_ne_m: np.ndarray, target_ne_m: np.ndarray) -> tuple[float, ...]:
+    """``(rms, max, |mean|)`` of the error ``positions (k, 2) - target (2,)`` in metres."""
+    err = np.asarray(positions_ne_m, dtype=float) - np.asarray(target_ne_m, dtype=float)
+    dist = np.hypot(err[:, 0], err[:, 1])
+    return (
+        float(np.sqrt(np.mean(dist**2))),
+        float(np.max(dist)),
+        float(np.hypot(*np.mean(err, axis=0))),
+    )
+
+
+def hold_run(
+    field: str,
+    model: str,
+    observation: str,
+    seed: int,
+    *,
+    settle_s: float = 15.0,
+    window_s: float = 15.0,
+    max_steps: int = 500,
+) -> HoldResult:
+    """One station-keeping run; see the module docstring."""
+    from companion.nav.config import ModelKind, load_pilot_config
+    from companion.nav.pilot import Pilot
+    from simbridge.sim.episode import EpisodeStepper, Until
+    from simbridge.sim.scenario import episode_streams, load_scenario, observation_noise
+
+    spec = load_scenario(field)
+    streams = episode_streams(seed)
+    scenario = spec.resolve(streams, noise_std=observation_noise(spec, observation))
+    config = load_pilot_config(None, model=ModelKind(model))
+    stepper = EpisodeStepper(
+        scenario, noise_rng=streams.noise, wire_float32=False, until=Until.NEVER
+    )
+    pilot = Pilot(config, rng=streams.exploration)
+    pilot.set_goal(scenario.target_ne_m)
+    dt = scenario.dt_s
+    hold_steps = int(round((settle_s + window_s) / dt))
+    window = int(round(window_s / dt))
+    reach_step = None
+    try:
+        while True:
+            u, _rec = pilot.step(stepper.observe())
+            stepper.advance(u)
+            if reach_step is None:
+                if stepper.truth.distance_m < scenario.reach_radius_m:
+                    reach_step = stepper.n
+                elif stepper.n >= max_steps:
+                    break
+            elif stepper.n - reach_step >= hold_steps:
+                break
+    finally:
+        pilot.close()
+    if reach_step is None:
+        return HoldResult(field, model, observation, seed, False, None, None, None, None)
+    positions = np.asarray(stepper.states[-window:])[:, :2]
+    rms, peak, offset = hold_error_stats(positions, np.asarray(scenario.target_ne_m))
+    return HoldResult(field, model, observation, seed, True, reach_step, rms, peak, offset)
+
+
+def _median(values: list[float | None]) -> float | None:
+    vals = [v for v in values if v is not None]
+    return float(np.median(vals)) if vals else None
+
+
+def run_bench_hold(
+    *,
+    seeds: int,
+    fields: tuple[str, ...] = FIELDS,
+    models: tuple[str, ...] = MODELS,
+    observations: tuple[str, ...] = OBSERVATIONS,
+    settle_s: float = 15.0,
+    window_s: float = 15.0,
+) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    rows = []
+    for field in fields:
+        for obs in observations:
+            for model in models:
+                runs = [
+                    hold_run(field, model, obs, seed, settle_s=settle_s, window_s=window_s)
+                    for seed in range(seeds)
+                ]
+                rows.append(
+                    {
+                        "field": field,
+                        "observation": obs,
+                        "model": model,
+                        "runs": len(runs),
+                        "reached": sum(r.reached for r in runs),
+                        "rms_m": _median([r.rms_m for r in runs]),
+                        "max_m": _median([r.max_m for r in runs]),
+                        "offset_m": _median([r.offset_m for r in runs]),
+                        "worst_max_m": max((r.max_m for r in runs if r.max_m is not None),
+                                           default=None),
+                    }
+                )  # fmt: skip
+    return {
+        "seeds": seeds,
+        "settle_s": settle_s,
+        "window_s": window_s,
+        "wall_s": time.perf_counter() - t0,
+        "rows": rows,
+    }
+
+
+def _mm(value: float | None) -> str:
+    return "-" if value is None else f"{value * 1000:.1f}"
+
+
+def format_table(result: dict[str, Any]) -> str:
+    lines = [
+        f"station keeping: medians over {result['seeds']} seeds of the true hold error over the "
+        f"last {result['window_s']:g} s ({result['settle_s']:g} s after first reaching the "
+        "target), in mm",
+        "",
+        "| field | observation | model | reached | RMS | max | offset | worst max |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in result["rows"]:
+        lines.append(
+            f"| {r['field']} | {r['observation']} | {r['model']} | {r['reached']}/{r['runs']} | "
+            f"{_mm(r['rms_m'])} | {_mm(r['max_m'])} | {_mm(r['offset_m'])} | "
+            f"{_mm(r['worst_max_m'])} |"
+        )
+    lines.append("")
+    lines.append(f"wall {result['wall_s']:.0f} s")
+    return "\n".join(lines)
+
+
+def _bench_hold(args: argparse.Namespace) -> int:
+    result = run_bench_hold(
+        seeds=args.seeds,
+        fields=tuple(args.fields),
+        models=tuple(args.models),
+        observations=tuple(args.observations),
+        settle_s=args.settle,
+        window_s=args.window,
+    )
+    print(json.dumps(result) if args.json else format_table(result))
+    return 0
+
+
+def register(sub: Any, handlers: dict) -> None:
+    p = sub.add_parser(
+        "bench-hold", help="station keeping: RMS and max hold error per field, model, observation"
+    )
+    p.add_argument("--seeds", type=int, default=3, help="runs per cell, seeds 0..N-1 (default 3)")
+    p.add_argument("--fields", nargs="+", default=list(FIELDS), choices=FIELDS)
+    p.add_argument(
+        "--models", nargs="+", default=list(MODELS),
+        choices=["K", "T", "TCDE", "TFDE", "TCDE+D", "TFDE+D"],
+    )  # fmt: skip
+    p.add_argument("--observations", nargs="+", default=list(OBSERVATIONS), choices=OBSERVATIONS)
+    p.add_argument("--settle", type=float, default=15.0, help="s after reaching, not measured")
+    p.add_argument("--window", type=float, default=15.0, help="s measured (default 15)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    handlers["bench-hold"] = _bench_hold

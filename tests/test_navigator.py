@@ -1,0 +1,98 @@
+"""The companion's mission navigator (pure): download on AUTO, goal per current item, reached
+after the acceptance radius and the hold time, reports resent until the vehicle moves on."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.errors import GoalOutsideArea
+from companion.mavlink.messages import (
+    MAV,
+    GpsGlobalOrigin,
+    Heartbeat,
+    MissionCount,
+    MissionCurrent,
+    MissionItemInt,
+    MissionItemReached,
+    MissionRequestList,
+    local_to_global_deg,
+)
+from companion.navigator import MissionNavigator
+
+ACTIVE, COMPLETE = MAV.MISSION_STATE_ACTIVE, MAV.MISSION_STATE_COMPLETE
+
+
+def _item(seq, north, east, *, hold=0.0, radius=0.0, command=MAV.MAV_CMD_NAV_WAYPOINT):
+    lat, lon = local_to_global_deg(north, east)
+    return MissionItemInt(1, 191, seq, 6, command, 0, 1, (hold, radius, 0, 0),
+                          round(lat * 1e7), round(lon * 1e7), -2.0)  # fmt: skip
+
+
+ITEMS = [_item(0, 0, 0), _item(1, 5, 5, hold=1.0, radius=0.5), _item(2, -5, 6)]
+
+
+def _navigator():
+    goals = []
+
+    def set_goal(goal):
+        if abs(goal[1]) > 10:
+            raise GoalOutsideArea("east out of range")
+        goals.append(goal)
+
+    nav = MissionNavigator(set_goal=set_goal)
+    nav.on_message(GpsGlobalOrigin(0, 0), 0.0)
+    out = nav.on_message(Heartbeat(12, 3, 0, 3), 0.0)  # AUTO: download
+    assert out == [MissionRequestList(1, 1, 0)]
+    nav.on_message(MissionCount(1, 191, len(ITEMS)), 0.0)
+    for item in ITEMS:
+        nav.on_message(item, 0.0)
+    return nav, goals
+
+
+def test_goal_follows_the_current_item_and_reached_waits_for_the_hold():
+    nav, goals = _navigator()
+    assert nav.total == 2 and goals == []  # not started yet
+    nav.on_message(MissionCurrent(1, 2, ACTIVE, 1), 0.0)
+    assert goals == [pytest.approx((5.0, 5.0), abs=0.02)]
+    assert nav.on_estimate(np.array([4.0, 5.0]), 1.0) == []  # 1 m off, radius 0.5
+    assert nav.on_estimate(np.array([4.7, 5.0]), 2.0) == []  # inside: the hold starts
+    assert nav.on_estimate(np.array([4.9, 5.2]), 2.5) == []
+    assert nav.on_estimate(np.array([5.0, 5.0]), 3.0) == [MissionItemReached(1)]
+    assert nav.on_estimate(np.array([5.0, 5.0]), 3.1) == []
+    assert nav.on_estimate(np.array([5.0, 5.0]), 3.5) == [MissionItemReached(1)]  # resent
+    nav.on_message(MissionCurrent(2, 2, ACTIVE, 1), 3.6)
+    assert goals[-1] == pytest.approx((-5.0, 6.0), abs=0.02)
+    assert nav.on_estimate(np.array([-5.0, 6.5]), 4.0) == [MissionItemReached(2)]  # radius 1
+    nav.on_message(MissionCurrent(2, 2, COMPLETE, 1), 4.1)
+    assert nav.on_estimate(np.array([-5.0, 6.0]), 9.0) == []  # complete: holds, says nothing
+    assert nav.reached == [1, 2] and len(goals) == 2
+    assert nav.status()["waypoints"][0][0] == 1
+
+
+def test_items_it_cannot_fly_are_refused_and_the_goal_held():
+    said = []
+    nav = MissionNavigator(
+        set_goal=lambda g: (_ for _ in ()).throw(GoalOutsideArea("outside")),
+        say=lambda level, text: said.append(text),
+    )
+    nav.on_message(GpsGlobalOrigin(0, 0), 0.0)
+    nav.on_message(Heartbeat(12, 3, 0, 3), 0.0)
+    nav.on_message(MissionCount(1, 191, 3), 0.0)
+    for item in (ITEMS[0], ITEMS[1], _item(2, 1, 1, command=MAV.MAV_CMD_NAV_LOITER_TURNS)):
+        nav.on_message(item, 0.0)
+    nav.on_message(MissionCurrent(1, 2, ACTIVE, 1), 0.0)
+    assert nav.goal_seq is None and any("not flown" in t for t in said)
+    assert 2 not in nav.waypoints
+
+
+def test_a_restarted_mission_is_downloaded_again():
+    nav, _goals = _navigator()
+    assert nav.on_message(MissionCurrent(1, 2, ACTIVE, 1), 0.0) == [MissionRequestList(1, 1, 0)]
+    nav.on_message(MissionCount(1, 191, len(ITEMS)), 0.0)
+    for item in ITEMS:
+        nav.on_message(item, 0.0)
+    assert nav.on_message(Heartbeat(12, 3, 0, 3), 0.5) == []  # AUTO with a mission: no download
+    nav.on_message(MissionCurrent(0, 2, MAV.MISSION_STATE_NOT_STARTED, 1), 1.0)
+    out = nav.on_message(MissionCurrent(1, 2, ACTIVE, 1), 2.0)
+    assert out == [MissionRequestList(1, 1, 0)]
