@@ -3,8 +3,8 @@
 :class:`MissionNavigator` watches what the vehicle says and drives the Pilot's goal:
 
 * its MISSION_CURRENT turning ACTIVE (a start or restart), a change of the mission's size, or
-  the vehicle in AUTO (HEARTBEAT custom mode 3) before we have a mission: download the mission (:class:`~companion.mavlink.mission.
-  MissionDownload`, exactly as a ground station does);
+  the vehicle in AUTO (HEARTBEAT custom mode 3) before we have a mission: download the mission
+  (:class:`~companion.mavlink.mission.MissionDownload`, exactly as a ground station does);
 * GPS_GLOBAL_ORIGIN (HOME_POSITION until it comes) is the local frame's origin: the items'
   latitude, longitude become (north, east) metres;
 * the goal is the vehicle's current item (MISSION_CURRENT.seq) while the mission is ACTIVE or
