@@ -74,6 +74,7 @@ class PackedStep(NamedTuple):
     deadline_missed: bool
     extra: dict[str, Any] | None
     queue_depth: int
+    goal: tuple[float, float] | None = None  # the (north, east) goal of the step, m
 
 
 def _pack_fit(f: Any) -> PackedFit | None:
@@ -171,4 +172,5 @@ def pack_step(
         deadline_missed=bool(rec.deadline_missed),
         extra=extra,
         queue_depth=queue_depth,
+        goal=None if getattr(rec, "goal", None) is None else tuple(map(float, rec.goal)),
     )

@@ -12,6 +12,8 @@ estimated vehicle)::
     /companion/plan            foxglove.PosesInFrame    MPC predicted states (empty in exploration)
     /companion/trajectory      foxglove.PosesInFrame    past estimates (every 10 steps, <= 500)
     /companion/field           foxglove.SceneUpdate     estimated field arrows on a grid + target
+    /companion/goal            foxglove.PoseInFrame     the goal (on a change, and every 10 steps)
+    /companion/mission         foxglove.SceneUpdate     mission waypoints, current item (on change)
     /events                    foxglove.Log             link events, recorder drops
     /companion/observation     auv.Observation.v1       every step
     /companion/estimate        auv.StateEstimate.v1     every step (covariance 16, row-major)
@@ -38,7 +40,9 @@ from companion.log.schemas.messages import (
     color,
     field_arrows,
     field_scene,
+    mission_scene,
     pose,
+    pose_in_frame,
     poses_in_frame,
 )
 from companion.nav.model import PARAM_NAMES, DisturbanceKind
@@ -55,6 +59,8 @@ COMPANION_TOPICS: dict[str, str] = {
     "/companion/plan": "foxglove.PosesInFrame",
     "/companion/trajectory": "foxglove.PosesInFrame",
     "/companion/field": "foxglove.SceneUpdate",
+    "/companion/goal": "foxglove.PoseInFrame",
+    "/companion/mission": "foxglove.SceneUpdate",
     "/events": "foxglove.Log",
     "/companion/observation": "auv.Observation.v1",
     "/companion/estimate": "auv.StateEstimate.v1",
@@ -97,6 +103,9 @@ class CompanionConverter:
             max_poses=self.TRAJECTORY_MAX_POSES,
         )
         self._field_key: tuple[Any, ...] | None = None
+        self._goal: tuple[float, float] | None = None
+        self._goal_now: tuple[float, float] = (0.0, 0.0)
+        self._mission_key: str | None = None
 
     def convert(self, item: tuple[Any, ...], dropped: int) -> list[TopicMessage]:
         rec: PackedStep = item[1]
@@ -105,6 +114,10 @@ class CompanionConverter:
         est = np.asarray(rec.state_estimate, dtype=float).tolist()
         x, y, vx, vy = est
         out: list[TopicMessage] = self._track.messages(n, t, est)
+        goal = tuple(rec.goal) if rec.goal is not None else (0.0, 0.0)
+        if goal != self._goal or n % self.TRAJECTORY_EVERY == 0:
+            out.append(("/companion/goal", t, pose_in_frame(t, goal[0], goal[1])))
+        self._goal = self._goal_now = goal
         out.append(
             (
                 "/companion/observation",
@@ -123,7 +136,7 @@ class CompanionConverter:
                     "y_m": y,
                     "vx_m_s": vx,
                     "vy_m_s": vy,
-                    "distance_m": math.hypot(x, y),
+                    "distance_m": math.hypot(x - goal[0], y - goal[1]),
                     "has_covariance": cov is not None,
                     "covariance": []
                     if cov is None
@@ -198,12 +211,28 @@ class CompanionConverter:
             )
         )
         if rec.extra is not None:
+            extra = dict(rec.extra)
+            mission = extra.pop("mission", None)
+            if isinstance(mission, dict):
+                out.extend(self._mission_messages(mission, t))
             values = {
                 str(k): (v if isinstance(v, str | bool | None) else _finite_or_none(v))
-                for k, v in rec.extra.items()
+                for k, v in extra.items()
             }
             out.append(("/companion/extra", t, {"step": n, "values": values}))
         return out
+
+    def _mission_messages(self, mission: dict[str, Any], t: int) -> list[TopicMessage]:
+        """The navigator's status (``waypoints`` ``[seq, north, east, radius]``, ``current``)
+        as a scene, when it changed."""
+        waypoints = [list(map(float, w)) for w in mission.get("waypoints") or []]
+        current = mission.get("current")
+        key = json.dumps([waypoints, current])
+        if key == self._mission_key:
+            return []
+        self._mission_key = key
+        seq = None if current is None else int(current)
+        return [("/companion/mission", t, mission_scene(t, waypoints, seq))]
 
     def _disturbance_messages(self, rec: PackedStep, n: int, t: int) -> list[TopicMessage]:
         out: list[TopicMessage] = []
@@ -254,7 +283,8 @@ class CompanionConverter:
                     },
                 )
             )
-        key = (kind, tuple(params))
+        goal = self._goal_now
+        key = (kind, tuple(params), goal)
         if key != self._field_key:
             self._field_key = key
             arrows = field_arrows(
@@ -274,6 +304,7 @@ class CompanionConverter:
                 arrows=arrows,
                 metadata=meta,
                 reach_radius_m=self.reach_radius_m,
+                target_ne_m=goal,
             )
             out.append(("/companion/field", t, scene))
         return out

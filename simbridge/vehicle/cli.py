@@ -232,7 +232,9 @@ def format_run(s: dict[str, Any]) -> str:
     link = s["link"]
     rate = f", {s['steps_per_s']:.0f} steps/s" if s.get("steps_per_s") else ""
     m = s.get("mission") or {}
-    if s.get("until") == "mission" or m.get("items"):
+    if s.get("until") in ("mission", "never"):
+        outcome = f"stopped ({s['end_reason']})"
+    if s.get("until") in ("mission", "never") or m.get("items"):
         done = "complete" if m.get("complete") else "not complete"
         outcome += f"; mission {done}, {m.get('reached_items', 0)} of {m.get('items', 0)} items"
     return "\n".join(

@@ -71,7 +71,18 @@ def write_log(path, records, *, writer="process", events=(), extra_every=0, **kw
     )
     for i, r in enumerate(records):
         extra = (
-            {"link_rx": i, "rtt_ms": 1.5, "mode": "GUIDED"}
+            {
+                "link_rx": i,
+                "rtt_ms": 1.5,
+                "mode": "GUIDED",
+                # the navigator's status: logged on /companion/mission, not in /companion/extra
+                "mission": {
+                    "waypoints": [[1, 5.0, 5.0, 1.0], [2, -5.0, 6.0, 0.8]],
+                    "current": 1 + (i // extra_every) % 2,
+                    "goal_seq": 1,
+                    "state": 3,
+                },
+            }
             if extra_every and i % extra_every == 0
             else None
         )
@@ -749,3 +760,21 @@ def test_sigint_of_the_real_companion_leaves_a_finished_indexed_file(real_runs):
     assert log.finished and not log.recovered
     assert log.metadata["recorder"]["ended"] == "closed"
     assert summarize(log)["steps"] >= 20
+
+
+def test_goal_and_mission_are_logged_as_foxglove_scenes(logged):
+    _, _, (_, messages, _, _) = logged
+    goals = [p for _, c, _, p in messages if c.topic == "/companion/goal"]
+    assert goals and all(p["frame_id"] == "ned" for p in goals)
+    assert goals[0]["pose"]["position"] == {"x": 0.0, "y": 0.0, "z": 0.0}  # the paper's goal
+    scenes = [p for _, c, _, p in messages if c.topic == "/companion/mission"]
+    assert len(scenes) >= 2  # one per change of the current item, not per step
+    (entity,) = scenes[0]["entities"]
+    circles = [ln for ln in entity["lines"] if ln["type"] == 1]
+    assert [(c["pose"]["position"]["x"], c["pose"]["position"]["y"]) for c in circles] == [
+        (5.0, 5.0),
+        (-5.0, 6.0),
+    ]
+    assert circles[0]["color"]["b"] < 0.5 < circles[1]["color"]["b"]  # current item 1: yellow
+    extras = [p for _, c, _, p in messages if c.topic == "/companion/extra"]
+    assert extras and all("mission" not in p["values"] for p in extras)

@@ -30,6 +30,8 @@ __all__ = [
     "field_arrows",
     "target_circle",
     "field_scene",
+    "pose_in_frame",
+    "mission_scene",
     "log_message",
     "decimated",
     "PoseTrack",
@@ -167,8 +169,16 @@ def field_arrows(
     return arrows
 
 
-def target_circle(radius_m: float, *, points: int = 32) -> dict[str, Any]:
-    """foxglove.LinePrimitive: the reach circle around the origin (the paper's target)."""
+def target_circle(
+    radius_m: float,
+    *,
+    points: int = 32,
+    center_ne_m: tuple[float, float] = (0.0, 0.0),
+    rgba: dict[str, float] | None = None,
+    thickness_m: float = 0.05,
+) -> dict[str, Any]:
+    """foxglove.LinePrimitive: a circle of ``radius_m`` around ``center_ne_m`` (default the
+    origin, the paper's target; green)."""
     ring = [
         {
             "x": round(radius_m * math.cos(2 * math.pi * k / points), _DISPLAY_DIGITS),
@@ -179,13 +189,58 @@ def target_circle(radius_m: float, *, points: int = 32) -> dict[str, Any]:
     ]
     return {
         "type": 1,  # LINE_LOOP
-        "pose": pose(0.0, 0.0),
-        "thickness": 0.05,
+        "pose": pose(*center_ne_m),
+        "thickness": thickness_m,
         "scale_invariant": False,
         "points": ring,
-        "color": color(0.2, 0.8, 0.2),
+        "color": rgba or color(0.2, 0.8, 0.2),
         "colors": [],
         "indices": [],
+    }
+
+
+def pose_in_frame(t_ns: int, x: float, y: float, yaw_rad: float = 0.0) -> dict[str, Any]:
+    """foxglove.PoseInFrame in ``ned``."""
+    return {"timestamp": time_ns_to_stamp(t_ns), "frame_id": FRAME_NED, "pose": pose(x, y, yaw_rad)}
+
+
+def mission_scene(
+    t_ns: int, waypoints: list[list[float]], current_seq: int | None
+) -> dict[str, Any]:
+    """foxglove.SceneUpdate of a mission: entity ``mission`` with each waypoint's acceptance
+    circle (``[seq, north, east, radius]``; the current item yellow and thicker, the others
+    white) and the legs between them (a LINE_STRIP); no waypoints: an empty entity."""
+    lines = []
+    for seq, north, east, radius in waypoints:
+        current = int(seq) == current_seq
+        lines.append(
+            target_circle(
+                radius,
+                center_ne_m=(north, east),
+                rgba=color(1.0, 0.85, 0.1) if current else color(0.9, 0.9, 0.9, 0.8),
+                thickness_m=0.1 if current else 0.05,
+            )
+        )
+    if len(waypoints) > 1:
+        lines.append(
+            {
+                "type": 0,  # LINE_STRIP
+                "pose": pose(0.0, 0.0),
+                "thickness": 0.03,
+                "scale_invariant": False,
+                "points": [
+                    {"x": round(n, _DISPLAY_DIGITS), "y": round(e, _DISPLAY_DIGITS), "z": 0.0}
+                    for _seq, n, e, _r in waypoints
+                ],
+                "color": color(0.9, 0.9, 0.9, 0.5),
+                "colors": [],
+                "indices": [],
+            }
+        )
+    meta = {"current": "" if current_seq is None else str(current_seq)}
+    return {
+        "deletions": [],
+        "entities": [scene_entity(t_ns, "mission", lines=lines, metadata=meta)],
     }
 
 
@@ -196,14 +251,16 @@ def field_scene(
     arrows: list[dict[str, Any]],
     metadata: Mapping[str, str],
     reach_radius_m: float,
+    target_ne_m: tuple[float, float] = (0.0, 0.0),
 ) -> dict[str, Any]:
     """foxglove.SceneUpdate: a field's arrows (entity ``entity_id``) and the reach circle
-    (entity ``target``)."""
+    around the target (entity ``target``)."""
+    circle = target_circle(reach_radius_m, center_ne_m=target_ne_m)
     return {
         "deletions": [],
         "entities": [
             scene_entity(t_ns, entity_id, arrows=arrows, metadata=metadata),
-            scene_entity(t_ns, "target", lines=[target_circle(reach_radius_m)]),
+            scene_entity(t_ns, "target", lines=[circle]),
         ],
     }
 
