@@ -181,3 +181,38 @@ def test_an_episode_flies_to_the_scenario_target_and_costs_relative_to_it(tmp_pa
     assert simbridge_main(["episode", "--scenario", str(path), "--seed", "3", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["target"] == [7.0, -5.0] and summary["reached"]
+
+
+def test_until_decides_when_an_episode_ends():
+    from simbridge.sim.episode import EpisodeStepper, Until
+    from simbridge.sim.scenario import parse_scenario
+
+    spec = parse_scenario(
+        {
+            "disturbance": {"type": "none"},
+            "initial_state": [0.5, 0.0, 0.0, 0.0],
+            "episode": {"max_steps": 3},
+        },
+        source="u.yaml",
+    )
+    scenario = spec.resolve(episode_streams(0))
+
+    def stepper(until):
+        return EpisodeStepper(scenario, noise_rng=np.random.default_rng(0), until=until)
+
+    reached = stepper(Until.REACHED)
+    reached.advance(np.zeros(2))  # starts inside the reach radius
+    assert reached.done and reached.end_reason == "reached"
+    mission = stepper(Until.MISSION)
+    mission.advance(np.zeros(2))
+    assert not mission.done and mission.reached  # reaching the target does not end a mission
+    mission.complete_mission()
+    assert mission.done and mission.end_reason == "mission_complete"
+    capped = stepper(Until.MISSION)
+    for _ in range(3):
+        capped.advance(np.zeros(2))
+    assert capped.end_reason == "step_cap"
+    never = stepper(Until.NEVER)
+    for _ in range(10):  # past the step cap
+        never.advance(np.full(2, 2.0))
+    assert not never.done and never.end_reason is None
