@@ -9,7 +9,12 @@ rest of the project sees only these dataclasses (:class:`Heartbeat`, :class:`Set
 :func:`decode` turns a parsed dialect message into ours (a message we do not model becomes
 :class:`Other`); :func:`encode` does the reverse for every message we send.  SIM_STATE and
 GLOBAL_POSITION_INT carry latitude/longitude: :func:`local_to_global_deg` and
-:func:`global_to_local_m` map the local (north, east) plane around :data:`SIM_ORIGIN_DEG`.
+:func:`global_to_local_m` map the local (north, east) plane around :data:`SIM_ORIGIN_DEG`
+(or another origin, e.g. a vehicle's GPS_GLOBAL_ORIGIN).
+
+Size: one module on purpose. It is the one pymavlink importer (a lint-imports contract), and
+each message's dataclass and its codec line are kept in the same file so that they change
+together.
 """
 
 from __future__ import annotations
