@@ -561,6 +561,7 @@ class Vehicle:
                 MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2
                 | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_INT  # MISSION_ITEM_INT (as ArduSub)
             )
             self._out.append(AutopilotVersion(caps))
         elif msg_id in _STEP_STREAMS:
