@@ -7,6 +7,7 @@ wire's float32 quantisation to observations and commands, as MAVLink does).
 
 from __future__ import annotations
 
+import enum
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -27,6 +28,7 @@ __all__ = [
     "EpisodeResult",
     "EpisodeStepper",
     "RowBuffer",
+    "Until",
     "run_episode",
     "percentiles_us",
     "STATE_BOX",
@@ -76,6 +78,14 @@ class RowBuffer:
 
     def __iter__(self) -> Any:
         return iter(self.array())
+
+
+class Until(enum.StrEnum):
+    """When an episode ends by itself (``simbridge run --until``)."""
+
+    REACHED = "reached"  # within reach_radius of the target, or failed, or the step cap
+    MISSION = "mission"  # the mission is complete (``complete_mission``), or the step cap
+    NEVER = "never"  # only when stopped
 
 
 def percentiles_us(seconds: list[float] | np.ndarray) -> dict[str, float | None]:
@@ -151,6 +161,7 @@ class EpisodeResult:
             "true_disturbance": d.kind.value,
             "true_params": d.as_dict(),
             "initial_state": list(self.scenario.initial_state),
+            "target": list(self.scenario.target_ne_m),
             "disturbance_detected": self.disturbance_detected,
             "disturbance_params": self.disturbance_params,
             "model_error": self.model_error,
@@ -187,9 +198,16 @@ class EpisodeStepper:
     """
 
     def __init__(
-        self, scenario: Scenario, *, noise_rng: np.random.Generator, wire_float32: bool = True
+        self,
+        scenario: Scenario,
+        *,
+        noise_rng: np.random.Generator,
+        wire_float32: bool = True,
+        until: Until = Until.REACHED,
     ) -> None:
         self.scenario = scenario
+        self.until = Until(until)
+        self.mission_complete = False
         self.truth = TruthVehicle(scenario, noise_rng=noise_rng)
         self._quant = _q32 if wire_float32 else (lambda x: np.asarray(x, dtype=float))
         self.n = 0
@@ -203,18 +221,33 @@ class EpisodeStepper:
         self.commands = RowBuffer(2)
         self.observations = RowBuffer(4)
         self._obs: np.ndarray | None = None
+        # the cost's reference: None for the origin keeps the paper's arithmetic exactly
+        self._reference = None if scenario.target_ne_m == (0.0, 0.0) else scenario.target_state
 
     @property
     def done(self) -> bool:
+        until = self.until
+        if until is Until.NEVER:
+            return False
+        if until is Until.MISSION:
+            return self.mission_complete or self.n >= self.scenario.max_steps
         return self.reached or self.failed or self.n >= self.scenario.max_steps
 
     @property
     def end_reason(self) -> str | None:
+        if not self.done:
+            return None
+        if self.until is Until.MISSION:
+            return "mission_complete" if self.mission_complete else "step_cap"
         if self.reached:
             return "reached"
         if self.failed:
             return "failed"
-        return "step_cap" if self.n >= self.scenario.max_steps else None
+        return "step_cap"
+
+    def complete_mission(self) -> None:
+        """The vehicle's mission is complete: with ``until=mission`` the episode ends."""
+        self.mission_complete = True
 
     def observe(self) -> np.ndarray:
         """o_n ``(4,)``, drawn once per step (repeated calls return the same draw)."""
@@ -237,7 +270,7 @@ class EpisodeStepper:
         if u.shape != (2,) or not np.all(np.isfinite(u)):
             raise SimbridgeError(f"EpisodeStepper.advance: command must be finite (2,), got {u}")
         s_next = self.truth.step(u)
-        self.cost += stage_cost(s_next, u)
+        self.cost += stage_cost(s_next, u, self._reference)
         self.states.append(s_next)
         self.commands.append(u)
         self.observations.append(obs)
@@ -250,7 +283,7 @@ class EpisodeStepper:
         dist = self.truth.distance_m
         if dist < self.scenario.reach_radius_m:
             self.reached = True
-        elif dist >= self.scenario.fail_distance_m:
+        elif dist >= self.scenario.fail_distance_m and self.until is Until.REACHED:
             self.failed = True
         return s_next.copy()
 
@@ -301,11 +334,15 @@ def run_episode(
     streams = episode_streams(seed)
     stepper = EpisodeStepper(scenario, noise_rng=streams.noise, wire_float32=wire_float32)
     vehicle = stepper.truth
-    if burn_in_steps > 0:
-        from dataclasses import replace
+    from dataclasses import replace
 
+    if burn_in_steps > 0:
         config = config.replace(exploration=replace(config.exploration, steps=burn_in_steps))
     pilot = make_pilot(config, scenario, truth, rng=streams.exploration, executor=executor)
+
+    if config.navigation.goal != scenario.target_ne_m:  # the scenario's target is the goal
+        config = config.replace(navigation=replace(config.navigation, goal=scenario.target_ne_m))
+    pilot = Pilot(config, rng=streams.exploration, executor=executor)
     quant = _q32 if wire_float32 else (lambda x: np.asarray(x, dtype=float))
 
     if burn_in_steps > 0:

@@ -158,6 +158,8 @@ def test_row_buffer_grows_and_reads_like_the_list_it_replaces():
     np.testing.assert_array_equal(buf[5:7], np.array(rows[5:7]))
     assert [list(r) for r in buf][3] == list(rows[3])
     assert len(RowBuffer(2)) == 0 and not RowBuffer(2)
+
+
 # --------------------------------------------------------------------------- simbridge-only
 
 
@@ -258,3 +260,76 @@ def test_mpc_cost_and_position_excursions():
     assert ep.mpc_cost + ep.exploration_cost == pytest.approx(ep.cost)
     assert 0 <= ep.position_violation_steps <= ep.mpc_steps
     assert (ep.max_position_excess > 0) == (ep.position_violation_steps > 0)
+
+
+# --------------------------------------------------------------------------- targets
+
+
+def test_an_episode_flies_to_the_scenario_target_and_costs_relative_to_it(tmp_path, capsys):
+    import yaml
+
+    from companion.errors import ConfigError
+    from simbridge.sim.physics import stage_cost
+    from simbridge.sim.scenario import parse_scenario
+
+    data = {
+        "disturbance": {"type": "constant", "k": 0.5, "alpha": 1.0},
+        "initial_state": [-6.0, 6.0, 0.0, 0.0],
+        "target": [7.0, -5.0],
+    }
+    scenario = parse_scenario(data, source="t.yaml").resolve(episode_streams(3))
+    result = run_episode(scenario, PilotConfig(model=ModelKind.TFDE), seed=3)
+    assert result.reached and not result.failed
+    end = result.states[-1]
+    assert np.hypot(end[0] - 7.0, end[1] - -5.0) < 1.0
+    ref = np.array([7.0, -5.0, 0.0, 0.0])
+    cost = sum(
+        stage_cost(s, u, ref) for s, u in zip(result.states[1:], result.commands, strict=True)
+    )
+    assert result.cost == pytest.approx(cost, rel=1e-12)
+    assert result.summary()["target"] == [7.0, -5.0]
+
+    outside = parse_scenario({**data, "target": [12.0, 0.0]}, source="t.yaml")
+    with pytest.raises(ConfigError, match=r"goal \(north 12 m, east 0 m\) is outside"):
+        run_episode(outside.resolve(episode_streams(0)), PilotConfig(), seed=0)
+
+    path = tmp_path / "target.yaml"
+    path.write_text(yaml.safe_dump(data), encoding="utf-8")
+    assert simbridge_main(["episode", "--scenario", str(path), "--seed", "3", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["target"] == [7.0, -5.0] and summary["reached"]
+
+
+def test_until_decides_when_an_episode_ends():
+    from simbridge.sim.episode import EpisodeStepper, Until
+    from simbridge.sim.scenario import parse_scenario
+
+    spec = parse_scenario(
+        {
+            "disturbance": {"type": "none"},
+            "initial_state": [0.5, 0.0, 0.0, 0.0],
+            "episode": {"max_steps": 3},
+        },
+        source="u.yaml",
+    )
+    scenario = spec.resolve(episode_streams(0))
+
+    def stepper(until):
+        return EpisodeStepper(scenario, noise_rng=np.random.default_rng(0), until=until)
+
+    reached = stepper(Until.REACHED)
+    reached.advance(np.zeros(2))  # starts inside the reach radius
+    assert reached.done and reached.end_reason == "reached"
+    mission = stepper(Until.MISSION)
+    mission.advance(np.zeros(2))
+    assert not mission.done and mission.reached  # reaching the target does not end a mission
+    mission.complete_mission()
+    assert mission.done and mission.end_reason == "mission_complete"
+    capped = stepper(Until.MISSION)
+    for _ in range(3):
+        capped.advance(np.zeros(2))
+    assert capped.end_reason == "step_cap"
+    never = stepper(Until.NEVER)
+    for _ in range(10):  # past the step cap
+        never.advance(np.full(2, 2.0))
+    assert not never.done and never.end_reason is None
