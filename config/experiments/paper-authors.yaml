@@ -6,8 +6,7 @@
 #     LS_Estimator clip=0.01), field parameters bounded by +-20 (estimators.py: bound_val=20);
 #   * during the counted episode the window holds the KF's estimates (experiment.py:
 #     next_agent_input = kalman_est), as in paper.yaml (identification.samples: estimate).
-# Not carried over (not settings of ours): the authors' MPC (agents.py is not public), their
-# L-BFGS-B run to convergence on all three parameters (ours: k eliminated, 30-40 iterations), the
+# Not carried over (not settings of ours): the authors' MPC (agents.py is not public), the
 # ridge they add when A^T A is near-singular (never with 500+ samples), the +-50 clip of Â, B̂.
 extends: paper.yaml
 name: paper-authors
@@ -15,7 +14,8 @@ description: >
   The paper's grid with the authors' code settings: 500-step random burn-in of raw observations
   (not counted, no filter), KF R = 0.5 I, P0 = diag(9, 9, 4, 4), Q with position-velocity terms
   and its covariance on the true A; the eq. 22 residual with the known dt and k_f, FDE on all
-  samples with the shared warm start and the 1e-3 tie rule, eq. 21 on the 1000-sample window.
+  samples with the shared warm start, the authors' 3-parameter L-BFGS-B and the 1e-3 tie rule,
+  eq. 21 on the 1000-sample window.
 burn_in_steps: 500        # main.py: burnin_its = 500, burnin_type = 'random' for the MPC agent
 burn_in_source: raw       # experiment.py: the burn-in feeds env.get_obs() to the estimator; no KF
 kf_covariance: true_a     # kalman.py: P = Fjac P Fjac^T + Q with Fjac the env's true F (env.py
@@ -41,3 +41,5 @@ pilot:
     tie_tolerance: 1.0e-3      # objectives <= 1e-3 selects the constant field
     warm_start: shared      # estimators.py estimate: every family starts from prev_pert_par (the
                             # last selected parameters), np.ones(3) before the first fit
+    solver: full            # estimators.py PerturbationRegressor.bfgs_estimate: L-BFGS-B over
+                            # all three parameters (ours by default: k eliminated, projected)

@@ -1,0 +1,14 @@
+# A benchmark experiment (docs/identification.md, "Exploration buys detection"): ours.yaml
+# with exploration.steps 40 (the companion's default and the paper's: 20 random steps in the
+# actuator box).  30 initial states of their own (seed 777), partial observation with the KF,
+# K, T and TFDE.  Run: simbridge sweep benchmarks/experiments/exploration-40.yaml --out runs/x40
+extends: ../../config/experiments/ours.yaml
+name: exploration-40
+description: "ours.yaml with 40 exploration steps: what a longer random start buys the field's detection, and costs"
+seed: 777
+episodes: 30
+observations: [[partial, kf]]
+models: [K, T, TFDE]
+pilot:
+  exploration:
+    steps: 40
