@@ -1,0 +1,42 @@
+# Companion configuration: every key is optional; the defaults are the paper's Section 4.1.
+# Unknown keys, wrong types and out-of-range values are rejected with the file and key named.
+model: TFDE                 # K | T | TCDE | TFDE | TCDE+D | TFDE+D
+state_estimator: kf         # none | kf
+dt_s: 0.1                   # control period (s); the vehicle streams at 1/dt
+known_friction_per_s: 0.5   # k_f, used only by model K
+exploration:
+  steps: 20                 # random controls in the actuator box for the first E steps
+identification:
+  every: 5                  # re-estimate every 5 steps (paper 4.1.4)
+  zero_threshold: 0.01      # entries of Â, B̂ below this are set to 0
+  window: 1000              # least squares on at most the last 1000 samples
+  min_samples: 10           # samples needed before the first estimate
+  max_condition: 1.0e+8     # a worse-conditioned window keeps the previous model
+  ridge: 0.0                # > 0: ridge-regularised least squares (authors' fallback)
+  disturbance_fit: joint    # joint: min over (A, B, p) at once | alternating: Algorithm 1 as printed
+  residual_model: estimated # alternating only: eq 22 with Â, B̂ (paper) | known (authors' code)
+  samples: observation      # window stores raw observations (no KF lock-in) | estimate (paper)
+  method: trajectory        # trajectory: output error over the window (docs/identification.md)
+                            # | paper: eq 19/21 + Algorithm 1/2 (or their joint form)
+  apply_delay_steps: 5      # an update started at step n is applied at n + 5 (0: inside step n)
+trajectory:                 # identification.method: trajectory (companion/nav/trajectory.py)
+  kinematics: isotropic     # velocity blocks a I, b I | diagonal: per axis
+  families: [swirl, hcurrent, vcurrent, constant]
+  threshold: 16.0           # LR a field needs against "no field" (calibrated, docs/identification.md)
+  simpler_margin: 2.0       # LR a 3-parameter family needs beyond the constant field
+  max_samples: 300          # fit the last 300 samples of the window
+  full_every: 1             # compare all families on every k-th update (others: refit in use)
+  max_field_m_s2: 3.0       # an estimated |k| above this is not used
+  min_width_m: 0.5          # nor a current narrower than this
+kalman:
+  observation_noise_std: [0.1, 0.1, 0.1, 0.1]
+  process_noise_std: [0.01, 0.01, 0.05, 0.05]
+  initial_std: [1.0, 1.0, 1.0, 1.0]
+  predict_with_disturbance: true  # TCDE/TFDE: the KF prior includes dt * d̂(ŝ)
+mpc:
+  horizon: 20               # N0
+  q_diag: [100, 100, 1, 1]
+  r_diag: [0.1, 0.1]
+  state_bound: [10, 10, 2, 2]
+  input_bound: [2, 2]
+  time_budget_s: 0.05
