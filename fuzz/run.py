@@ -29,6 +29,7 @@ __all__ = ["main", "worker"]
 
 REPO = Path(__file__).resolve().parents[1]
 TARGET_NAMES = ("link", "link-signed", "vehicle", "scenario", "experiment", "companion-config")
+_YAML_TARGETS = ("scenario", "experiment", "companion-config")
 _INSTRUMENT = ["companion", "simbridge", "pymavlink", "yaml", "fuzz"]
 _STATUS = re.compile(r"^#(\d+)\s+(\w+)\s+cov: (\d+) ft: (\d+) corp: (\d+)/")
 _STAT = re.compile(r"^stat::(\w+):\s+(\d+)")
@@ -118,7 +119,8 @@ def _run_target(name: str, seconds: float, work: Path, timeout_s: int, max_len: 
     corpus.mkdir(parents=True, exist_ok=True)
     findings.mkdir(parents=True, exist_ok=True)
     (findings / "findings.json").unlink(missing_ok=True)
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
+    path = os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])
+    env = dict(os.environ, PYTHONPATH=path)
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
     env.setdefault("OMP_NUM_THREADS", "1")
     execs = 0
@@ -149,6 +151,8 @@ def _run_target(name: str, seconds: float, work: Path, timeout_s: int, max_len: 
             f"-artifact_prefix={findings}/",
             "-print_final_stats=1",
         ]
+        if name in _YAML_TARGETS:
+            cmd.append(f"-dict={REPO / 'fuzz' / 'yaml.dict'}")
         proc = subprocess.run(
             cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             errors="replace",
@@ -237,10 +241,11 @@ def main(argv: list[str] | None = None) -> int:
         worker(args.target, args.findings, rest)
         return 0
     if args.command == "seeds":
-        from fuzz.seeds import write_corpus
+        from fuzz.seeds import write_corpus, write_yaml_dict
 
         for target, n in write_corpus().items():
             print(f"fuzz/corpus/{target}: {n} files")
+        print(f"fuzz/yaml.dict: {write_yaml_dict()} entries")
         return 0
     names = TARGET_NAMES if args.target == "all" else (args.target,)
     if any(n not in TARGET_NAMES for n in names):

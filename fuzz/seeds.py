@@ -44,7 +44,18 @@ from fuzz.frames import (
 )
 from fuzz.harness import CORPUS, FLAG_SIGNED, REPO
 
-__all__ = ["write_corpus"]
+__all__ = ["write_corpus", "write_yaml_dict", "YAML_DICT"]
+
+#: libFuzzer dictionary of the YAML targets (``-dict=``): YAML syntax and every key we read.
+YAML_DICT = CORPUS.parent / "yaml.dict"
+_YAML_TOKENS = (
+    ": ", "- ", "[", "]", "{", "}", ", ", "\n", "\n  ", "#", "&a ", "*a", "? ", "|\n", ">\n",
+    "---\n", "...\n", "%YAML 1.1\n", "!!binary ", "!!set ", "!!omap ", "!!str ", "!!int ",
+    "!!float ", "!!timestamp ", "!!python/object:", "2001-12-14", "2001-12-14t21:59:43.10-05:00",
+    ".inf", "-.inf", ".nan", "~", "null", "true", "false", "yes", "0x1F", "0o17", "1_000",
+    "1e400", "-0.0", "1e-320", "123456789012345678901234567890", "'", "\"", "\\x00", "\t",
+    "<<: ", "=", "!", "!!", "%", "@", "`", "\xef\xbb\xbf", "\xff",
+)
 
 _ACCEL, _VELOCITY = 0x0C3F, 0x0DC7
 _GUIDED = 4
@@ -60,7 +71,9 @@ def _link(system_id: int, component_id: int, key: bytes | None) -> MavlinkLink:
 def _vehicle_messages() -> dict[str, list]:
     caps = MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     return {
-        "heartbeat": [Heartbeat(MAV.MAV_TYPE_SUBMARINE, MAV.MAV_AUTOPILOT_ARDUPILOTMEGA, 209, 4, 4)],
+        "heartbeat": [
+            Heartbeat(MAV.MAV_TYPE_SUBMARINE, MAV.MAV_AUTOPILOT_ARDUPILOTMEGA, 209, 4, 4)
+        ],
         "observation": [
             LocalPositionNed(100, 3.0, 2.0, 0.0, 0.5, 0.0, 0.0),
             Odometry(100_000, (3.0, 2.0, 0.0), (0.5, 0.0, 0.0)),
@@ -164,6 +177,45 @@ def _vehicle_inputs() -> dict[str, bytes]:
     command_int = _pymavlink_frames(None)["command_int"]
     inputs["command_int.bin"] = pack_input(FLAG_FIXUP, [command_int])
     return inputs
+
+
+def _yaml_keys() -> set[str]:
+    """Every key of the three file shapes (dataclass fields, scenario and experiment keys)."""
+    import dataclasses
+
+    from companion.nav.config import PilotConfig
+    from simbridge.experiments.spec import _EPISODE_KEYS, _TOP_KEYS, DISTURBANCE_CODES
+    from simbridge.sim.scenario import Distributions
+
+    keys: set[str] = set(_TOP_KEYS) | set(_EPISODE_KEYS) | set(DISTURBANCE_CODES)
+    keys |= {"disturbance", "type", "k", "alpha", "x0", "y0", "width", "initial_state"}
+    keys |= {"observation", "noise_std", "dynamics", "dt", "friction", "total", "partial", "kf"}
+    stack = [PilotConfig, Distributions]
+    while stack:
+        cls = stack.pop()
+        for f in dataclasses.fields(cls):
+            keys.add(f.name)
+            default = f.default_factory() if callable(f.default_factory) else f.default
+            if dataclasses.is_dataclass(default):
+                stack.append(type(default))
+    from companion.nav.config import ModelKind
+
+    return keys | {m.value for m in ModelKind}
+
+
+def _dict_escape(token: str) -> str:
+    """libFuzzer's dictionary syntax: printable ASCII as is, everything else as \\xHH."""
+    return "".join(
+        chr(b) if 32 <= b < 127 and b not in b'"\\' else f"\\x{b:02X}"
+        for b in token.encode("latin-1")
+    )
+
+
+def write_yaml_dict(path: Path = YAML_DICT) -> int:
+    """Write the YAML targets' libFuzzer dictionary; returns its number of entries."""
+    tokens = [*_YAML_TOKENS, *sorted(_yaml_keys())]
+    path.write_text("".join(f'"{_dict_escape(t)}"\n' for t in tokens))
+    return len(tokens)
 
 
 def write_corpus(root: Path = CORPUS) -> dict[str, int]:

@@ -270,8 +270,13 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
 def _build(cls: type, data: dict[str, Any], where: str) -> Any:
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(data) - set(fields))
     prefix = f"{where}." if where else ""
+    for key in data:
+        if not isinstance(key, str):
+            raise ConfigError(
+                f"{prefix}{key!r}: expected a key name (text), got {type(key).__name__} {key!r}"
+            )
+    unknown = sorted(set(data) - set(fields))
     if unknown:
         raise ConfigError(
             f"{prefix}{unknown[0]}: unknown key (expected one of: {', '.join(sorted(fields))})"
@@ -298,16 +303,23 @@ def load_mapping(cls: type, data: Any, *, source: str) -> Any:
 
 
 def read_yaml(path: str | Path) -> Any:
-    """Parse a YAML file; a missing file or a syntax error is a ConfigError naming the file."""
+    """Parse a YAML file; a missing or unreadable file, text that is not UTF-8 and invalid YAML
+    are a ConfigError naming the file."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start}: {exc.reason})") from None
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: invalid YAML: {exc}") from None
+    except ValueError as exc:  # a tagged scalar that is not one, e.g. `!!float x`
+        raise ConfigError(f"{path}: invalid YAML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: invalid YAML: nested too deeply") from None
 
 
 def load_pilot_config(path: str | Path | None = None, **overrides: Any) -> PilotConfig:

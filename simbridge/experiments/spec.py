@@ -311,9 +311,14 @@ def _num(value: Any, where: str, *, minimum: float | None = None) -> float:
 def _list(value: Any, where: str) -> list[Any]:
     if not isinstance(value, list) or not value:
         raise ExperimentError(f"{where}: expected a non-empty list, got {value!r}")
-    if len({json.dumps(v, sort_keys=True) for v in value}) != len(value):
-        raise ExperimentError(f"{where}: duplicate entries in {value!r}")
     return value
+
+
+def _unique(items: list[Any], value: list[Any], where: str) -> tuple[Any, ...]:
+    """``items`` (the validated, hashable entries of the list ``value``), without duplicates."""
+    if len(set(items)) != len(items):
+        raise ExperimentError(f"{where}: duplicate entries in {value!r}")
+    return tuple(items)
 
 
 def parse_experiment(data: Any, *, source: str) -> Experiment:
@@ -346,11 +351,12 @@ def _parse(data: Any, source: str) -> Experiment:
 
     disturbances = []
     for i, v in enumerate(_list(d["disturbances"], "disturbances")):
-        if v not in DISTURBANCE_CODES:
+        if not isinstance(v, str) or v not in DISTURBANCE_CODES:
             raise ExperimentError(
                 f"disturbances[{i}]: expected one of {', '.join(DISTURBANCE_CODES)}, got {v!r}"
             )
         disturbances.append(v)
+    _unique(disturbances, d["disturbances"], "disturbances")
 
     observations = []
     for i, v in enumerate(_list(d["observations"], "observations")):
@@ -364,6 +370,7 @@ def _parse(data: Any, source: str) -> Experiment:
         except ValueError:
             raise ExperimentError(f"{where}[1]: expected none or kf, got {v[1]!r}") from None
         observations.append(ObservationSetting(v[0], est))
+    _unique(observations, d["observations"], "observations")
 
     models = []
     for i, v in enumerate(_list(d["models"], "models")):
@@ -372,6 +379,7 @@ def _parse(data: Any, source: str) -> Experiment:
         except ValueError:
             choices = ", ".join(m.value for m in ModelKind)
             raise ExperimentError(f"models[{i}]: expected one of {choices}, got {v!r}") from None
+    _unique(models, d["models"], "models")
 
     noise_std = _num(d["noise_std"], "noise_std", minimum=0.0)
     if noise_std == 0 and any(o.observation == "partial" for o in observations):

@@ -22,8 +22,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
+from companion.errors import CompanionError
+from companion.nav.config import read_yaml
 from companion.nav.model import PARAM_NAMES, Disturbance, DisturbanceKind
 from simbridge.errors import ScenarioError
 
@@ -50,6 +51,11 @@ DEFAULT_SCENARIO: dict[str, Any] = {
 }
 
 
+#: Initial positions drawn at most this often to find one outside the reach radius (the box's
+#: corners outside it must not be vanishingly small: see ``_parse``).
+_MAX_INITIAL_DRAWS = 10_000
+
+
 @dataclass(frozen=True)
 class Distributions:
     """Where unspecified scenario values are drawn from (defaults: the paper, Section 4.1.1)."""
@@ -63,6 +69,8 @@ class Distributions:
     velocity_range: float = 2.0
 
     def __post_init__(self) -> None:
+        if len(self.k_range) != 2:
+            raise ScenarioError(f"k_range: expected [low, high], got {list(self.k_range)}")
         lo, hi = self.k_range
         if not lo <= hi:
             raise ScenarioError(
@@ -163,11 +171,18 @@ class ScenarioSpec:
         }
         disturbance = Disturbance.from_dict(self.kind, values)  # type: ignore[arg-type]
         rng0 = streams.initial
-        while True:
+        for _ in range(_MAX_INITIAL_DRAWS):
             pos = rng0.uniform(-dist.position_range, dist.position_range, size=2)
             vel = rng0.uniform(-dist.velocity_range, dist.velocity_range, size=2)
             if np.hypot(*pos) > self.reach_radius_m:
                 break
+        else:
+            if self.initial_state is None:
+                raise ScenarioError(
+                    f"{self.name}: no initial position in +-{dist.position_range} m (position_"
+                    f"range) outside reach_radius {self.reach_radius_m} m in "
+                    f"{_MAX_INITIAL_DRAWS} draws"
+                )
         s0 = self.initial_state if self.initial_state is not None else (*pos, *vel)
         noise = noise_std if noise_std is not None else self.noise_std
         return Scenario(
@@ -270,6 +285,11 @@ def _parse(data: Any, source: str, distributions: Distributions) -> ScenarioSpec
         raise ScenarioError(f"episode.fail_distance: expected > reach_radius ({reach}), got {fail}")
     if initial is not None and math.hypot(initial[0], initial[1]) >= fail:
         raise ScenarioError(f"initial_state: starts at or beyond fail_distance ({fail} m)")
+    if initial is None and reach >= distributions.position_range * math.sqrt(2):
+        raise ScenarioError(
+            f"episode.reach_radius: {reach} m covers every initial position drawn from +-"
+            f"{distributions.position_range} m (distributions.position_range): set initial_state"
+        )
     return ScenarioSpec(
         kind=kind,
         params=params,
@@ -318,9 +338,9 @@ def load_scenario(name_or_file: str | None) -> ScenarioSpec:
     for path in candidates:
         if path.is_file():
             try:
-                data = yaml.safe_load(path.read_text(encoding="utf-8"))
-            except (OSError, yaml.YAMLError) as exc:
-                raise ScenarioError(f"{path}: cannot read scenario: {exc}") from None
+                data = read_yaml(path)
+            except CompanionError as exc:
+                raise ScenarioError(f"cannot read scenario: {exc}") from None
             spec = parse_scenario(data, source=str(path))
             return spec
     known = ", ".join(scenario_names()) or "(none found)"

@@ -62,3 +62,24 @@ def test_config_is_frozen():
     cfg = PilotConfig()
     with pytest.raises(AttributeError):
         cfg.dt_s = 0.2  # type: ignore[misc]
+
+
+# Found by fuzzing the companion YAML loader (python -m fuzz run, docs/fuzzing.md): inputs that
+# used to raise a bare UnicodeDecodeError, ValueError, RecursionError or TypeError.
+@pytest.mark.parametrize(
+    ("data", "needle"),
+    [
+        (b"model: TFDE\n# caf\xe9\n", "not UTF-8 text (byte 17"),
+        (b"dt_s: !!float fast\n", "invalid YAML: could not convert string to float"),
+        (b"[" * 2000 + b"]" * 2000, "invalid YAML: nested too deeply"),
+        (b"1: 2\nmodel: TFDE\n", "1: expected a key name (text), got int 1"),
+        (b"mpc: {null: 1, horizon: 3}\n", "mpc.None: expected a key name (text), got NoneType"),
+    ],
+)
+def test_fuzz_findings_are_config_errors_naming_file_and_key(tmp_path, data, needle):
+    path = tmp_path / "bad.yaml"
+    path.write_bytes(data)
+    with pytest.raises(ConfigError) as exc:
+        load_pilot_config(path)
+    assert str(path) in str(exc.value)
+    assert needle in str(exc.value)

@@ -110,3 +110,49 @@ def test_unknown_name_lists_known_names():
 def test_default_scenario_is_embedded():
     spec = load_scenario(None)
     assert spec.kind is DisturbanceKind.SWIRL and math.isclose(spec.params["k"], 1.2)
+
+
+# Found by fuzzing the scenario loader (python -m fuzz run, docs/fuzzing.md).
+def test_a_file_that_is_not_utf8_is_a_scenario_error(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_bytes(b"disturbance: {type: none}\n# \xff\n")
+    with pytest.raises(ScenarioError, match="not UTF-8 text") as exc:
+        load_scenario(str(path))
+    assert str(path) in str(exc.value)
+
+
+def test_a_bad_tagged_scalar_is_a_scenario_error(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("disturbance: {type: none}\ninitial_state: [!!float x, 1, 1, 1]\n")
+    with pytest.raises(ScenarioError, match="invalid YAML: could not convert"):
+        load_scenario(str(path))
+
+
+def test_a_reach_radius_covering_the_initial_box_is_refused_not_a_hang():
+    data = {"disturbance": {"type": "none"}, "episode": {"reach_radius": 100, "fail_distance": 200}}
+    with pytest.raises(ScenarioError, match="episode.reach_radius: 100.0 m covers every initial"):
+        parse_scenario(data, source="big.yaml")
+
+
+def test_a_given_initial_state_resolves_whatever_the_reach_radius():
+    data = {
+        "disturbance": {"type": "none"},
+        "initial_state": [150.0, 0.0, 0.0, 0.0],
+        "episode": {"reach_radius": 100, "fail_distance": 200},
+    }
+    scenario = parse_scenario(data, source="big.yaml").resolve(episode_streams(0))
+    assert scenario.initial_state == (150.0, 0.0, 0.0, 0.0)
+
+
+def test_initial_draws_are_bounded_when_the_box_barely_leaves_the_reach_radius():
+    data = {"disturbance": {"type": "none"}, "episode": {"reach_radius": 14.142}}
+    spec = parse_scenario(data, source="corner.yaml")  # 10 * sqrt(2) = 14.1421...
+    with pytest.raises(ScenarioError, match="no initial position .* in 10000 draws"):
+        spec.resolve(episode_streams(0))
+
+
+def test_k_range_of_the_wrong_length_is_a_scenario_error():
+    from simbridge.sim.scenario import Distributions
+
+    with pytest.raises(ScenarioError, match=r"k_range: expected \[low, high\], got \[1.0\]"):
+        Distributions(k_range=(1.0,))  # type: ignore[arg-type]
