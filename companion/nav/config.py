@@ -316,7 +316,9 @@ def read_yaml(path: str | Path) -> Any:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: invalid YAML: {exc}") from None
-    except ValueError as exc:  # a tagged scalar that is not one, e.g. `!!float x`
+    except (ValueError, AttributeError) as exc:
+        # a tagged scalar that is not one: `!!float x` (ValueError), `!!timestamp x` (PyYAML's
+        # timestamp constructor fails with AttributeError when its pattern does not match)
         raise ConfigError(f"{path}: invalid YAML: {exc}") from None
     except RecursionError:
         raise ConfigError(f"{path}: invalid YAML: nested too deeply") from None

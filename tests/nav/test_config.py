@@ -71,6 +71,7 @@ def test_config_is_frozen():
     [
         (b"model: TFDE\n# caf\xe9\n", "not UTF-8 text (byte 17"),
         (b"dt_s: !!float fast\n", "invalid YAML: could not convert string to float"),
+        (b"dt_s: !!timestamp soon\n", "invalid YAML: 'NoneType' object has no attribute"),
         (b"[" * 2000 + b"]" * 2000, "invalid YAML: nested too deeply"),
         (b"1: 2\nmodel: TFDE\n", "1: expected a key name (text), got int 1"),
         (b"mpc: {null: 1, horizon: 3}\n", "mpc.None: expected a key name (text), got NoneType"),

@@ -121,11 +121,19 @@ def test_a_file_that_is_not_utf8_is_a_scenario_error(tmp_path):
     assert str(path) in str(exc.value)
 
 
-def test_a_bad_tagged_scalar_is_a_scenario_error(tmp_path):
+@pytest.mark.parametrize(
+    "text",
+    [
+        "disturbance: {type: none}\ninitial_state: [!!float x, 1, 1, 1]\n",
+        "!!timestamp # Horizontalrenturbe:  0.1}\n",  # PyYAML raised AttributeError
+    ],
+)
+def test_a_bad_tagged_scalar_is_a_scenario_error(tmp_path, text):
     path = tmp_path / "bad.yaml"
-    path.write_text("disturbance: {type: none}\ninitial_state: [!!float x, 1, 1, 1]\n")
-    with pytest.raises(ScenarioError, match="invalid YAML: could not convert"):
+    path.write_text(text)
+    with pytest.raises(ScenarioError, match="invalid YAML") as exc:
         load_scenario(str(path))
+    assert str(path) in str(exc.value)
 
 
 def test_a_reach_radius_covering_the_initial_box_is_refused_not_a_hang():
