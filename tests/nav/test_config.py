@@ -88,3 +88,25 @@ def test_full_process_noise_covariance_replaces_the_diagonal():
             {"kalman": {"process_noise_covariance": [[1, 0, 0, 0]] * 4}},
             source="c.yaml",
         )
+
+
+# Found by fuzzing the companion YAML loader (python -m fuzz run, docs/fuzzing.md): inputs that
+# used to raise a bare UnicodeDecodeError, ValueError, RecursionError or TypeError.
+@pytest.mark.parametrize(
+    ("data", "needle"),
+    [
+        (b"model: TFDE\n# caf\xe9\n", "not UTF-8 text (byte 17"),
+        (b"dt_s: !!float fast\n", "invalid YAML: could not convert string to float"),
+        (b"dt_s: !!timestamp soon\n", "invalid YAML: 'NoneType' object has no attribute"),
+        (b"[" * 2000 + b"]" * 2000, "invalid YAML: nested too deeply"),
+        (b"1: 2\nmodel: TFDE\n", "1: expected a key name (text), got int 1"),
+        (b"mpc: {null: 1, horizon: 3}\n", "mpc.None: expected a key name (text), got NoneType"),
+    ],
+)
+def test_fuzz_findings_are_config_errors_naming_file_and_key(tmp_path, data, needle):
+    path = tmp_path / "bad.yaml"
+    path.write_bytes(data)
+    with pytest.raises(ConfigError) as exc:
+        load_pilot_config(path)
+    assert str(path) in str(exc.value)
+    assert needle in str(exc.value)
