@@ -10,7 +10,7 @@ from __future__ import annotations
 import enum
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -334,15 +334,11 @@ def run_episode(
     streams = episode_streams(seed)
     stepper = EpisodeStepper(scenario, noise_rng=streams.noise, wire_float32=wire_float32)
     vehicle = stepper.truth
-    from dataclasses import replace
-
     if burn_in_steps > 0:
         config = config.replace(exploration=replace(config.exploration, steps=burn_in_steps))
-    pilot = make_pilot(config, scenario, truth, rng=streams.exploration, executor=executor)
-
     if config.navigation.goal != scenario.target_ne_m:  # the scenario's target is the goal
         config = config.replace(navigation=replace(config.navigation, goal=scenario.target_ne_m))
-    pilot = Pilot(config, rng=streams.exploration, executor=executor)
+    pilot = make_pilot(config, scenario, truth, rng=streams.exploration, executor=executor)
     quant = _q32 if wire_float32 else (lambda x: np.asarray(x, dtype=float))
 
     if burn_in_steps > 0:
