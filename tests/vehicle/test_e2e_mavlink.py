@@ -8,17 +8,16 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import os
 import random
 import signal
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from e2e_processes import Procs
 
 from companion.mavlink.link import MavlinkLink
 from companion.mavlink.messages import (
@@ -42,65 +41,6 @@ observation: {noise_std: 0.05}
 """
 HOLD = NEAR + "episode: {reach_radius: 1.0e-6, max_steps: 100000}\n"
 KNOWN_MODEL = "model: K\nstate_estimator: none\nexploration: {steps: 0}\n"
-
-
-def _env() -> dict[str, str]:
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-    root = str(Path(__file__).resolve().parents[2])
-    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    return env
-
-
-class Procs:
-    def __init__(self, tmp: Path) -> None:
-        self.tmp = tmp
-        self.started: list[subprocess.Popen[bytes]] = []
-        self.logs: list[Path] = []
-
-    def start(self, name: str, *args: str) -> subprocess.Popen[bytes]:
-        module = "companion.cli" if name.startswith("companion") else "simbridge.cli"
-        log = self.tmp / f"{name}.log"
-        out = open(log, "wb")  # noqa: SIM115 - closed with the process below
-        proc = subprocess.Popen(
-            [sys.executable, "-m", module, *args],
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            env=_env(),
-            cwd=self.tmp,
-        )
-        out.close()
-        self.started.append(proc)
-        self.logs.append(log)
-        return proc
-
-    def text(self) -> str:
-        return "\n".join(
-            f"--- {p.name}\n{p.read_text(errors='replace')[-4000:]}"
-            for p in self.logs
-            if p.exists()
-        )
-
-    def stop(self, proc: subprocess.Popen[bytes], timeout_s: float = 5.0) -> int:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-        try:
-            return proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-            raise AssertionError(f"process did not stop on SIGTERM\n{self.text()}") from None
-
-
-@pytest.fixture
-def procs(tmp_path):
-    p = Procs(tmp_path)
-    try:
-        yield p
-    finally:
-        for proc in p.started:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
 
 
 class GroundStation:

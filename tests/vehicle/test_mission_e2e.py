@@ -7,14 +7,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
+from e2e_processes import Procs
 from pymavlink import mavutil
 
 from companion.mavlink.messages import local_to_global_deg
@@ -25,56 +22,6 @@ pytestmark = pytest.mark.e2e
 MAV = mavutil.mavlink
 #: home + 3 waypoints (north, east, acceptance radius m, hold s), in a constant current
 WAYPOINTS = [(5.0, 5.0, 1.0, 1.0), (-5.0, 6.0, 0.8, 1.0), (-4.0, -6.0, 1.0, 2.0)]
-
-
-def _env() -> dict[str, str]:
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-    root = str(Path(__file__).resolve().parents[2])
-    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    return env
-
-
-class Procs:
-    def __init__(self, tmp: Path) -> None:
-        self.tmp = tmp
-        self.started: list[subprocess.Popen[bytes]] = []
-        self.logs: list[Path] = []
-
-    def start(self, name: str, *args: str) -> subprocess.Popen[bytes]:
-        module = "companion.cli" if name.startswith("companion") else "simbridge.cli"
-        log = self.tmp / f"{name}.log"
-        with open(log, "wb") as out:
-            proc = subprocess.Popen(
-                [sys.executable, "-m", module, *args],
-                stdout=out,
-                stderr=subprocess.STDOUT,
-                env=_env(),
-                cwd=self.tmp,
-            )
-        self.started.append(proc)
-        self.logs.append(log)
-        return proc
-
-    def text(self) -> str:
-        return "\n".join(
-            f"--- {p.name}\n{p.read_text(errors='replace')[-4000:]}" for p in self.logs
-        )
-
-
-@pytest.fixture
-def procs(tmp_path):
-    p = Procs(tmp_path)
-    try:
-        yield p
-    finally:
-        for proc in p.started:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(5)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
 
 
 class PymavlinkGcs:
