@@ -37,6 +37,8 @@ parameters, the initial state, the observation noise and the exploration control
 (:func:`simbridge.sim.scenario.episode_streams`).  The seed does not depend on the position in the
 grid: a smaller grid (``--episodes 2``, fewer models) reproduces the same episodes.
 
+Size: one file's schema (every key, its validation and its error) reads best in one place, the
+docstring above beside the code that enforces it.
 """
 
 

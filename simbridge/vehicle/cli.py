@@ -2,6 +2,9 @@
 processes, one lockstep episode) and ``simbridge bench-loop`` (loop figures over UDP loopback).
 
 Registered into :mod:`simbridge.cli` through :func:`register`.
+
+Size: the three commands share :func:`run_pair` (both processes on a free port, their summaries)
+and the run's flags; split apart, each would re-import and re-document that plumbing.
 """
 
 from __future__ import annotations
