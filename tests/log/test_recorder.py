@@ -442,13 +442,18 @@ class _HelperRun:
                 raise AssertionError(f"helper did not reach step {step}: {self.lines[-5:]}")
             return self.last
 
-    def finish(self, timeout_s: float = 30.0) -> int:
-        self.proc.wait(timeout_s)
-        self._reader.join(timeout_s)
+    def finish(self, timeout_s: float = 120.0) -> int:
+        """Wait for the helper to end (its writer child runs at nice 10: on a loaded machine
+        finishing the file can take long) and close its pipes whatever happens."""
         assert self.proc.stdout is not None and self.proc.stderr is not None
-        self.stderr = self.proc.stderr.read()
-        self.proc.stdout.close()
-        self.proc.stderr.close()
+        try:
+            self.proc.wait(timeout_s)
+            self._reader.join(timeout_s)
+            if not self.proc.stderr.closed:  # a second call, after a kill, only waits
+                self.stderr = self.proc.stderr.read()
+        finally:
+            self.proc.stdout.close()
+            self.proc.stderr.close()
         return self.proc.returncode
 
 
