@@ -33,6 +33,7 @@ from companion.errors import GoalOutsideArea
 from companion.mavlink.messages import (
     GLOBAL_FRAMES,
     MAV,
+    MODE_AUTO,
     GpsGlobalOrigin,
     Heartbeat,
     HomePosition,
@@ -48,8 +49,6 @@ from companion.mavlink.mission import DownloadState, MissionDownload
 
 __all__ = ["MissionWaypoint", "MissionNavigator", "MODE_AUTO"]
 
-#: ArduSub's AUTO custom mode.
-MODE_AUTO = 3
 _ACTIVE = MAV.MISSION_STATE_ACTIVE
 _COMPLETE = MAV.MISSION_STATE_COMPLETE
 

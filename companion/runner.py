@@ -46,6 +46,9 @@ from companion.errors import CompanionError, ConfigError, HandshakeTimeout
 from companion.mavlink.link import Inbound, MavlinkLink
 from companion.mavlink.messages import (
     MAV,
+    MODE_AUTO,
+    MODE_GUIDED,
+    MODE_MANUAL,
     CommandAck,
     CommandLong,
     Heartbeat,
@@ -72,10 +75,6 @@ __all__ = [
 #: SET_POSITION_TARGET_LOCAL_NED type masks: acceleration only / velocity only.
 TYPE_MASK_ACCEL = 0x0C3F
 TYPE_MASK_VELOCITY = 0x0DC7
-#: ArduSub custom modes.
-MODE_AUTO = 3
-MODE_GUIDED = 4
-MODE_MANUAL = 19
 _FLOWN_MODES = (MODE_GUIDED, MODE_AUTO)  # AUTO: we are the mission's navigator
 
 

@@ -30,6 +30,9 @@ from companion.errors import LinkError
 
 __all__ = [
     "MAV",
+    "MODE_AUTO",
+    "MODE_GUIDED",
+    "MODE_MANUAL",
     "Heartbeat",
     "CommandLong",
     "CommandAck",
@@ -65,6 +68,11 @@ __all__ = [
     "decode",
     "encode",
 ]
+
+#: ArduSub's custom modes (HEARTBEAT.custom_mode, DO_SET_MODE param2).
+MODE_AUTO = 3
+MODE_GUIDED = 4
+MODE_MANUAL = 19
 
 #: The dialect module (enums: ``MAV.MAV_TYPE_SUBMARINE``, ``MAV.MAV_RESULT_ACCEPTED``, ...).
 MAV = mavlink2

@@ -193,10 +193,10 @@ class Pilot:
         pending = self._pending
         wait_s = 0.0  # lockstep only: waiting for the update due now (deterministic runs)
         if pending is not None and n >= pending.due:
-            if self.executor.wait or pending.handle.done():
+            ready = pending.handle.done()
+            if self.executor.wait or ready:
                 self._pending = None
                 t_wait = time.perf_counter()
-                ready = pending.handle.done()
                 update = pending.handle.result()
                 wait_s = 0.0 if ready else time.perf_counter() - t_wait
                 applied = self._apply(n, pending, update)

@@ -441,6 +441,21 @@ def _paired(
     ]
 
 
+def _share_table(
+    summary: dict[str, Any], models: list[str], key: str, title: str, note: str
+) -> list[str]:
+    """The per-cell, per-model shares of ``summary[key]`` with their note; nothing if empty."""
+    if not _has_values(summary.get(key), models):
+        return []
+    return [
+        *_cell_table(
+            title, models, summary[key], lambda r, _pp: [_f(r.get(m), 3) for m in models]
+        ),
+        note,
+        "",
+    ]
+
+
 def _cell_table(
     title: str,
     headers: Sequence[str],
@@ -677,34 +692,26 @@ def render_tables(summary: dict[str, Any]) -> str:
         "## The same over all counted steps (including the random exploration)",
     )
     out.append("")
-    if _has_values(summary.get("velocity_violations"), exp["models"]):
-        out += _cell_table(
-            "## True velocity above its bound (share of MPC steps with a |v_i| above 1.005 × "
-            "the bound)",
-            exp["models"],
-            summary["velocity_violations"],
-            lambda r, _pp: [_f(r.get(m), 3) for m in exp["models"]],
-        )
-        out += [
-            "Of the steps the MPC controlled (the random exploration left out), the share whose "
-            "TRUE next state has a velocity component above 1.005 × the MPC's bound (2 m/s): "
-            "what the disturbance-aware models (+D) and the oracle K+D (the true field in the "
-            "prediction) are for. `summary.json` key `velocity_violations`.",
-            "",
-        ]
-    if _has_values(summary.get("position_violations"), exp["models"]):
-        out += _cell_table(
-            "## True position outside its bound (share of MPC steps with |x| or |y| above "
-            "the bound)",
-            exp["models"],
-            summary["position_violations"],
-            lambda r, _pp: [_f(r.get(m), 3) for m in exp["models"]],
-        )
-        out += [
-            "The position excursions on their own (|x| or |y| above 10 m, the MPC's soft state "
-            "box), over the same MPC steps. `summary.json` key `position_violations`.",
-            "",
-        ]
+    out += _share_table(
+        summary,
+        exp["models"],
+        "velocity_violations",
+        "## True velocity above its bound (share of MPC steps with a |v_i| above 1.005 × "
+        "the bound)",
+        "Of the steps the MPC controlled (the random exploration left out), the share whose "
+        "TRUE next state has a velocity component above 1.005 × the MPC's bound (2 m/s): "
+        "what the disturbance-aware models (+D) and the oracle K+D (the true field in the "
+        "prediction) are for. `summary.json` key `velocity_violations`.",
+    )
+    out += _share_table(
+        summary,
+        exp["models"],
+        "position_violations",
+        "## True position outside its bound (share of MPC steps with |x| or |y| above "
+        "the bound)",
+        "The position excursions on their own (|x| or |y| above 10 m, the MPC's soft state "
+        "box), over the same MPC steps. `summary.json` key `position_violations`.",
+    )
     out += _cell_table(
         "## Mean total cost per model",
         exp["models"],

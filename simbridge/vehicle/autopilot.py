@@ -53,6 +53,9 @@ import numpy as np
 from companion.mavlink.link import Inbound, MavlinkLink
 from companion.mavlink.messages import (
     MAV,
+    MODE_AUTO,
+    MODE_GUIDED,
+    MODE_MANUAL,
     SIM_ORIGIN_DEG,
     Attitude,
     AutopilotVersion,
@@ -90,9 +93,6 @@ from simbridge.vehicle.mission import MissionState, MissionStore
 
 __all__ = ["VehicleSettings", "EpisodeStepper", "Vehicle", "MODE_GUIDED", "MODE_MANUAL"]
 
-MODE_AUTO = 3
-MODE_GUIDED = 4
-MODE_MANUAL = 19
 _MODE_NAMES = {MODE_AUTO: "AUTO", MODE_GUIDED: "GUIDED", MODE_MANUAL: "MANUAL"}
 #: Modes in which the companion's setpoints drive the vehicle (AUTO: it is the navigator).
 _CONTROL_MODES = (MODE_GUIDED, MODE_AUTO)
@@ -668,8 +668,7 @@ class Vehicle:
             if period is not None and now >= self._wall_next_s[mid]:
                 self._out.append(self._wall_message(mid))
                 self._wall_next_s[mid] = now + period
-        waiting = not self.started or (s.lockstep and not self.stepper.done)
-        if waiting and now >= self._next_resend_s:
+        if self._waiting and now >= self._next_resend_s:
             self._out.extend(self._step_messages())
             self._next_resend_s = now + s.resend_period_s
 
@@ -684,13 +683,17 @@ class Vehicle:
         if now - self._next_step_s > self.dt_s:  # we fell behind (suspended?): do not race
             self._next_step_s = now + self.dt_s
 
+    @property
+    def _waiting(self) -> bool:
+        """Not started yet, or lockstep waiting for the setpoint of state n: o_n is resent."""
+        return not self.started or (self.settings.lockstep and not self.stepper.done)
+
     def _timeout_s(self) -> float:
         now = self.clock()
-        waiting = not self.started or (self.settings.lockstep and not self.stepper.done)
         nxt = min(
             self._next_heartbeat_s,
             self._next_step_s,
-            self._next_resend_s if waiting else math.inf,  # resends only while waiting
+            self._next_resend_s if self._waiting else math.inf,  # resends only while waiting
             *(t for mid, t in self._wall_next_s.items() if self._wall_period_s[mid]),
         )
         return min(0.05, max(0.0, nxt - now))
