@@ -30,7 +30,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.errors import ShapeError
-from companion.nav.config import PilotConfig, SampleSource, StateEstimatorKind
+from companion.nav import filters
+from companion.nav.config import (
+    IdentificationMethod,
+    PilotConfig,
+    SampleSource,
+    StateEstimatorKind,
+)
 from companion.nav.disturbance import DisturbanceEstimate, FamilyFit
 from companion.nav.identification import LeastSquaresResult, SampleWindow
 from companion.nav.kalman import KalmanFilter
@@ -110,6 +116,9 @@ class Pilot:
         executor: UpdateExecutor | None = None,
     ) -> None:
         self.config = config
+        if config.identification.method is IdentificationMethod.TRAJECTORY:
+            # compile or load the fit's kernels now, not inside a real-time step
+            filters.warm_up()
         self.executor: UpdateExecutor = executor if executor is not None else InlineExecutor()
         self.rng = rng
         self.dt_s = config.dt_s

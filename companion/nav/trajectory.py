@@ -64,6 +64,7 @@ import numpy as np
 from scipy.signal import lfilter
 
 from companion.errors import ConfigError, ShapeError
+from companion.nav import filters
 from companion.nav.disturbance import DisturbanceEstimate, FamilyFit, canonical_params
 from companion.nav.model import (
     FDE_FAMILIES,
@@ -71,7 +72,7 @@ from companion.nav.model import (
     N_STATE,
     DisturbanceKind,
     field_accel,
-    field_jacobian,
+    unit_field_shapes,
 )
 
 __all__ = [
@@ -86,6 +87,10 @@ __all__ = [
 ]
 
 K = DisturbanceKind
+#: Levenberg-Marquardt stops when a step moves the LR statistic by less than this.
+_LR_TOLERANCE = 1e-3
+#: A grid candidate this close (m) to the warm start's optimum lies in its basin.
+_SAME_BASIN_M = 0.0
 _N_THETA = {K.NONE: 0, K.CONSTANT: 0, K.HCURRENT: 2, K.VCURRENT: 2, K.SWIRL: 2}
 _THREE = (K.SWIRL, K.HCURRENT, K.VCURRENT)
 
@@ -333,6 +338,26 @@ class _Problem:
         self.n_lin = 4 * self.n_seg + n_b + n_field
         self.col_b = 4 * self.n_seg
         self.col_field = self.col_b + n_b
+        # What does not depend on η, for the compiled kernels (companion.nav.filters): the
+        # segments' lengths and row offsets, the observed positions the field is evaluated at
+        # (all segments concatenated, T = Σ L_j rows; ``_live`` is False on each segment's last
+        # sample, which drives nothing), and the inputs ``(n_b + n_field, 2, T)`` of the gains
+        # and of a constant field; a varying field's shape fills its column per η.
+        self._lengths = np.asarray(self.lengths, dtype=np.int64)
+        self._offsets = np.asarray(self.offsets, dtype=np.int64)
+        self._pos = np.vstack([obs[:, :2] for obs, _ in segments])
+        self._live = np.ones(self._pos.shape[0], dtype=bool)
+        self._live[np.cumsum(self.lengths) - 1] = False
+        u_all = np.vstack([np.vstack([u, np.zeros((1, N_INPUT))]) for _, u in segments]).T
+        w = np.zeros((n_b + n_field, 2, self._pos.shape[0]))
+        if self.iso:
+            w[0] = u_all
+        else:
+            w[0, 0], w[1, 1] = u_all[0], u_all[1]
+        if kind is K.CONSTANT:
+            w[n_b, 0] = w[n_b + 1, 1] = dt_s * self._live
+        self._inputs = w
+        self._code = filters.KIND_CODE[kind]
 
     # -- building blocks ------------------------------------------------------------------
 
@@ -342,58 +367,32 @@ class _Problem:
     def theta(self, eta: np.ndarray) -> np.ndarray:
         return np.asarray(eta[self.n_a :], dtype=float)
 
-    def _field_shape(self, pos: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """Unit-magnitude field g(pos; θ) ``(n, 2)`` (k = 1)."""
-        return field_accel(self.kind, np.concatenate(([1.0], theta)), pos)
+    def _theta_pair(self, eta: np.ndarray) -> tuple[float, float]:
+        theta = self.theta(eta)
+        return (float(theta[0]), float(theta[1])) if theta.size else (0.0, 0.0)
 
-    def _filter(self, w: np.ndarray, a: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
-        """Velocity and position responses to inputs ``w (L, 2, c)`` (axis 1: x, y), each axis
-        with its own friction; one filter call when the frictions are equal."""
-        if a[0] == a[1]:
-            v = _velocity_response(w, a[0])
-        else:
-            v = np.stack([_velocity_response(w[:, i], a[i]) for i in (0, 1)], axis=1)
-        return v, _position_response(v, self.dt)
+    def _design_t(self, eta: np.ndarray) -> np.ndarray:
+        """The design matrix transposed, ``(n_lin, rows)`` (companion.nav.filters)."""
+        a = self.axis_friction(eta)
+        th0, th1 = self._theta_pair(eta)
+        return filters.design_transposed(
+            a[0], a[1], self.dt, self._lengths, self._offsets, self._inputs, self._code, th0,
+            th1, self._pos, self.col_field - self.col_b,
+        )
 
     def columns(self, eta: np.ndarray) -> np.ndarray:
         """Design matrix ``(rows, n_lin)`` for η: per segment the initial positions and
         velocities, then the gains, then the field's magnitude (k, or cx and cy)."""
+        return self._design_t(eta).T
+
+    def _derivatives_t(self, eta: np.ndarray, beta: np.ndarray, fitted: np.ndarray) -> np.ndarray:
         a = self.axis_friction(eta)
-        theta = self.theta(eta)
-        c = np.zeros((self.n_rows, self.n_lin))
-        n_b = self.col_field - self.col_b
-        n_f = self.n_lin - self.col_field
-        for j, (obs, u) in enumerate(self.segments):
-            n_len = obs.shape[0]
-            r0 = self.offsets[j]
-            rows = c[r0 : r0 + 4 * n_len].reshape(4, n_len, self.n_lin)
-            # initial positions: constant 1 on that axis' position rows
-            rows[0, :, 4 * j] = 1.0
-            rows[1, :, 4 * j + 1] = 1.0
-            # initial velocities: a^n on the velocity rows, its running sum on the positions
-            for axis in (0, 1):
-                v0 = a[axis] ** np.arange(n_len)
-                rows[2 + axis, :, 4 * j + 2 + axis] = v0
-                rows[axis, :, 4 * j + 2 + axis] = _position_response(v0, self.dt)
-            # inputs: the gains' (u on its axis) and the field's (dt g, or dt per axis)
-            w = np.zeros((n_len, 2, n_b + n_f))
-            if self.iso:
-                w[:-1, :, 0] = u
-            else:
-                w[:-1, 0, 0] = u[:, 0]
-                w[:-1, 1, 1] = u[:, 1]
-            if self.kind in _THREE:
-                w[:-1, :, n_b] = self.dt * self._field_shape(obs[:-1, :2], theta)
-            elif self.kind is K.CONSTANT:
-                w[:-1, 0, n_b] = self.dt
-                w[:-1, 1, n_b + 1] = self.dt
-            v_in, p_in = self._filter(w, a)
-            cols = slice(self.col_b, self.n_lin)
-            rows[0, :, cols] = p_in[:, 0]
-            rows[1, :, cols] = p_in[:, 1]
-            rows[2, :, cols] = v_in[:, 0]
-            rows[3, :, cols] = v_in[:, 1]
-        return c
+        th0, th1 = self._theta_pair(eta)
+        k = float(beta[self.col_field]) if self.kind in _THREE else 0.0
+        return filters.sensitivities_transposed(
+            a[0], a[1], self.dt, self._lengths, self._offsets, np.ascontiguousarray(fitted),
+            self.iso, self._code, k, th0, th1, self._pos,
+        )
 
     def trajectory_derivatives(
         self, eta: np.ndarray, beta: np.ndarray, fitted: np.ndarray
@@ -402,48 +401,25 @@ class _Problem:
         analytic sensitivities.  A friction's is its filter applied to the fitted velocity
         (differentiate ``v_{n+1} = a v_n + w_n``); θ's is the filtered
         :func:`companion.nav.model.field_jacobian` at the fitted k."""
-        a = self.axis_friction(eta)
-        theta = self.theta(eta)
-        out = np.zeros((self.n_rows, len(eta)))
-        k = float(beta[self.col_field]) if self.kind in _THREE else 0.0
-        n_eta = len(eta)
-        for j, (obs, _u) in enumerate(self.segments):
-            n_len = obs.shape[0]
-            r0 = self.offsets[j]
-            seg = fitted[r0 : r0 + 4 * n_len].reshape(4, n_len)
-            w = np.zeros((n_len, 2, n_eta))
-            # friction inputs: the fitted velocity of the axis (both axes share it if isotropic)
-            w[:, 0, 0] = seg[2]
-            w[:, 1, 0 if self.iso else 1] = seg[3]
-            if self.kind in _THREE:
-                params = np.concatenate(([k], theta))
-                jac = field_jacobian(self.kind, params, obs[:-1, :2])[:, :, 1:]
-                w[:-1, :, self.n_a :] = self.dt * jac
-            dv, dp = self._filter(w, a)
-            rows = out[r0 : r0 + 4 * n_len].reshape(4, n_len, n_eta)
-            rows[0], rows[1], rows[2], rows[3] = dp[:, 0], dp[:, 1], dv[:, 0], dv[:, 1]
-        return out
+        return self._derivatives_t(eta, beta, fitted).T
 
     def project(self, eta: np.ndarray) -> tuple[float, np.ndarray, Any]:
         """RSS and β at η, and what :meth:`jacobian` needs (None when the design is
         singular: RSS inf)."""
-        c = self.columns(eta)
-        q, r = np.linalg.qr(c, mode="reduced")
-        diag = np.abs(np.diag(r))
-        if not np.all(np.isfinite(r)) or diag.min(initial=np.inf) <= 1e-10 * max(diag.max(), 1.0):
+        ct = self._design_t(eta)
+        rss, beta, qt, resid, ok = filters.project_qr(ct, self.y, 1e-10)
+        if not ok:
             return math.inf, np.zeros(self.n_lin), None
-        qty = q.T @ self.y
-        beta = np.linalg.solve(r, qty)
-        resid = self.y - q @ qty
-        return float(resid @ resid), beta, (c, q, resid)
+        return rss, beta, (ct, qt, resid)
 
     def jacobian(
         self, eta: np.ndarray, beta: np.ndarray, projected: Any
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The projected residual and Kaufman's Jacobian at η, from :meth:`project`'s result."""
-        c, q, resid = projected
-        d = self.trajectory_derivatives(eta, beta, c @ beta)
-        return resid, -(d - q @ (q.T @ d))
+        """The projected residual and Kaufman's Jacobian ``(rows, len(η))`` at η, from
+        :meth:`project`'s result."""
+        ct, qt, resid = projected
+        d_t = self._derivatives_t(eta, beta, ct.T @ beta)
+        return resid, filters.kaufman_transposed(qt, d_t).T
 
     def solve(self, eta: np.ndarray, *, jacobian: bool) -> tuple[float, np.ndarray, Any, Any]:
         """RSS, β, and (when asked) the projected residual and Kaufman's Jacobian."""
@@ -537,9 +513,7 @@ class _Problem:
             n_len = obs.shape[0]
             r_start = self.offsets[j]
             pos = obs[:-1, :2]
-            shapes = np.stack(
-                [field_accel(self.kind, np.concatenate(([1.0], th)), pos) for th in thetas], axis=-1
-            )  # (n, 2, G)
+            shapes = unit_field_shapes(self.kind, thetas, pos)  # (n, 2, G)
             for axis in (0, 1):
                 w = np.zeros((n_len, g))
                 w[:-1] = self.dt * shapes[:, axis, :]
@@ -566,9 +540,9 @@ def _levenberg_marquardt(
 ) -> tuple[np.ndarray, float, np.ndarray, int]:
     """Minimise the projected RSS over η in the box [lo, hi]; returns η, RSS, β, iterations.
 
-    Stops when a step lowers the RSS by less than ``1e-3 / N`` of itself: the LR statistic
-    ``N log RSS`` then moves by less than 1e-3, far below any decision margin."""
-    rel_tol = 1e-3 / problem.n_rows
+    Stops when a step lowers the RSS by less than ``_LR_TOLERANCE / N`` of itself: the LR
+    statistic ``N log RSS`` then moves by less than that, far below any decision margin."""
+    rel_tol = _LR_TOLERANCE / problem.n_rows
     eta = np.clip(np.asarray(eta0, dtype=float), lo, hi)
     rss, beta, resid, jac = problem.solve(eta, jacobian=True)
     if not math.isfinite(rss):
@@ -577,14 +551,10 @@ def _levenberg_marquardt(
     it = 0
     while it < max_iter:
         it += 1
-        jtj = jac.T @ jac
-        grad = jac.T @ resid
-        scale = np.maximum(np.diag(jtj), 1e-12)
         accepted = False
         for _ in range(8):
-            try:
-                step = np.linalg.solve(jtj + mu * np.diag(scale), -grad)
-            except np.linalg.LinAlgError:
+            step, ok = filters.damped_step(jac.T, resid, mu)
+            if not ok:
                 mu *= 10.0
                 continue
             cand = np.clip(eta + step, lo, hi)
@@ -695,13 +665,12 @@ def fit_trajectory(
                 eta0 = np.clip(np.r_[a0, theta0], lo, hi)
                 # The grid's best is always refined: a warm start can sit in the basin an
                 # earlier, shorter window preferred.  The others only if they start lower.
-                if (
-                    rank > 0
-                    and warm is not None
-                    and best is not None
-                    and problem.solve(eta0, jacobian=False)[0] >= best[1]
-                ):
-                    continue
+                if warm is not None and best is not None:
+                    near = np.linalg.norm(theta0 - best[0][problem.n_a :]) < _SAME_BASIN_M
+                    if (rank == 0 and near) or (
+                        rank > 0 and problem.solve(eta0, jacobian=False)[0] >= best[1]
+                    ):
+                        continue
                 cand = _levenberg_marquardt(problem, eta0, lo, hi, opts.max_iter_cold)
                 iterations += cand[3]
                 if math.isfinite(cand[1]) and (best is None or cand[1] < best[1]):

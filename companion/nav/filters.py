@@ -1,0 +1,371 @@
+"""Compiled kernels of the trajectory fit (companion.nav.trajectory): the design matrix of the
+output-error problem, its QR projection, the trajectory's sensitivities and the damped
+Gauss-Newton step.
+
+Why compiled: a trajectory update solves a few hundred small least-squares problems (a window of
+at most 300 samples, 6-8 columns).  Written with numpy, each one cost some twenty array calls of
+a few microseconds each, while its arithmetic is a few thousand flops: the update spent almost
+all of its time in call overhead (docs/performance.md, "The trajectory update").  numba compiles
+the recursions below to machine code once (cached on disk beside this file), and the kernels
+release the GIL, so the worker's fits do not hold up the control step.
+
+Layout (shared with companion.nav.trajectory): a window is a list of chained segments; segment j
+has L_j observations and occupies rows ``offsets[j] : offsets[j + 1]`` (4 L_j rows) of the
+design matrix, as [x positions, y positions, x velocities, y velocities], each of length L_j.
+Time-indexed inputs of all segments are concatenated along their last axis (T = Σ L_j); the
+last sample of each segment drives nothing.  Every response is the recursion of the model::
+
+    v_0 = 0,  v_{n+1} = a v_n + w_n          (velocity, friction a per axis)
+    p_0 = 0,  p_{n+1} = p_n + dt v_n          (position)
+
+The field's unit shapes g(p; θ) (k = 1) are those of :func:`companion.nav.model.field_accel`,
+and their θ-derivatives those of :func:`companion.nav.model.field_jacobian`, written again here
+as scalar code; ``tests/nav/test_filters.py`` checks them against the numpy originals.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numba
+import numpy as np
+
+from companion.nav.model import SWIRL_CORE_RADIUS_M, DisturbanceKind
+
+__all__ = [
+    "KIND_CODE",
+    "design_transposed",
+    "project_qr",
+    "sensitivities_transposed",
+    "kaufman_transposed",
+    "damped_step",
+    "warm_up",
+]
+
+#: The integer code of each family in the kernels.
+KIND_CODE = {
+    DisturbanceKind.NONE: 0,
+    DisturbanceKind.CONSTANT: 1,
+    DisturbanceKind.HCURRENT: 2,
+    DisturbanceKind.VCURRENT: 3,
+    DisturbanceKind.SWIRL: 4,
+}
+_HCURRENT, _VCURRENT, _SWIRL = 2, 3, 4
+_EPS2 = SWIRL_CORE_RADIUS_M**2
+
+_JIT = {"cache": True, "nogil": True, "nopython": True}
+
+
+@numba.jit(**_JIT)
+def _shape(kind: int, th0: float, th1: float, x: float, y: float) -> tuple[float, float]:
+    """Unit field (k = 1) at (x, y): a current's θ = (centre, width), a swirl's its centre."""
+    if kind == _HCURRENT:
+        return math.exp(-((y - th0) ** 2) / th1**2), 0.0
+    if kind == _VCURRENT:
+        return 0.0, math.exp(-((x - th0) ** 2) / th1**2)
+    if kind == _SWIRL:
+        a, b = x - th0, y - th1
+        r = math.sqrt(a * a + b * b + _EPS2)
+        return b / r, -a / r
+    return 0.0, 0.0
+
+
+@numba.jit(**_JIT)
+def _shape_jacobian(
+    kind: int, k: float, th0: float, th1: float, x: float, y: float
+) -> tuple[float, float, float, float]:
+    """∂(k g)/∂θ at (x, y): (∂x/∂θ0, ∂y/∂θ0, ∂x/∂θ1, ∂y/∂θ1)."""
+    if kind == _HCURRENT or kind == _VCURRENT:
+        dist = (y if kind == _HCURRENT else x) - th0
+        kappa = math.exp(-(dist**2) / th1**2)
+        d0 = k * kappa * 2.0 * dist / th1**2
+        d1 = k * kappa * 2.0 * dist**2 / th1**3
+        if kind == _HCURRENT:
+            return d0, 0.0, d1, 0.0
+        return 0.0, d0, 0.0, d1
+    if kind == _SWIRL:
+        a, b = x - th0, y - th1
+        r2 = a * a + b * b + _EPS2
+        r3 = r2 * math.sqrt(r2)
+        return k * a * b / r3, k * (r2 - a * a) / r3, k * (b * b - r2) / r3, -k * a * b / r3
+    return 0.0, 0.0, 0.0, 0.0
+
+
+@numba.jit(**_JIT)
+def _respond(
+    out: np.ndarray, row: int, r0: int, n_len: int, a: float, dt: float, w: np.ndarray, t0: int,
+    axis: int,
+) -> None:
+    """Position and velocity responses of one axis to inputs ``w[t0 : t0 + n_len]``, written to
+    ``out[row]`` at that axis' position and velocity rows of the segment starting at ``r0``."""
+    v = 0.0
+    p = 0.0
+    pos_row = r0 + axis * n_len
+    vel_row = r0 + (2 + axis) * n_len
+    for n in range(n_len):
+        out[row, pos_row + n] = p
+        out[row, vel_row + n] = v
+        p += dt * v
+        v = a * v + w[t0 + n]
+
+
+@numba.jit(**_JIT)
+def design_transposed(
+    a_x: float,
+    a_y: float,
+    dt: float,
+    lengths: np.ndarray,
+    offsets: np.ndarray,
+    inputs: np.ndarray,
+    kind: int,
+    th0: float,
+    th1: float,
+    pos: np.ndarray,
+    field_col: int,
+) -> np.ndarray:
+    """The design matrix transposed, ``(4 n_seg + m, rows)``, at frictions ``a_x, a_y``.
+
+    Columns: per segment its initial x, y positions and x, y velocities; then one per input
+    column of ``inputs (m, 2, T)`` (axis 1: x, y).  For a current or a swirl (``kind``), input
+    column ``field_col`` is replaced by ``dt`` times the unit field of shape (th0, th1) at the
+    observed positions ``pos (T, 2)``."""
+    n_seg = lengths.shape[0]
+    m = inputs.shape[0]
+    n_total = pos.shape[0]
+    ct = np.zeros((4 * n_seg + m, offsets[n_seg]))
+    w = inputs
+    if kind >= _HCURRENT:
+        w = inputs.copy()
+        t_end = 0
+        for j in range(n_seg):
+            t_end += lengths[j]
+            for t in range(t_end - lengths[j], t_end - 1):
+                gx, gy = _shape(kind, th0, th1, pos[t, 0], pos[t, 1])
+                w[field_col, 0, t] = dt * gx
+                w[field_col, 1, t] = dt * gy
+            w[field_col, 0, t_end - 1] = 0.0
+            w[field_col, 1, t_end - 1] = 0.0
+        assert t_end == n_total
+    t0 = 0
+    for j in range(n_seg):
+        n_len = lengths[j]
+        r0 = offsets[j]
+        for n in range(n_len):
+            ct[4 * j, r0 + n] = 1.0
+            ct[4 * j + 1, r0 + n_len + n] = 1.0
+        for axis in range(2):
+            a = a_x if axis == 0 else a_y
+            col = 4 * j + 2 + axis
+            v = 1.0
+            p = 0.0
+            for n in range(n_len):
+                ct[col, r0 + axis * n_len + n] = p
+                ct[col, r0 + (2 + axis) * n_len + n] = v
+                p += dt * v
+                v *= a
+        for c in range(m):
+            for axis in range(2):
+                a = a_x if axis == 0 else a_y
+                _respond(ct, 4 * n_seg + c, r0, n_len, a, dt, w[c, axis], t0, axis)
+        t0 += n_len
+    return ct
+
+
+@numba.jit(**_JIT)
+def project_qr(ct: np.ndarray, y: np.ndarray, singular_tol: float):
+    """Least squares of ``y (rows,)`` on the columns of ``ct.T`` (``ct (n, rows)``): QR by
+    classical Gram-Schmidt with one re-orthogonalisation ("twice is enough"), column by column.
+
+    Returns ``(rss, beta (n,), qt (n, rows), resid (rows,), ok)``; ``ok`` is False (rss inf)
+    when the matrix is not finite or a diagonal entry of R is at most ``singular_tol`` times
+    the largest (or 1)."""
+    n, n_rows = ct.shape
+    qt = np.zeros((n, n_rows))
+    r = np.zeros((n, n))
+    fail = (math.inf, np.zeros(n), qt, np.zeros(n_rows), False)
+    for j in range(n):
+        v = qt[j]  # orthogonalised in place, then normalised
+        for k in range(n_rows):
+            v[k] = ct[j, k]
+            if not math.isfinite(v[k]):
+                return fail
+        for _pass in range(2):
+            for i in range(j):
+                h = 0.0
+                for k in range(n_rows):
+                    h += qt[i, k] * v[k]
+                r[i, j] += h
+                for k in range(n_rows):
+                    v[k] -= h * qt[i, k]
+        norm2 = 0.0
+        for k in range(n_rows):
+            norm2 += v[k] * v[k]
+        if not norm2 > 0.0:
+            return fail
+        norm = math.sqrt(norm2)
+        r[j, j] = norm
+        for k in range(n_rows):
+            v[k] /= norm
+    dmax = 1.0
+    for i in range(n):
+        dmax = max(dmax, r[i, i])
+    for i in range(n):
+        if not r[i, i] > singular_tol * dmax:
+            return fail
+    qty = np.zeros(n)
+    for i in range(n):
+        for k in range(n_rows):
+            qty[i] += qt[i, k] * y[k]
+    beta = np.zeros(n)
+    for i in range(n - 1, -1, -1):  # back substitution
+        s = qty[i]
+        for k in range(i + 1, n):
+            s -= r[i, k] * beta[k]
+        beta[i] = s / r[i, i]
+    resid = np.zeros(n_rows)
+    rss = 0.0
+    for k in range(n_rows):
+        e = y[k]
+        for i in range(n):
+            e -= qty[i] * qt[i, k]
+        resid[k] = e
+        rss += e * e
+    return rss, beta, qt, resid, True
+
+
+@numba.jit(**_JIT)
+def sensitivities_transposed(
+    a_x: float,
+    a_y: float,
+    dt: float,
+    lengths: np.ndarray,
+    offsets: np.ndarray,
+    fitted: np.ndarray,
+    isotropic: bool,
+    kind: int,
+    k: float,
+    th0: float,
+    th1: float,
+    pos: np.ndarray,
+) -> np.ndarray:
+    """∂(trajectory)/∂η transposed, ``(n_a + n_θ, rows)``, at the fitted trajectory
+    ``fitted (rows,)`` with field magnitude ``k``.  A friction's input is the fitted velocity of
+    its axis (both axes' when ``isotropic``); θ's is dt times ∂(k g)/∂θ along the observed
+    positions ``pos (T, 2)`` (currents and swirls; no θ otherwise)."""
+    n_seg = lengths.shape[0]
+    n_a = 1 if isotropic else 2
+    n_theta = 2 if kind >= _HCURRENT else 0
+    out = np.zeros((n_a + n_theta, offsets[n_seg]))
+    w = np.zeros((4, pos.shape[0]))  # (∂x/∂θ0, ∂y/∂θ0, ∂x/∂θ1, ∂y/∂θ1) per sample
+    if n_theta:
+        t_end = 0
+        for j in range(n_seg):
+            t_end += lengths[j]
+            for t in range(t_end - lengths[j], t_end - 1):
+                d = _shape_jacobian(kind, k, th0, th1, pos[t, 0], pos[t, 1])
+                for e in range(4):
+                    w[e, t] = dt * d[e]
+    t0 = 0
+    for j in range(n_seg):
+        n_len = lengths[j]
+        r0 = offsets[j]
+        v_x = fitted[r0 + 2 * n_len : r0 + 3 * n_len]
+        v_y = fitted[r0 + 3 * n_len : r0 + 4 * n_len]
+        # a diagonal model's friction of one axis leaves the other axis' rows at zero
+        _respond(out, 0, r0, n_len, a_x, dt, v_x, 0, 0)
+        _respond(out, 0 if isotropic else 1, r0, n_len, a_y, dt, v_y, 0, 1)
+        for e in range(n_theta):
+            _respond(out, n_a + e, r0, n_len, a_x, dt, w[2 * e], t0, 0)
+            _respond(out, n_a + e, r0, n_len, a_y, dt, w[2 * e + 1], t0, 1)
+        t0 += n_len
+    return out
+
+
+@numba.jit(**_JIT)
+def kaufman_transposed(qt: np.ndarray, d_t: np.ndarray) -> np.ndarray:
+    """Kaufman's Jacobian of the projected residual, transposed ``(p, rows)``:
+    ``−(I − Q Qᵀ) D`` from ``qt (n, rows)`` (Qᵀ) and the sensitivities ``d_t (p, rows)`` (Dᵀ)."""
+    jt = -d_t.copy()
+    for e in range(d_t.shape[0]):
+        for i in range(qt.shape[0]):
+            h = 0.0
+            for k in range(qt.shape[1]):
+                h += qt[i, k] * d_t[e, k]
+            for k in range(qt.shape[1]):
+                jt[e, k] += h * qt[i, k]
+    return jt
+
+
+@numba.jit(**_JIT)
+def damped_step(jt: np.ndarray, resid: np.ndarray, mu: float):
+    """Levenberg-Marquardt's step for residual ``resid (rows,)`` and Jacobian transposed
+    ``jt (p, rows)``: solves ``(JᵀJ + μ diag(JᵀJ)) δ = −Jᵀr`` (Marquardt's scaling, the
+    diagonal floored at 1e-12) by Cholesky.  Returns ``(δ (p,), ok)``; ``ok`` is False when
+    the damped matrix is not positive definite."""
+    p, n_rows = jt.shape
+    m = np.zeros((p, p))
+    grad = np.zeros(p)
+    for i in range(p):
+        for k in range(n_rows):
+            grad[i] += jt[i, k] * resid[k]
+        for j in range(i + 1):
+            s = 0.0
+            for k in range(n_rows):
+                s += jt[i, k] * jt[j, k]
+            m[i, j] = s
+            m[j, i] = s
+    for i in range(p):
+        m[i, i] += mu * max(m[i, i], 1e-12)
+    low = np.zeros((p, p))
+    for i in range(p):
+        for j in range(i + 1):
+            s = m[i, j]
+            for q in range(j):
+                s -= low[i, q] * low[j, q]
+            if i == j:
+                if not s > 0.0:
+                    return np.zeros(p), False
+                low[i, i] = math.sqrt(s)
+            else:
+                low[i, j] = s / low[j, j]
+    z = np.zeros(p)
+    for i in range(p):
+        s = -grad[i]
+        for q in range(i):
+            s -= low[i, q] * z[q]
+        z[i] = s / low[i, i]
+    step = np.zeros(p)
+    for i in range(p - 1, -1, -1):
+        s = z[i]
+        for q in range(i + 1, p):
+            s -= low[q, i] * step[q]
+        step[i] = s / low[i, i]
+    return step, True
+
+
+_warm = False
+
+
+def warm_up() -> float:
+    """Compile (or load from the on-disk cache) every kernel by running each once on a tiny
+    window; returns the seconds it took (0 once done).  The Pilot calls it on construction, so
+    a real-time loop never waits for the compiler: a cold compile takes some 10 s and holds the
+    GIL, a cached load well under a second."""
+    global _warm
+    if _warm:
+        return 0.0
+    t0 = time.perf_counter()
+    lengths = np.array([5], dtype=np.int64)
+    offsets = np.array([0, 20], dtype=np.int64)
+    pos = np.linspace(-1.0, 1.0, 10).reshape(5, 2)
+    inputs = np.ones((2, 2, 5))
+    ct = design_transposed(0.9, 0.9, 0.1, lengths, offsets, inputs, _SWIRL, 0.5, 0.5, pos, 1)
+    y = np.linspace(0.0, 1.0, 20)
+    _rss, beta, qt, resid, _ok = project_qr(ct, y, 1e-10)
+    d_t = sensitivities_transposed(
+        0.9, 0.9, 0.1, lengths, offsets, ct.T @ beta, True, _SWIRL, 1.0, 0.5, 0.5, pos
+    )
+    damped_step(kaufman_transposed(qt, d_t), resid, 1e-3)
+    _warm = True
+    return time.perf_counter() - t0

@@ -1,0 +1,128 @@
+"""companion.nav.filters: the compiled kernels against plain numpy references."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.signal import lfilter
+
+from companion.nav import filters
+from companion.nav.model import DisturbanceKind as K
+from companion.nav.model import field_accel, field_jacobian, unit_field_shapes
+
+DT = 0.1
+SHAPES = [(K.HCURRENT, (-0.5, 3.0)), (K.VCURRENT, (1.5, 4.0)), (K.SWIRL, (0.5, -1.5))]
+
+
+def _window(lengths: tuple[int, ...], seed: int = 0):
+    rng = np.random.default_rng(seed)
+    total = sum(lengths)
+    pos = rng.uniform(-6.0, 6.0, size=(total, 2))
+    offsets = np.cumsum([0, *(4 * n for n in lengths)]).astype(np.int64)
+    return np.asarray(lengths, dtype=np.int64), offsets, pos, rng
+
+
+def _reference_response(w: np.ndarray, a: float) -> tuple[np.ndarray, np.ndarray]:
+    """v_{n+1} = a v_n + w_n and p_{n+1} = p_n + dt v_n from zero, by scipy's lfilter."""
+    v = lfilter([0.0, 1.0], [1.0, -a], w)
+    p = np.r_[0.0, DT * np.cumsum(v[:-1])]
+    return p, v
+
+
+@pytest.mark.parametrize(("kind", "theta"), SHAPES)
+def test_the_design_matrix_matches_a_numpy_reference(kind, theta):
+    """Two segments, distinct frictions per axis, one gain and one field column."""
+    lengths, offsets, pos, rng = _window((23, 17))
+    total = int(lengths.sum())
+    inputs = np.zeros((2, 2, total))
+    inputs[0] = rng.normal(size=(2, total))
+    a_x, a_y = 0.93, 0.97
+    code = filters.KIND_CODE[kind]
+    ct = filters.design_transposed(a_x, a_y, DT, lengths, offsets, inputs, code, *theta, pos, 1)
+    assert ct.shape == (4 * 2 + 2, offsets[-1])
+    field = DT * field_accel(kind, np.r_[1.0, theta], pos)  # (T, 2)
+    t0 = 0
+    for j, n_len in enumerate(lengths):
+        rows = ct[:, offsets[j] : offsets[j + 1]].reshape(ct.shape[0], 4, n_len)
+        np.testing.assert_array_equal(rows[4 * j, 0], 1.0)
+        np.testing.assert_array_equal(rows[4 * j + 1, 1], 1.0)
+        for axis, a in enumerate((a_x, a_y)):
+            np.testing.assert_allclose(rows[4 * j + 2 + axis, 2 + axis], a ** np.arange(n_len))
+            w_gain = np.r_[inputs[0, axis, t0 : t0 + n_len - 1], 0.0]
+            w_field = np.r_[field[t0 : t0 + n_len - 1, axis], 0.0]
+            for col, w in ((8, w_gain), (9, w_field)):
+                p, v = _reference_response(w, a)
+                np.testing.assert_allclose(rows[col, axis], p, rtol=1e-12, atol=1e-14)
+                np.testing.assert_allclose(rows[col, 2 + axis], v, rtol=1e-12, atol=1e-14)
+        # the other segment's columns are zero on this segment's rows
+        other = [c for c in range(8) if c // 4 != j]
+        assert not rows[other].any()
+        t0 += n_len
+
+
+@pytest.mark.parametrize(("kind", "theta"), SHAPES)
+def test_field_shapes_and_derivatives_match_the_model(kind, theta):
+    """The kernels' unit field and θ-derivatives are companion.nav.model's, via the
+    sensitivity of a trajectory driven by the field alone (friction rows aside)."""
+    lengths, offsets, pos, _rng = _window((31,), seed=3)
+    k = 1.3
+    code = filters.KIND_CODE[kind]
+    fitted = np.zeros(int(offsets[-1]))
+    d_t = filters.sensitivities_transposed(
+        0.95, 0.95, DT, lengths, offsets, fitted, True, code, k, *theta, pos
+    )
+    jac = DT * field_jacobian(kind, np.r_[k, theta], pos)[:, :, 1:]  # (T, 2, 2)
+    n_len = int(lengths[0])
+    for e in range(2):
+        rows = d_t[1 + e].reshape(4, n_len)
+        for axis in (0, 1):
+            p, v = _reference_response(np.r_[jac[:-1, axis, e], 0.0], 0.95)
+            np.testing.assert_allclose(rows[axis], p, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(rows[2 + axis], v, rtol=1e-12, atol=1e-14)
+    np.testing.assert_array_equal(d_t[0], 0.0)  # zero fitted velocity: no friction response
+    shapes = unit_field_shapes(kind, np.array([theta]), pos)[:, :, 0]
+    np.testing.assert_allclose(shapes, field_accel(kind, np.r_[1.0, theta], pos), rtol=1e-15)
+
+
+def test_the_projection_matches_numpy_least_squares():
+    rng = np.random.default_rng(1)
+    c = rng.normal(size=(120, 6)) * np.array([1.0, 10.0, 0.1, 3.0, 1e3, 1e-2])
+    y = rng.normal(size=120)
+    rss, beta, qt, resid, ok = filters.project_qr(np.ascontiguousarray(c.T), y, 1e-10)
+    assert ok
+    ref, ref_rss, *_ = np.linalg.lstsq(c, y, rcond=None)
+    np.testing.assert_allclose(beta, ref, rtol=1e-9)
+    assert rss == pytest.approx(float(ref_rss[0]), rel=1e-10)
+    np.testing.assert_allclose(qt @ qt.T, np.eye(6), atol=1e-12)
+    np.testing.assert_allclose(resid, y - c @ ref, atol=1e-10)
+
+
+def test_a_singular_or_non_finite_design_is_refused():
+    rng = np.random.default_rng(2)
+    c = rng.normal(size=(50, 3))
+    c[:, 2] = c[:, 0] - 2.0 * c[:, 1]
+    y = rng.normal(size=50)
+    assert filters.project_qr(np.ascontiguousarray(c.T), y, 1e-10)[4] is False
+    c[:, 2] = rng.normal(size=50)
+    c[7, 1] = np.nan
+    rss, *_rest, ok = filters.project_qr(np.ascontiguousarray(c.T), y, 1e-10)
+    assert ok is False and rss == np.inf
+
+
+def test_kaufman_jacobian_and_the_damped_step_match_numpy():
+    rng = np.random.default_rng(4)
+    c = rng.normal(size=(80, 5))
+    d = rng.normal(size=(80, 3))
+    resid = rng.normal(size=80)
+    q, _r = np.linalg.qr(c)
+    jt = filters.kaufman_transposed(np.ascontiguousarray(q.T), np.ascontiguousarray(d.T))
+    jac = -(d - q @ (q.T @ d))
+    np.testing.assert_allclose(jt.T, jac, atol=1e-12)
+    mu = 0.3
+    step, ok = filters.damped_step(np.ascontiguousarray(jac.T), resid, mu)
+    jtj = jac.T @ jac
+    ref = np.linalg.solve(jtj + mu * np.diag(np.diag(jtj)), -jac.T @ resid)
+    assert ok
+    np.testing.assert_allclose(step, ref, rtol=1e-10)
+    zero = np.zeros((2, 80))
+    assert filters.damped_step(zero, resid, 0.0)[1] is False
