@@ -40,6 +40,7 @@ __all__ = [
     "sensitivities_transposed",
     "kaufman_transposed",
     "damped_step",
+    "levenberg_marquardt",
     "warm_up",
 ]
 
@@ -344,6 +345,98 @@ def damped_step(jt: np.ndarray, resid: np.ndarray, mu: float):
     return step, True
 
 
+
+@numba.jit(**_JIT)
+def _unpack(eta: np.ndarray, n_a: int, n_theta: int) -> tuple[float, float, float, float]:
+    """η = (frictions..., θ...) as (a_x, a_y, θ0, θ1): one friction for both axes if n_a = 1."""
+    a_x = eta[0]
+    a_y = eta[0] if n_a == 1 else eta[1]
+    if n_theta:
+        return a_x, a_y, eta[n_a], eta[n_a + 1]
+    return a_x, a_y, 0.0, 0.0
+
+
+@numba.jit(**_JIT)
+def _project_at(eta, n_a, kind, dt, lengths, offsets, inputs, pos, field_col, y, singular_tol):
+    n_theta = 2 if kind >= _HCURRENT else 0
+    a_x, a_y, th0, th1 = _unpack(eta, n_a, n_theta)
+    ct = design_transposed(a_x, a_y, dt, lengths, offsets, inputs, kind, th0, th1, pos, field_col)
+    rss, beta, qt, resid, ok = project_qr(ct, y, singular_tol)
+    return rss, beta, ct, qt, resid, ok
+
+
+@numba.jit(**_JIT)
+def _jacobian_at(eta, beta, ct, qt, n_a, kind, dt, lengths, offsets, pos, col_field):
+    n_theta = 2 if kind >= _HCURRENT else 0
+    a_x, a_y, th0, th1 = _unpack(eta, n_a, n_theta)
+    k = beta[col_field] if n_theta else 0.0
+    fitted = ct.T @ beta
+    d_t = sensitivities_transposed(
+        a_x, a_y, dt, lengths, offsets, fitted, n_a == 1, kind, k, th0, th1, pos
+    )
+    return kaufman_transposed(qt, d_t)
+
+
+@numba.jit(**_JIT)
+def levenberg_marquardt(
+    eta0: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    max_iter: int,
+    rel_tol: float,
+    n_a: int,
+    kind: int,
+    dt: float,
+    lengths: np.ndarray,
+    offsets: np.ndarray,
+    inputs: np.ndarray,
+    pos: np.ndarray,
+    field_col: int,
+    col_field: int,
+    y: np.ndarray,
+    singular_tol: float,
+):
+    """Minimise the projected RSS over η in the box [lo, hi] (Levenberg-Marquardt with
+    Marquardt's scaling and Kaufman's Jacobian); returns ``(η, rss, β, iterations)``.
+
+    Stops when a step lowers the RSS by less than ``rel_tol`` of itself, when no step of 8
+    tries (μ × 4 each) lowers it, or at ``max_iter`` iterations."""
+    eta = np.minimum(np.maximum(eta0, lo), hi)
+    rss, beta, ct, qt, resid, ok = _project_at(
+        eta, n_a, kind, dt, lengths, offsets, inputs, pos, field_col, y, singular_tol
+    )
+    if not ok:
+        return eta, rss, beta, 0
+    jt = _jacobian_at(eta, beta, ct, qt, n_a, kind, dt, lengths, offsets, pos, col_field)
+    mu = 1e-3
+    it = 0
+    decrease = 0.0
+    while it < max_iter:
+        it += 1
+        accepted = False
+        for _try in range(8):
+            step, solved = damped_step(jt, resid, mu)
+            if not solved:
+                mu *= 10.0
+                continue
+            cand = np.minimum(np.maximum(eta + step, lo), hi)
+            rss_c, beta_c, ct_c, qt_c, resid_c, ok_c = _project_at(
+                cand, n_a, kind, dt, lengths, offsets, inputs, pos, field_col, y, singular_tol
+            )
+            if ok_c and rss_c < rss:
+                decrease = rss - rss_c
+                eta, rss, beta, resid = cand, rss_c, beta_c, resid_c
+                jt = _jacobian_at(
+                    eta, beta, ct_c, qt_c, n_a, kind, dt, lengths, offsets, pos, col_field
+                )
+                mu = max(mu / 3.0, 1e-9)
+                accepted = True
+                break
+            mu *= 4.0
+        if not accepted or decrease <= rel_tol * (rss + decrease) or rss < 1e-28:
+            break
+    return eta, rss, beta, it
+
 _warm = False
 
 
@@ -367,5 +460,11 @@ def warm_up() -> float:
         0.9, 0.9, 0.1, lengths, offsets, ct.T @ beta, True, _SWIRL, 1.0, 0.5, 0.5, pos
     )
     damped_step(kaufman_transposed(qt, d_t), resid, 1e-3)
+    for n_a in (1, 2):
+        eta = np.array([0.9] * n_a + [0.5, 0.5])
+        levenberg_marquardt(
+            eta, eta - 0.1, eta + 0.1, 2, 1e-6, n_a, _SWIRL, 0.1, lengths, offsets, inputs, pos,
+            1, 2 + n_a, y, 1e-10,
+        )
     _warm = True
     return time.perf_counter() - t0

@@ -89,8 +89,8 @@ __all__ = [
 K = DisturbanceKind
 #: Levenberg-Marquardt stops when a step moves the LR statistic by less than this.
 _LR_TOLERANCE = 1e-3
-#: A grid candidate this close (m) to the warm start's optimum lies in its basin.
-_SAME_BASIN_M = 0.0
+#: A design whose R has a diagonal entry below this times the largest is singular.
+_SINGULAR_TOL = 1e-10
 _N_THETA = {K.NONE: 0, K.CONSTANT: 0, K.HCURRENT: 2, K.VCURRENT: 2, K.SWIRL: 2}
 _THREE = (K.SWIRL, K.HCURRENT, K.VCURRENT)
 
@@ -407,7 +407,7 @@ class _Problem:
         """RSS and β at η, and what :meth:`jacobian` needs (None when the design is
         singular: RSS inf)."""
         ct = self._design_t(eta)
-        rss, beta, qt, resid, ok = filters.project_qr(ct, self.y, 1e-10)
+        rss, beta, qt, resid, ok = filters.project_qr(ct, self.y, _SINGULAR_TOL)
         if not ok:
             return math.inf, np.zeros(self.n_lin), None
         return rss, beta, (ct, qt, resid)
@@ -538,38 +538,18 @@ class _Problem:
 def _levenberg_marquardt(
     problem: _Problem, eta0: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_iter: int
 ) -> tuple[np.ndarray, float, np.ndarray, int]:
-    """Minimise the projected RSS over η in the box [lo, hi]; returns η, RSS, β, iterations.
+    """Minimise the projected RSS over η in the box [lo, hi]; returns η, RSS, β, iterations
+    (:func:`companion.nav.filters.levenberg_marquardt`, compiled).
 
     Stops when a step lowers the RSS by less than ``_LR_TOLERANCE / N`` of itself: the LR
     statistic ``N log RSS`` then moves by less than that, far below any decision margin."""
-    rel_tol = _LR_TOLERANCE / problem.n_rows
-    eta = np.clip(np.asarray(eta0, dtype=float), lo, hi)
-    rss, beta, resid, jac = problem.solve(eta, jacobian=True)
-    if not math.isfinite(rss):
-        return eta, rss, beta, 0
-    mu = 1e-3
-    it = 0
-    while it < max_iter:
-        it += 1
-        accepted = False
-        for _ in range(8):
-            step, ok = filters.damped_step(jac.T, resid, mu)
-            if not ok:
-                mu *= 10.0
-                continue
-            cand = np.clip(eta + step, lo, hi)
-            rss_c, beta_c, projected = problem.project(cand)  # the Jacobian only if accepted
-            if rss_c < rss:
-                decrease = rss - rss_c
-                eta, rss, beta = cand, rss_c, beta_c
-                resid, jac = problem.jacobian(eta, beta, projected)
-                mu = max(mu / 3.0, 1e-9)
-                accepted = True
-                break
-            mu *= 4.0
-        if not accepted or decrease <= rel_tol * (rss + decrease) or rss < 1e-28:
-            break
-    return eta, rss, beta, it
+    eta, rss, beta, it = filters.levenberg_marquardt(
+        np.asarray(eta0, dtype=float), np.asarray(lo, dtype=float), np.asarray(hi, dtype=float),
+        int(max_iter), _LR_TOLERANCE / problem.n_rows, problem.n_a, problem._code, problem.dt,
+        problem._lengths, problem._offsets, problem._inputs, problem._pos,
+        problem.col_field - problem.col_b, problem.col_field, problem.y, _SINGULAR_TOL,
+    )
+    return eta, float(rss), beta, int(it)
 
 
 # --------------------------------------------------------------------------------------------
@@ -665,12 +645,13 @@ def fit_trajectory(
                 eta0 = np.clip(np.r_[a0, theta0], lo, hi)
                 # The grid's best is always refined: a warm start can sit in the basin an
                 # earlier, shorter window preferred.  The others only if they start lower.
-                if warm is not None and best is not None:
-                    near = np.linalg.norm(theta0 - best[0][problem.n_a :]) < _SAME_BASIN_M
-                    if (rank == 0 and near) or (
-                        rank > 0 and problem.solve(eta0, jacobian=False)[0] >= best[1]
-                    ):
-                        continue
+                if (
+                    rank > 0
+                    and warm is not None
+                    and best is not None
+                    and problem.solve(eta0, jacobian=False)[0] >= best[1]
+                ):
+                    continue
                 cand = _levenberg_marquardt(problem, eta0, lo, hi, opts.max_iter_cold)
                 iterations += cand[3]
                 if math.isfinite(cand[1]) and (best is None or cand[1] < best[1]):
