@@ -41,6 +41,7 @@ __all__ = [
     "kaufman_transposed",
     "damped_step",
     "levenberg_marquardt",
+    "grid_gains",
     "warm_up",
 ]
 
@@ -347,6 +348,60 @@ def damped_step(jt: np.ndarray, resid: np.ndarray, mu: float):
 
 
 @numba.jit(**_JIT)
+def grid_gains(
+    q0t: np.ndarray,
+    r0: np.ndarray,
+    a_x: float,
+    a_y: float,
+    dt: float,
+    lengths: np.ndarray,
+    offsets: np.ndarray,
+    kind: int,
+    thetas: np.ndarray,
+    pos: np.ndarray,
+) -> np.ndarray:
+    """For each candidate shape ``thetas[g]`` ``(G, 2)``, the share of the residual ``r0``
+    (left by the fixed columns, orthonormal rows ``q0t``) that its unit field's column explains:
+    ``(pᵀ r0)² / ||p||²`` with p the column projected off ``q0t`` (0 when ||p||² ≤ 1e-12)."""
+    n_seg = lengths.shape[0]
+    n_rows = offsets[n_seg]
+    n_fixed = q0t.shape[0]
+    out = np.zeros(thetas.shape[0])
+    col = np.zeros((1, n_rows))
+    w = np.zeros((2, pos.shape[0]))
+    h = np.zeros(n_fixed)
+    for g in range(thetas.shape[0]):
+        t_end = 0
+        for j in range(n_seg):
+            t_end += lengths[j]
+            for t in range(t_end - lengths[j], t_end - 1):
+                gx, gy = _shape(kind, thetas[g, 0], thetas[g, 1], pos[t, 0], pos[t, 1])
+                w[0, t] = dt * gx
+                w[1, t] = dt * gy
+        t0 = 0
+        for j in range(n_seg):
+            _respond(col, 0, offsets[j], lengths[j], a_x, dt, w[0], t0, 0)
+            _respond(col, 0, offsets[j], lengths[j], a_y, dt, w[1], t0, 1)
+            t0 += lengths[j]
+        c = col[0]
+        for i in range(n_fixed):  # classical Gram-Schmidt: every h from the unprojected column
+            s = 0.0
+            for k in range(n_rows):
+                s += q0t[i, k] * c[k]
+            h[i] = s
+        norm2 = 0.0
+        dot = 0.0
+        for k in range(n_rows):
+            p = c[k]
+            for i in range(n_fixed):
+                p -= h[i] * q0t[i, k]
+            norm2 += p * p
+            dot += p * r0[k]
+        out[g] = dot * dot / norm2 if norm2 > 1e-12 else 0.0
+    return out
+
+
+@numba.jit(**_JIT)
 def _unpack(eta: np.ndarray, n_a: int, n_theta: int) -> tuple[float, float, float, float]:
     """η = (frictions..., θ...) as (a_x, a_y, θ0, θ1): one friction for both axes if n_a = 1."""
     a_x = eta[0]
@@ -460,6 +515,7 @@ def warm_up() -> float:
         0.9, 0.9, 0.1, lengths, offsets, ct.T @ beta, True, _SWIRL, 1.0, 0.5, 0.5, pos
     )
     damped_step(kaufman_transposed(qt, d_t), resid, 1e-3)
+    grid_gains(qt[:4], resid, 0.9, 0.9, 0.1, lengths, offsets, _SWIRL, pos[:2], pos)
     for n_a in (1, 2):
         eta = np.array([0.9] * n_a + [0.5, 0.5])
         levenberg_marquardt(

@@ -39,7 +39,6 @@ __all__ = [
     "N_STATE",
     "N_INPUT",
     "SWIRL_CORE_RADIUS_M",
-    "unit_field_shapes",
     "DisturbanceKind",
     "Disturbance",
     "PARAM_NAMES",
@@ -171,33 +170,6 @@ def field_accel(kind: DisturbanceKind, params: np.ndarray, position_m: np.ndarra
         out[:, 1] = -p[0] * a / r
     else:  # pragma: no cover - enum is closed
         raise ConfigError(f"unknown disturbance kind {kind!r}")
-    return out
-
-
-def unit_field_shapes(
-    kind: DisturbanceKind, shapes: np.ndarray, position_m: np.ndarray
-) -> np.ndarray:
-    """Unit-magnitude fields (k = 1) ``(M, 2, G)`` in m/s^2 at positions ``(M, 2)`` for ``G``
-    shape parameters at once, ``shapes (G, 2)``: a swirl's centre (cx, cy) or a current's
-    (centre, width).  Column g equals ``field_accel(kind, [1, *shapes[g]], position_m)``."""
-    kind = _kind(kind)
-    pos = _positions(position_m)
-    th = np.asarray(shapes, dtype=float)
-    if th.ndim != 2 or th.shape[1] != 2:
-        raise ShapeError(f"shapes: expected (G, 2), got {th.shape}")
-    x, y = pos[:, :1], pos[:, 1:]  # (M, 1): broadcast against the G candidates
-    out = np.zeros((pos.shape[0], 2, th.shape[0]))
-    if kind is DisturbanceKind.SWIRL:
-        a, b = x - th[:, 0], y - th[:, 1]
-        r = np.sqrt(a * a + b * b + SWIRL_CORE_RADIUS_M**2)
-        out[:, 0] = 1.0 * b / r
-        out[:, 1] = -1.0 * a / r
-    elif kind is DisturbanceKind.HCURRENT:
-        out[:, 0] = 1.0 * np.exp(-((y - th[:, 0]) ** 2) / th[:, 1] ** 2)
-    elif kind is DisturbanceKind.VCURRENT:
-        out[:, 1] = 1.0 * np.exp(-((x - th[:, 0]) ** 2) / th[:, 1] ** 2)
-    else:
-        raise ConfigError(f"unit_field_shapes: {kind.value} has no shape parameters")
     return out
 
 

@@ -30,10 +30,11 @@ linear parameters are solved in closed form for every value of the nonlinear one
 1-2 frictions plus the field's centre and width (0-2 values).  η is found by Levenberg-Marquardt
 on the projected residual with Kaufman's Jacobian, built from analytic derivatives: the
 trajectory's sensitivity to a friction is the friction filter applied to the velocity, and to θ
-the filtered :func:`companion.nav.model.field_jacobian`.  Every response is a first-order filter
-run by ``scipy.signal.lfilter`` over all columns at once: no Python loop over time.  Cold starts
-scan a coarse θ grid in one vectorised pass (a rank-one projection per grid point); warm starts
-begin from the previous update's η.
+the filtered :func:`companion.nav.model.field_jacobian`.  Every response is the model's
+first-order recursion, and the design matrix, its QR projection, the sensitivities and the whole
+Levenberg-Marquardt loop run as compiled kernels (:mod:`companion.nav.filters`: numpy call
+overhead, not arithmetic, was the cost of these small problems).  Cold starts rank a coarse θ
+grid by a rank-one projection per grid point; warm starts begin from the previous update's η.
 
 Selection.  With N scalar observations and residual sums of squares RSS_f, the statistic of a
 field family against "no field" is ``LR_f = N log(RSS_none / RSS_f)`` (the likelihood ratio with σ
@@ -61,7 +62,6 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from scipy.signal import lfilter
 
 from companion.errors import ConfigError, ShapeError
 from companion.nav import filters
@@ -72,7 +72,6 @@ from companion.nav.model import (
     N_STATE,
     DisturbanceKind,
     field_accel,
-    unit_field_shapes,
 )
 
 __all__ = [
@@ -261,21 +260,6 @@ def split_segments(
     for lo, hi in zip(np.r_[0, breaks], np.r_[breaks, m], strict=True):
         out.append((np.vstack([s[lo:hi], s_next[hi - 1 : hi]]), u[lo:hi]))
     return out
-
-
-def _velocity_response(w: np.ndarray, a: float) -> np.ndarray:
-    """v with v_0 = 0, v_{n+1} = a v_n + w_n, for inputs ``w (L, ...)`` (the last row unused):
-    one first-order filter over every column at once."""
-    return lfilter([0.0, 1.0], [1.0, -a], w, axis=0)
-
-
-def _position_response(v: np.ndarray, dt_s: float) -> np.ndarray:
-    """p with p_0 = 0, p_{n+1} = p_n + dt v_n (a shifted running sum)."""
-    p = np.empty_like(v)
-    p[0] = 0.0
-    np.cumsum(v[:-1], axis=0, out=p[1:])
-    p[1:] *= dt_s
-    return p
 
 
 def simulate(
@@ -503,28 +487,16 @@ class _Problem:
         fixed columns (initial states and gains) at frictions ``a_eta``: a rank-one
         projection per candidate, all candidates filtered at once."""
         eta0 = np.r_[a_eta, thetas[0]]
-        fixed = self.columns(eta0)[:, : self.col_field]
-        q0, _ = np.linalg.qr(fixed, mode="reduced")
-        r0 = self.y - q0 @ (q0.T @ self.y)
+        fixed_t = np.ascontiguousarray(self._design_t(eta0)[: self.col_field])
+        _rss, _beta, q0t, r0, ok = filters.project_qr(fixed_t, self.y, _SINGULAR_TOL)
         a = self.axis_friction(eta0)
-        g = thetas.shape[0]
-        cols = np.zeros((self.n_rows, g))
-        for j, (obs, _u) in enumerate(self.segments):
-            n_len = obs.shape[0]
-            r_start = self.offsets[j]
-            pos = obs[:-1, :2]
-            shapes = unit_field_shapes(self.kind, thetas, pos)  # (n, 2, G)
-            for axis in (0, 1):
-                w = np.zeros((n_len, g))
-                w[:-1] = self.dt * shapes[:, axis, :]
-                v = _velocity_response(w, a[axis])
-                cols[r_start + (2 + axis) * n_len : r_start + (3 + axis) * n_len] = v
-                cols[r_start + axis * n_len : r_start + (axis + 1) * n_len] = (
-                    _position_response(v, self.dt)
-                )
-        proj = cols - q0 @ (q0.T @ cols)
-        norm2 = np.einsum("ij,ij->j", proj, proj)
-        gain = np.where(norm2 > 1e-12, (proj.T @ r0) ** 2 / np.maximum(norm2, 1e-300), 0.0)
+        if ok:
+            gain = filters.grid_gains(
+                q0t, r0, a[0], a[1], self.dt, self._lengths, self._offsets, self._code,
+                np.ascontiguousarray(thetas, dtype=float), self._pos,
+            )
+        else:  # the fits of this window will fail too; any spread of candidates will do
+            gain = np.zeros(thetas.shape[0])
         # the best candidates at least 2.5 m apart (centres; widths count as a coordinate)
         chosen: list[int] = []
         for i in np.argsort(-gain, kind="stable"):

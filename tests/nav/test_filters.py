@@ -8,7 +8,7 @@ from scipy.signal import lfilter
 
 from companion.nav import filters
 from companion.nav.model import DisturbanceKind as K
-from companion.nav.model import field_accel, field_jacobian, unit_field_shapes
+from companion.nav.model import field_accel, field_jacobian
 
 DT = 0.1
 SHAPES = [(K.HCURRENT, (-0.5, 3.0)), (K.VCURRENT, (1.5, 4.0)), (K.SWIRL, (0.5, -1.5))]
@@ -80,8 +80,6 @@ def test_field_shapes_and_derivatives_match_the_model(kind, theta):
             np.testing.assert_allclose(rows[axis], p, rtol=1e-12, atol=1e-14)
             np.testing.assert_allclose(rows[2 + axis], v, rtol=1e-12, atol=1e-14)
     np.testing.assert_array_equal(d_t[0], 0.0)  # zero fitted velocity: no friction response
-    shapes = unit_field_shapes(kind, np.array([theta]), pos)[:, :, 0]
-    np.testing.assert_allclose(shapes, field_accel(kind, np.r_[1.0, theta], pos), rtol=1e-15)
 
 
 def test_the_projection_matches_numpy_least_squares():
