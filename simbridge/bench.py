@@ -42,7 +42,7 @@ def _pct(values_s: list[float], scale: float) -> dict[str, float]:
 
 def _versions() -> dict[str, str]:
     out = {}
-    for name in ("numpy", "scipy", "piqp", "daqp", "pymavlink", "mcap"):
+    for name in ("numpy", "scipy", "numba", "piqp", "daqp", "pymavlink", "mcap"):
         try:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
