@@ -485,7 +485,7 @@ class _Problem:
         """The ``count`` θ of ``thetas`` ``(count, 2)``, at least 2.5 apart, whose k column
         explains most of the residual left by the
         fixed columns (initial states and gains) at frictions ``a_eta``: a rank-one
-        projection per candidate, all candidates filtered at once."""
+        projection per candidate, all candidates in one compiled pass (filters.grid_gains)."""
         eta0 = np.r_[a_eta, thetas[0]]
         fixed_t = np.ascontiguousarray(self._design_t(eta0)[: self.col_field])
         _rss, _beta, q0t, r0, ok = filters.project_qr(fixed_t, self.y, _SINGULAR_TOL)
