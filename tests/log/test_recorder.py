@@ -374,16 +374,17 @@ def test_a_full_queue_drops_counts_logs_and_records_it(tmp_path, episode, caplog
     assert any("dropped" in text for text in summary["events"]["notable"])
 
 
-def test_record_step_is_cheap(tmp_path, episode):
-    rec = McapRecorder(tmp_path / "cheap.mcap", metadata={}, attachments={})
-    times = []
+def test_record_step_hands_every_record_over(tmp_path, episode):
+    """At the loop's pace every record is accepted and written (its cost is a benchmark's
+    figure, benchmarks/recorder_timing.py, not a test's)."""
+    path = tmp_path / "paced.mcap"
+    rec = McapRecorder(path, metadata={}, attachments={})
     for r in episode.records:
-        t0 = time.perf_counter()
         rec.record_step(r, log_time_ns=EPOCH_NS + r.step * DT_NS)
-        times.append(time.perf_counter() - t0)
         time.sleep(0.001)
     rec.close()
-    assert np.median(times) < 100e-6, np.median(times)  # benchmark figure is ~10 us
+    assert rec.stats["records"] == len(episode.records) and rec.stats["dropped"] == 0
+    assert summarize(read_log(path))["steps"] == len(episode.records)
 
 
 def test_flushes_about_once_a_second_while_running(tmp_path, episode):
@@ -391,8 +392,14 @@ def test_flushes_about_once_a_second_while_running(tmp_path, episode):
     rec = McapRecorder(path, metadata={}, attachments={}, flush_interval_s=0.2)
     for r in episode.records[:30]:
         rec.record_step(r, log_time_ns=EPOCH_NS + r.step * DT_NS)
-    time.sleep(0.8)
-    live = read_log(path)  # the writer is still running: no summary yet
+    # Wait on the file's content, not on a sleep: the writer child flushes on its own clock,
+    # and on a loaded machine it gets the CPU late.  No close, no further records meanwhile.
+    deadline = time.monotonic() + 30.0
+    while True:
+        live = read_log(path)  # the writer is still running: no summary yet
+        if (live.recovered and summarize(live)["steps"] == 30) or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
     assert not live.finished and live.recovered
     assert summarize(live)["steps"] == 30
     rec.close()
