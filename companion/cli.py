@@ -130,12 +130,20 @@ def _log_path(args: argparse.Namespace) -> Path | None:
     return companion_log_path(args.log_dir)
 
 
-def _recorder(path: Path | None, *, metadata: dict[str, str], attachments: dict[str, bytes]) -> Any:
+#: In lockstep a full log queue holds the loop this long before a record is dropped: the vehicle
+#: waits for our setpoint anyway, and a lockstep run's log should hold every step.
+LOCKSTEP_LOG_WAIT_S = 10.0
+
+
+def _recorder(
+    path: Path | None, *, metadata: dict[str, str], attachments: dict[str, bytes], lockstep: bool
+) -> Any:
     if path is None:
         return None
     from companion.log.recorder import McapRecorder
 
-    return McapRecorder(path, metadata=metadata, attachments=attachments)
+    wait = LOCKSTEP_LOG_WAIT_S if lockstep else 0.0
+    return McapRecorder(path, metadata=metadata, attachments=attachments, full_wait_s=wait)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -194,7 +202,9 @@ def _run(args: argparse.Namespace) -> int:
         "signing": "on" if key else "off",
     }
     attachments = {"companion.yaml": Path(args.config).read_bytes()} if args.config else {}
-    recorder = _recorder(log_path, metadata=metadata, attachments=attachments)
+    recorder = _recorder(
+        log_path, metadata=metadata, attachments=attachments, lockstep=args.lockstep
+    )
     from companion.navigator import MissionNavigator
 
     navigator = MissionNavigator(

@@ -103,6 +103,7 @@ class McapRecorder(McapJsonLog):
         compression: str = "zstd",
         reach_radius_m: float | None = None,
         field_grid_extent_m: float = 10.0,
+        full_wait_s: float = 0.0,
     ) -> None:
         if reach_radius_m is None:
             try:
@@ -125,12 +126,14 @@ class McapRecorder(McapJsonLog):
             flush_interval_s=flush_interval_s,
             chunk_size=chunk_size,
             compression=compression,
+            full_wait_s=full_wait_s,
         )
 
     def record_step(
         self, record: StepRecord, *, log_time_ns: int, extra: dict[str, Any] | None = None
     ) -> None:
-        """Queue one Pilot step for the log (never blocks; a full queue drops and counts it).
+        """Queue one Pilot step for the log (a full queue drops and counts it, at once in real
+        time, after ``full_wait_s`` in lockstep).
 
         ``extra`` (flat name → number/str/bool) goes to ``/companion/extra``.
         """

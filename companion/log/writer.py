@@ -163,6 +163,7 @@ class McapJsonLog:
         flush_interval_s: float = 1.0,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         compression: str = "zstd",
+        full_wait_s: float = 0.0,
     ) -> None:
         _check_metadata(metadata, "metadata")
         for name, data in attachments.items():
@@ -180,6 +181,12 @@ class McapJsonLog:
             raise RecorderError(f"queue_size: expected >= 1, got {queue_size}")
         if not flush_interval_s > 0:
             raise RecorderError(f"flush_interval_s: expected > 0, got {flush_interval_s}")
+        if not (full_wait_s >= 0 and math.isfinite(full_wait_s)):
+            raise RecorderError(f"full_wait_s: expected a number >= 0, got {full_wait_s}")
+        #: How long a full queue makes the caller wait for room before the item is dropped:
+        #: 0 in real time (the loop never blocks on its log), > 0 in lockstep, where the
+        #: vehicle waits for us anyway and a complete log is worth the wait.
+        self.full_wait_s = float(full_wait_s)
         self.path = Path(path)
         _log_dir(self.path.parent)
         self.writer = writer
@@ -235,11 +242,15 @@ class McapJsonLog:
     # -------------------------------------------------------------- hot path (caller thread)
 
     def _submit(self, item: tuple[Any, ...]) -> bool:
-        """Queue ``item`` without blocking; a full queue, a closed or a failed log drops and
-        counts it (after a failure, silently: the failure was reported)."""
+        """Queue ``item`` (waiting at most ``full_wait_s`` for room; by default not at all); a
+        queue still full, a closed or a failed log drops and counts it (after a failure,
+        silently: the failure was reported)."""
         if not self._closed and self._failed is None:
             try:
-                self._queue.put_nowait(item)
+                if self.full_wait_s > 0:
+                    self._queue.put(item, timeout=self.full_wait_s)
+                else:
+                    self._queue.put_nowait(item)
                 return True
             except queue.Full:
                 pass

@@ -790,3 +790,21 @@ def test_goal_and_mission_are_logged_as_foxglove_scenes(logged):
     assert circles[0]["color"]["b"] < 0.5 < circles[1]["color"]["b"]  # current item 1: yellow
     extras = [p for _, c, _, p in messages if c.topic == "/companion/extra"]
     assert extras and all("mission" not in p["values"] for p in extras)
+
+
+def test_a_lockstep_log_waits_for_room_instead_of_dropping(tmp_path, episode):
+    """full_wait_s > 0 (the companion's --lockstep): a one-slot queue fed as fast as the loop
+    can push still ends with every step written and none dropped."""
+    path = tmp_path / "lockstep.mcap"
+    rec = McapRecorder(path, metadata={}, attachments={}, queue_size=1, full_wait_s=10.0)
+    for r in episode.records:
+        rec.record_step(r, log_time_ns=EPOCH_NS + r.step * DT_NS)
+    rec.close()
+    assert rec.stats["dropped"] == 0 and rec.stats["records"] == len(episode.records)
+    assert summarize(read_log(path))["steps"] == len(episode.records)
+
+
+@pytest.mark.parametrize("bad", [-1.0, math.nan, math.inf])
+def test_a_bad_full_wait_is_refused(tmp_path, bad):
+    with pytest.raises(RecorderError, match="full_wait_s"):
+        McapRecorder(tmp_path / "x.mcap", metadata={}, attachments={}, full_wait_s=bad)
