@@ -120,13 +120,41 @@ class IdentificationMethod(enum.StrEnum):
 
 @dataclass(frozen=True)
 class ExplorationConfig:
-    """Random controls, uniform in the actuator box, for the first ``steps`` steps."""
+    """The excitation that lets the identification see the kinematics and the field.
+
+    * the first ``steps`` steps (and until a first model is accepted) are open loop: random
+      controls uniform in the actuator box, a new draw every ``hold_steps`` steps and held in
+      between (1, the default and the paper's: a new draw every step);
+    * the next ``dither_steps`` steps are the MPC's command plus a dither, uniform in
+      ``dither_amplitude`` times the actuator box, a new draw every ``dither_hold_steps`` steps,
+      clipped to the box (0, the default: no dither).  The closed loop's command compensates the
+      field, so without it command and field are nearly collinear in the window.
+
+    Every draw comes from the Pilot's ``rng``, one ``uniform(-bound, bound)`` ``(2,)`` per draw.
+    """
 
     steps: int = 20
+    hold_steps: int = 1
+    dither_steps: int = 0
+    dither_amplitude: float = 0.5
+    dither_hold_steps: int = 1
 
     def __post_init__(self) -> None:
         if self.steps < 0:
             raise ConfigError(f"steps: expected an integer >= 0, got {self.steps}")
+        if self.hold_steps < 1:
+            raise ConfigError(f"hold_steps: expected an integer >= 1, got {self.hold_steps}")
+        if self.dither_steps < 0:
+            raise ConfigError(f"dither_steps: expected an integer >= 0, got {self.dither_steps}")
+        if not 0 < self.dither_amplitude <= 1:
+            raise ConfigError(
+                "dither_amplitude: expected 0 < value <= 1 (a share of the actuator box), got "
+                f"{self.dither_amplitude}"
+            )
+        if self.dither_hold_steps < 1:
+            raise ConfigError(
+                f"dither_hold_steps: expected an integer >= 1, got {self.dither_hold_steps}"
+            )
 
 
 @dataclass(frozen=True)

@@ -12,9 +12,11 @@
    after this step's command is computed; with d = 0 it is computed and applied here, before
    the control, as the paper's pipeline does;
 4. during exploration (the first E steps, and until a first model is accepted) the command is
-   uniform random in the actuator box; afterwards it is the MPC's u_0, the cost taken on
-   ``s - s_ref`` for the goal (``navigation.goal``, :meth:`Pilot.set_goal`) inside the
-   operating area (``navigation.area``, the MPC's position box);
+   uniform random in the actuator box (a new draw every ``exploration.hold_steps`` steps);
+   afterwards it is the MPC's u_0, the cost taken on ``s - s_ref`` for the goal
+   (``navigation.goal``, :meth:`Pilot.set_goal`) inside the operating area
+   (``navigation.area``, the MPC's position box), plus a random dither for the steps
+   E <= n < E + ``exploration.dither_steps`` (clipped to the box);
 5. the :class:`StepRecord` holds everything the step decided, for logs and replay.
 
 The same object is driven by ``simbridge episode``, ``simbridge sweep`` and the MAVLink
@@ -45,7 +47,7 @@ from companion.nav.updates import (
     UpdateOutcome,
 )
 
-__all__ = ["Pilot", "StepRecord", "Phase"]
+__all__ = ["Pilot", "StepRecord", "Phase", "held_draw"]
 
 
 _log = logging.getLogger(__name__)
@@ -148,6 +150,8 @@ class Pilot:
         self._prev_sample: np.ndarray | None = None
         self._prev_command: np.ndarray | None = None
         self._last_plan: MpcResult | None = None
+        self._held: np.ndarray | None = None  # the open-loop draw in use (hold_steps > 1)
+        self._dither: np.ndarray | None = None  # the dither in use (dither_hold_steps > 1)
 
     # ------------------------------------------------------------------ public
 
@@ -161,6 +165,8 @@ class Pilot:
         self._prev_sample = None
         self._prev_command = None
         self._last_plan = None
+        self._held = None
+        self._dither = None
         self.mpc.reset()  # a fallback must not replay a plan from before the jump
         if self.kf is not None:
             self.kf.x = None
@@ -242,15 +248,22 @@ class Pilot:
 
         # 4-5. control
         mpc_result: MpcResult | None = None
-        if n < cfg.exploration.steps or self.a is None:
+        ec = cfg.exploration
+        if n < ec.steps or self.a is None:
             phase = Phase.EXPLORATION
-            command = self.rng.uniform(-self.input_bound, self.input_bound)
+            self._held = held_draw(self.rng, self.input_bound, self._held, n, ec.hold_steps)
+            command = self._held.copy()
         else:
             phase = Phase.MPC
             offset = self._prediction_offset(estimate)
             mpc_result = self.mpc.solve(estimate, offset=offset)
             command = np.array(mpc_result.u0, dtype=float)
             self._last_plan = mpc_result
+            if n < ec.steps + ec.dither_steps:
+                self._dither = held_draw(
+                    self.rng, self.input_bound, self._dither, n - ec.steps, ec.dither_hold_steps
+                )
+                command = command + ec.dither_amplitude * self._dither
         command = np.clip(command, -self.input_bound, self.input_bound)
         t_control = time.perf_counter()
         if submit_after_control:
@@ -418,6 +431,23 @@ class Pilot:
         sel = self.disturbance
         field = field_accel(sel.kind, np.asarray(sel.params), positions)
         return disturbance_state(field, self.dt_s)
+
+
+def held_draw(
+    rng: np.random.Generator,
+    bound: np.ndarray,
+    previous: np.ndarray | None,
+    k: int,
+    period: int,
+) -> np.ndarray:
+    """Piecewise-constant random control ``(2,)``: a new ``rng.uniform(-bound, bound)`` when
+    ``k % period == 0`` or there is no ``previous`` draw, else ``previous`` (a copy).
+
+    ``bound (2,)`` is the actuator box; ``period`` 1 draws every call, as the paper's
+    exploration does (one draw of two numbers per step)."""
+    if previous is None or k % period == 0:
+        return np.asarray(rng.uniform(-bound, bound), dtype=float)
+    return np.array(previous, dtype=float)
 
 
 def command_is_valid(command: np.ndarray, input_bound: np.ndarray) -> bool:

@@ -1,0 +1,102 @@
+"""The Pilot's exploration (companion.nav.config.ExplorationConfig): open-loop draws, held
+draws and the dither on the MPC's command, all from the Pilot's rng."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from companion.nav.config import ExplorationConfig, ModelKind, PilotConfig
+from companion.nav.model import paper_matrices
+from companion.nav.pilot import Phase, Pilot, command_is_valid, held_draw
+
+BOUND = np.array([2.0, 2.0])
+
+
+def _drive(cfg: PilotConfig, steps: int, seed: int = 0):
+    """Records of a Pilot (rng seed ``seed``) flying the disturbance-free paper model."""
+    cfg = cfg.replace(identification=replace(cfg.identification, apply_delay_steps=0))
+    pilot = Pilot(cfg, rng=np.random.default_rng(seed))
+    a, b = paper_matrices()
+    s = np.array([6.0, -4.0, 0.5, 0.0])
+    records = []
+    for _ in range(steps):
+        u, rec = pilot.step(s)
+        records.append(rec)
+        s = a @ s + b @ u
+    return records
+
+
+def _commands(records) -> np.ndarray:
+    return np.array([r.command for r in records])
+
+
+def test_held_draw_draws_on_period_and_holds_between():
+    rng, ref = np.random.default_rng(5), np.random.default_rng(5)
+    first = held_draw(rng, BOUND, None, 0, 3)
+    np.testing.assert_array_equal(first, ref.uniform(-BOUND, BOUND))
+    np.testing.assert_array_equal(held_draw(rng, BOUND, first, 1, 3), first)
+    np.testing.assert_array_equal(held_draw(rng, BOUND, first, 2, 3), first)
+    np.testing.assert_array_equal(held_draw(rng, BOUND, first, 3, 3), ref.uniform(-BOUND, BOUND))
+    # no previous draw (a late start): draw whatever the phase
+    np.testing.assert_array_equal(held_draw(rng, BOUND, None, 2, 3), ref.uniform(-BOUND, BOUND))
+
+
+def test_default_is_twenty_uniform_draws_per_step_as_before():
+    """steps 20, hold 1, no dither: command n is the n-th uniform(-bound, bound) of the rng."""
+    assert PilotConfig().exploration == ExplorationConfig(steps=20)
+    records = _drive(PilotConfig(model=ModelKind.K), 30, seed=7)
+    ref = np.random.default_rng(7)
+    expected = np.array([ref.uniform(-BOUND, BOUND) for _ in range(20)])
+    np.testing.assert_array_equal(_commands(records[:20]), expected)
+    assert [r.phase for r in records] == [Phase.EXPLORATION] * 20 + [Phase.MPC] * 10
+    for r in records[20:]:  # the MPC's own command, no dither
+        np.testing.assert_array_equal(r.command, np.clip(r.mpc.u0, -BOUND, BOUND))
+
+
+@pytest.mark.parametrize("hold", [2, 5])
+def test_hold_is_piecewise_constant_in_the_box_and_deterministic(hold):
+    cfg = PilotConfig(model=ModelKind.K, exploration=ExplorationConfig(steps=20, hold_steps=hold))
+    records = _drive(cfg, 25, seed=3)
+    u = _commands(records[:20])
+    assert u.shape == (20, 2) and all(command_is_valid(c, BOUND) for c in u)
+    ref = np.random.default_rng(3)
+    draws = np.array([ref.uniform(-BOUND, BOUND) for _ in range(-(-20 // hold))])
+    np.testing.assert_array_equal(u, np.repeat(draws, hold, axis=0)[:20])
+    np.testing.assert_array_equal(_commands(_drive(cfg, 25, seed=3)), _commands(records))
+
+
+@pytest.mark.parametrize(("amplitude", "hold"), [(0.5, 1), (1.0, 4)])
+def test_dither_is_added_to_the_mpc_command_for_its_steps_only(amplitude, hold):
+    ec = ExplorationConfig(
+        steps=20, dither_steps=12, dither_amplitude=amplitude, dither_hold_steps=hold
+    )
+    records = _drive(PilotConfig(model=ModelKind.K, exploration=ec), 40, seed=11)
+    ref = np.random.default_rng(11)
+    for _ in range(20):  # the open-loop draws come first
+        ref.uniform(-BOUND, BOUND)
+    draws = np.array([ref.uniform(-BOUND, BOUND) for _ in range(-(-12 // hold))])
+    dither = amplitude * np.repeat(draws, hold, axis=0)[:12]
+    dithered = records[20:32]
+    assert all(r.phase == Phase.MPC for r in records[20:])
+    expected = np.clip(np.array([r.mpc.u0 for r in dithered]) + dither, -BOUND, BOUND)
+    np.testing.assert_allclose(_commands(dithered), expected, rtol=0, atol=1e-12)
+    assert all(command_is_valid(r.command, BOUND) for r in records)
+    for r in records[32:]:
+        np.testing.assert_array_equal(r.command, np.clip(r.mpc.u0, -BOUND, BOUND))
+
+
+def test_dither_draws_are_common_to_the_models():
+    """K and T draw the same open-loop controls and the same dither (common random numbers),
+    whatever their MPC commands."""
+    ec = ExplorationConfig(steps=20, dither_steps=10)
+    k = _drive(PilotConfig(model=ModelKind.K, exploration=ec), 30, seed=2)
+    t = _drive(PilotConfig(model=ModelKind.T, exploration=ec), 30, seed=2)
+    np.testing.assert_array_equal(_commands(k[:20]), _commands(t[:20]))
+    # the dither is the command minus the MPC's u0 wherever the sum was not clipped
+    for rk, rt in zip(k[20:30], t[20:30], strict=True):
+        uk, ut = rk.command - rk.mpc.u0, rt.command - rt.mpc.u0
+        free = (np.abs(rk.command) < 2.0 - 1e-9) & (np.abs(rt.command) < 2.0 - 1e-9)
+        np.testing.assert_allclose(uk[free], ut[free], atol=1e-9)
