@@ -128,9 +128,15 @@ class ExplorationConfig:
     * the next ``dither_steps`` steps are the MPC's command plus a dither, uniform in
       ``dither_amplitude`` times the actuator box, a new draw every ``dither_hold_steps`` steps,
       clipped to the box (0, the default: no dither).  The closed loop's command compensates the
-      field, so without it command and field are nearly collinear in the window.
+      field, so without it command and field are nearly collinear in the window;
+    * the next ``orbit_steps`` steps (counted from ``steps`` too, with the dither if both) the
+      MPC tracks a point circling the goal at ``orbit_radius_m``, one turn per
+      ``orbit_period_s`` seconds, from a random phase (0, the default: the goal itself).  The
+      path bends round the goal, where the per-step cost is low, and shows the field in more
+      directions than the straight approach does.
 
-    Every draw comes from the Pilot's ``rng``, one ``uniform(-bound, bound)`` ``(2,)`` per draw.
+    Every draw comes from the Pilot's ``rng``: one ``uniform(-bound, bound)`` ``(2,)`` per
+    open-loop or dither draw, one ``uniform(0, 2 pi)`` for the orbit's phase.
     """
 
     steps: int = 20
@@ -138,6 +144,9 @@ class ExplorationConfig:
     dither_steps: int = 0
     dither_amplitude: float = 0.5
     dither_hold_steps: int = 1
+    orbit_steps: int = 0
+    orbit_radius_m: float = 2.0
+    orbit_period_s: float = 8.0
 
     def __post_init__(self) -> None:
         if self.steps < 0:
@@ -154,6 +163,16 @@ class ExplorationConfig:
         if self.dither_hold_steps < 1:
             raise ConfigError(
                 f"dither_hold_steps: expected an integer >= 1, got {self.dither_hold_steps}"
+            )
+        if self.orbit_steps < 0:
+            raise ConfigError(f"orbit_steps: expected an integer >= 0, got {self.orbit_steps}")
+        if not self.orbit_radius_m > 0:
+            raise ConfigError(
+                f"orbit_radius_m: expected a positive number of metres, got {self.orbit_radius_m}"
+            )
+        if not self.orbit_period_s > 0:
+            raise ConfigError(
+                f"orbit_period_s: expected a positive number of seconds, got {self.orbit_period_s}"
             )
 
 

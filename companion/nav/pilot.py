@@ -16,7 +16,9 @@
    afterwards it is the MPC's u_0, the cost taken on ``s - s_ref`` for the goal
    (``navigation.goal``, :meth:`Pilot.set_goal`) inside the operating area
    (``navigation.area``, the MPC's position box), plus a random dither for the steps
-   E <= n < E + ``exploration.dither_steps`` (clipped to the box);
+   E <= n < E + ``exploration.dither_steps`` (clipped to the box), and for the steps
+   E <= n < E + ``exploration.orbit_steps`` the goal of the MPC's cost is a point circling the
+   goal (:func:`orbit_point`; the goal itself is unchanged);
 5. the :class:`StepRecord` holds everything the step decided, for logs and replay.
 
 The same object is driven by ``simbridge episode``, ``simbridge sweep`` and the MAVLink
@@ -47,7 +49,7 @@ from companion.nav.updates import (
     UpdateOutcome,
 )
 
-__all__ = ["Pilot", "StepRecord", "Phase", "held_draw"]
+__all__ = ["Pilot", "StepRecord", "Phase", "held_draw", "orbit_point"]
 
 
 _log = logging.getLogger(__name__)
@@ -152,6 +154,7 @@ class Pilot:
         self._last_plan: MpcResult | None = None
         self._held: np.ndarray | None = None  # the open-loop draw in use (hold_steps > 1)
         self._dither: np.ndarray | None = None  # the dither in use (dither_hold_steps > 1)
+        self._orbit_phase: float | None = None  # rad, drawn at the orbit's first step
 
     # ------------------------------------------------------------------ public
 
@@ -167,6 +170,7 @@ class Pilot:
         self._last_plan = None
         self._held = None
         self._dither = None
+        self._orbit_phase = None
         self.mpc.reset()  # a fallback must not replay a plan from before the jump
         if self.kf is not None:
             self.kf.x = None
@@ -256,7 +260,23 @@ class Pilot:
         else:
             phase = Phase.MPC
             offset = self._prediction_offset(estimate)
-            mpc_result = self.mpc.solve(estimate, offset=offset)
+            goal = self.mpc.goal_ne_m
+            if n < ec.steps + ec.orbit_steps:
+                if self._orbit_phase is None:
+                    self._orbit_phase = float(self.rng.uniform(0.0, 2.0 * np.pi))
+                point = orbit_point(
+                    goal,
+                    ec.orbit_radius_m,
+                    ec.orbit_period_s,
+                    self._orbit_phase,
+                    (n - ec.steps) * self.dt_s,
+                )
+                area = self.mpc.area
+                self.mpc.set_goal(np.clip(point, area.lower_ne_m, area.upper_ne_m))
+            try:
+                mpc_result = self.mpc.solve(estimate, offset=offset)
+            finally:
+                self.mpc.set_goal(goal)
             command = np.array(mpc_result.u0, dtype=float)
             self._last_plan = mpc_result
             if n < ec.steps + ec.dither_steps:
@@ -448,6 +468,17 @@ def held_draw(
     if previous is None or k % period == 0:
         return np.asarray(rng.uniform(-bound, bound), dtype=float)
     return np.array(previous, dtype=float)
+
+
+def orbit_point(
+    centre_ne_m: np.ndarray, radius_m: float, period_s: float, phase_rad: float, t_s: float
+) -> np.ndarray:
+    """``(2,)`` the point at ``radius_m`` from ``centre_ne_m (2,)`` at angle
+    ``phase_rad + 2 pi t_s / period_s`` (north, east in metres)."""
+    angle = phase_rad + 2.0 * np.pi * t_s / period_s
+    return np.asarray(centre_ne_m, dtype=float) + radius_m * np.array(
+        [np.cos(angle), np.sin(angle)]
+    )
 
 
 def command_is_valid(command: np.ndarray, input_bound: np.ndarray) -> bool:

@@ -10,7 +10,7 @@ import pytest
 
 from companion.nav.config import ExplorationConfig, ModelKind, PilotConfig
 from companion.nav.model import paper_matrices
-from companion.nav.pilot import Phase, Pilot, command_is_valid, held_draw
+from companion.nav.pilot import Phase, Pilot, command_is_valid, held_draw, orbit_point
 
 BOUND = np.array([2.0, 2.0])
 
@@ -100,3 +100,49 @@ def test_dither_draws_are_common_to_the_models():
         uk, ut = rk.command - rk.mpc.u0, rt.command - rt.mpc.u0
         free = (np.abs(rk.command) < 2.0 - 1e-9) & (np.abs(rt.command) < 2.0 - 1e-9)
         np.testing.assert_allclose(uk[free], ut[free], atol=1e-9)
+
+
+def test_orbit_point_circles_the_centre():
+    centre = np.array([1.0, -2.0])
+    p0 = orbit_point(centre, 2.0, 8.0, 0.0, 0.0)
+    np.testing.assert_allclose(p0, [3.0, -2.0])
+    np.testing.assert_allclose(orbit_point(centre, 2.0, 8.0, 0.0, 2.0), [1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(orbit_point(centre, 2.0, 8.0, 0.0, 8.0), p0, atol=1e-12)
+    assert np.linalg.norm(orbit_point(centre, 3.0, 5.0, 1.3, 0.7) - centre) == pytest.approx(3.0)
+
+
+def _fly(cfg: PilotConfig, steps: int, seed: int = 0, start=(6.0, -4.0)):
+    pilot = Pilot(cfg, rng=np.random.default_rng(seed))
+    a, b = paper_matrices()
+    s = np.array([*start, 0.0, 0.0])
+    records = []
+    for _ in range(steps):
+        u, rec = pilot.step(s)
+        records.append(rec)
+        s = a @ s + b @ u
+    return pilot, records
+
+
+def test_orbit_keeps_the_vehicle_round_the_goal_then_lets_it_in():
+    ec = ExplorationConfig(steps=20, orbit_steps=130, orbit_radius_m=2.0, orbit_period_s=8.0)
+    pilot, records = _fly(PilotConfig(model=ModelKind.K, exploration=ec), 220, seed=4)
+    goal = np.asarray(pilot.config.navigation.goal)
+    dist = np.array([np.linalg.norm(r.state_estimate[:2] - goal) for r in records])
+    assert np.all((dist[100:150] > 1.2) & (dist[100:150] < 2.8))  # on the circle
+    assert dist[-1] < 0.3  # the goal again once the orbit is over
+    assert all(np.array_equal(r.goal, goal) for r in records)  # the goal itself never moved
+    np.testing.assert_array_equal(pilot.goal_ne_m, goal)
+    # the rng gave the 20 open-loop draws, then one phase
+    ref = np.random.default_rng(4)
+    for _ in range(20):
+        ref.uniform(-BOUND, BOUND)
+    ref.uniform(0.0, 2.0 * np.pi)
+    assert pilot.rng.bit_generator.state == ref.bit_generator.state
+
+
+def test_orbit_point_outside_the_area_is_clipped_not_refused():
+    ec = ExplorationConfig(steps=0, orbit_steps=40, orbit_radius_m=3.0)
+    cfg = PilotConfig(model=ModelKind.K, exploration=ec)
+    cfg = cfg.replace(navigation=replace(cfg.navigation, goal=(10.0, 10.0)))
+    _pilot, records = _fly(cfg, 40, start=(8.0, 8.0))
+    assert all(command_is_valid(r.command, BOUND) for r in records)
