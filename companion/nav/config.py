@@ -130,13 +130,15 @@ class ExplorationConfig:
       clipped to the box (0, the default: no dither).  The closed loop's command compensates the
       field, so without it command and field are nearly collinear in the window;
     * the next ``orbit_steps`` steps (counted from ``steps`` too, with the dither if both) the
-      MPC tracks a point circling the goal at ``orbit_radius_m``, one turn per
-      ``orbit_period_s`` seconds, from a random phase (0, the default: the goal itself).  The
-      path bends round the goal, where the per-step cost is low, and shows the field in more
-      directions than the straight approach does.
+      MPC tracks a point on the circle of ``orbit_radius_m`` round the goal (0, the default:
+      the goal itself): with ``orbit_lead_deg`` set, the point ``orbit_lead_deg`` degrees ahead
+      of the vehicle's own bearing from the goal (the vehicle comes onto the circle and goes
+      round it); without, a point circling the goal once per ``orbit_period_s`` seconds from a
+      random phase.  The path bends round the goal, where the per-step cost is low, and shows
+      the field in more directions than the straight approach does.
 
     Every draw comes from the Pilot's ``rng``: one ``uniform(-bound, bound)`` ``(2,)`` per
-    open-loop or dither draw, one ``uniform(0, 2 pi)`` for the orbit's phase.
+    open-loop or dither draw, one ``uniform(0, 2 pi)`` for the timed orbit's phase.
     """
 
     steps: int = 20
@@ -147,6 +149,7 @@ class ExplorationConfig:
     orbit_steps: int = 0
     orbit_radius_m: float = 2.0
     orbit_period_s: float = 8.0
+    orbit_lead_deg: float | None = None
 
     def __post_init__(self) -> None:
         if self.steps < 0:
@@ -173,6 +176,11 @@ class ExplorationConfig:
         if not self.orbit_period_s > 0:
             raise ConfigError(
                 f"orbit_period_s: expected a positive number of seconds, got {self.orbit_period_s}"
+            )
+        if self.orbit_lead_deg is not None and not -90 < self.orbit_lead_deg < 90:
+            raise ConfigError(
+                "orbit_lead_deg: expected -90 < degrees < 90 (ahead of the vehicle's bearing), "
+                f"got {self.orbit_lead_deg}"
             )
 
 

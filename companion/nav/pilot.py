@@ -17,8 +17,8 @@
    (``navigation.goal``, :meth:`Pilot.set_goal`) inside the operating area
    (``navigation.area``, the MPC's position box), plus a random dither for the steps
    E <= n < E + ``exploration.dither_steps`` (clipped to the box), and for the steps
-   E <= n < E + ``exploration.orbit_steps`` the goal of the MPC's cost is a point circling the
-   goal (:func:`orbit_point`; the goal itself is unchanged);
+   E <= n < E + ``exploration.orbit_steps`` the goal of the MPC's cost is a point on a circle
+   round the goal (:func:`lead_point` or :func:`orbit_point`; the goal itself is unchanged);
 5. the :class:`StepRecord` holds everything the step decided, for logs and replay.
 
 The same object is driven by ``simbridge episode``, ``simbridge sweep`` and the MAVLink
@@ -28,6 +28,7 @@ companion, so the code that flies is the code that is evaluated.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -49,7 +50,7 @@ from companion.nav.updates import (
     UpdateOutcome,
 )
 
-__all__ = ["Pilot", "StepRecord", "Phase", "held_draw", "orbit_point"]
+__all__ = ["Pilot", "StepRecord", "Phase", "held_draw", "lead_point", "orbit_point"]
 
 
 _log = logging.getLogger(__name__)
@@ -262,15 +263,18 @@ class Pilot:
             offset = self._prediction_offset(estimate)
             goal = self.mpc.goal_ne_m
             if n < ec.steps + ec.orbit_steps:
-                if self._orbit_phase is None:
-                    self._orbit_phase = float(self.rng.uniform(0.0, 2.0 * np.pi))
-                point = orbit_point(
-                    goal,
-                    ec.orbit_radius_m,
-                    ec.orbit_period_s,
-                    self._orbit_phase,
-                    (n - ec.steps) * self.dt_s,
-                )
+                if ec.orbit_lead_deg is not None:
+                    point = lead_point(goal, ec.orbit_radius_m, ec.orbit_lead_deg, estimate[:2])
+                else:
+                    if self._orbit_phase is None:
+                        self._orbit_phase = float(self.rng.uniform(0.0, 2.0 * np.pi))
+                    point = orbit_point(
+                        goal,
+                        ec.orbit_radius_m,
+                        ec.orbit_period_s,
+                        self._orbit_phase,
+                        (n - ec.steps) * self.dt_s,
+                    )
                 area = self.mpc.area
                 self.mpc.set_goal(np.clip(point, area.lower_ne_m, area.upper_ne_m))
             try:
@@ -478,6 +482,20 @@ def orbit_point(
     angle = phase_rad + 2.0 * np.pi * t_s / period_s
     return np.asarray(centre_ne_m, dtype=float) + radius_m * np.array(
         [np.cos(angle), np.sin(angle)]
+    )
+
+
+def lead_point(
+    centre_ne_m: np.ndarray, radius_m: float, lead_deg: float, position_ne_m: np.ndarray
+) -> np.ndarray:
+    """``(2,)`` the point at ``radius_m`` from ``centre_ne_m (2,)``, ``lead_deg`` degrees ahead
+    (from north towards east) of the bearing of ``position_ne_m (2,)`` from the centre: chased
+    by the MPC, it brings the vehicle onto the circle without crossing its middle for a lead
+    below 90 degrees, then round it (north, east in metres)."""
+    rel = np.asarray(position_ne_m, dtype=float) - np.asarray(centre_ne_m, dtype=float)
+    angle = math.atan2(rel[1], rel[0]) + math.radians(lead_deg)
+    return np.asarray(centre_ne_m, dtype=float) + radius_m * np.array(
+        [math.cos(angle), math.sin(angle)]
     )
 
 

@@ -55,6 +55,7 @@ def test_shipped_companion_yaml_loads_and_matches_defaults():
         ("exploration: {orbit_steps: -2}\n", "exploration.orbit_steps: expected an integer"),
         ("exploration: {orbit_radius_m: 0}\n", "exploration.orbit_radius_m: expected a positive"),
         ("exploration: {orbit_period_s: -1}\n", "exploration.orbit_period_s: expected a positive"),
+        ("exploration: {orbit_lead_deg: 90}\n", "exploration.orbit_lead_deg: expected -90 <"),
         ("- a\n- b\n", "expected a mapping at the top level"),
         ("model: [unclosed\n", "invalid YAML"),
     ],

@@ -10,7 +10,7 @@ import pytest
 
 from companion.nav.config import ExplorationConfig, ModelKind, PilotConfig
 from companion.nav.model import paper_matrices
-from companion.nav.pilot import Phase, Pilot, command_is_valid, held_draw, orbit_point
+from companion.nav.pilot import Phase, Pilot, command_is_valid, held_draw, lead_point, orbit_point
 
 BOUND = np.array([2.0, 2.0])
 
@@ -146,3 +146,30 @@ def test_orbit_point_outside_the_area_is_clipped_not_refused():
     cfg = cfg.replace(navigation=replace(cfg.navigation, goal=(10.0, 10.0)))
     _pilot, records = _fly(cfg, 40, start=(8.0, 8.0))
     assert all(command_is_valid(r.command, BOUND) for r in records)
+
+
+def test_lead_point_is_on_the_circle_ahead_of_the_bearing():
+    centre = np.array([1.0, 1.0])
+    p = lead_point(centre, 2.0, 45.0, np.array([8.0, 1.0]))  # bearing 0 (north of the centre)
+    np.testing.assert_allclose(p, centre + 2.0 * np.array([np.sqrt(0.5), np.sqrt(0.5)]))
+    q = lead_point(centre, 2.0, -30.0, np.array([1.0, -5.0]))  # bearing -90 deg, lead -30
+    np.testing.assert_allclose(
+        q, centre + 2.0 * np.array([np.cos(-2.0944), np.sin(-2.0944)]), atol=1e-4
+    )
+
+
+def test_lead_orbit_goes_round_the_goal_without_crossing_it_and_draws_nothing():
+    ec = ExplorationConfig(steps=20, orbit_steps=100, orbit_radius_m=2.0, orbit_lead_deg=45.0)
+    pilot, records = _fly(PilotConfig(model=ModelKind.K, exploration=ec), 200, seed=6)
+    goal = np.asarray(pilot.config.navigation.goal)
+    rel = np.array([r.state_estimate[:2] - goal for r in records])
+    dist = np.linalg.norm(rel, axis=1)
+    assert np.all(dist[20:120] > 1.2)  # the approach and the orbit keep off the goal
+    assert np.all(dist[70:120] < 2.8)  # on the circle
+    bearing = np.unwrap(np.arctan2(rel[70:120, 1], rel[70:120, 0]))
+    assert bearing[-1] - bearing[0] > np.pi / 2  # going round it, counter-clockwise
+    assert dist[-1] < 0.3
+    ref = np.random.default_rng(6)
+    for _ in range(20):
+        ref.uniform(-BOUND, BOUND)
+    assert pilot.rng.bit_generator.state == ref.bit_generator.state
