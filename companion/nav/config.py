@@ -120,13 +120,68 @@ class IdentificationMethod(enum.StrEnum):
 
 @dataclass(frozen=True)
 class ExplorationConfig:
-    """Random controls, uniform in the actuator box, for the first ``steps`` steps."""
+    """The excitation that lets the identification see the kinematics and the field.
+
+    * the first ``steps`` steps (and until a first model is accepted) are open loop: random
+      controls uniform in the actuator box, a new draw every ``hold_steps`` steps and held in
+      between (1, the default and the paper's: a new draw every step);
+    * the next ``dither_steps`` steps are the MPC's command plus a dither, uniform in
+      ``dither_amplitude`` times the actuator box, a new draw every ``dither_hold_steps`` steps,
+      clipped to the box (0, the default: no dither).  The closed loop's command compensates the
+      field, so without it command and field are nearly collinear in the window;
+    * the next ``orbit_steps`` steps (counted from ``steps`` too, with the dither if both) the
+      MPC tracks a point on the circle of ``orbit_radius_m`` round the goal (0, the default:
+      the goal itself): with ``orbit_lead_deg`` set, the point ``orbit_lead_deg`` degrees ahead
+      of the vehicle's own bearing from the goal (the vehicle comes onto the circle and goes
+      round it); without, a point circling the goal once per ``orbit_period_s`` seconds from a
+      random phase.  The path bends round the goal, where the per-step cost is low, and shows
+      the field in more directions than the straight approach does.
+
+    Every draw comes from the Pilot's ``rng``: one ``uniform(-bound, bound)`` ``(2,)`` per
+    open-loop or dither draw, one ``uniform(0, 2 pi)`` for the timed orbit's phase.
+    """
 
     steps: int = 20
+    hold_steps: int = 1
+    dither_steps: int = 0
+    dither_amplitude: float = 0.5
+    dither_hold_steps: int = 1
+    orbit_steps: int = 0
+    orbit_radius_m: float = 2.0
+    orbit_period_s: float = 8.0
+    orbit_lead_deg: float | None = None
 
     def __post_init__(self) -> None:
         if self.steps < 0:
             raise ConfigError(f"steps: expected an integer >= 0, got {self.steps}")
+        if self.hold_steps < 1:
+            raise ConfigError(f"hold_steps: expected an integer >= 1, got {self.hold_steps}")
+        if self.dither_steps < 0:
+            raise ConfigError(f"dither_steps: expected an integer >= 0, got {self.dither_steps}")
+        if not 0 < self.dither_amplitude <= 1:
+            raise ConfigError(
+                "dither_amplitude: expected 0 < value <= 1 (a share of the actuator box), got "
+                f"{self.dither_amplitude}"
+            )
+        if self.dither_hold_steps < 1:
+            raise ConfigError(
+                f"dither_hold_steps: expected an integer >= 1, got {self.dither_hold_steps}"
+            )
+        if self.orbit_steps < 0:
+            raise ConfigError(f"orbit_steps: expected an integer >= 0, got {self.orbit_steps}")
+        if not self.orbit_radius_m > 0:
+            raise ConfigError(
+                f"orbit_radius_m: expected a positive number of metres, got {self.orbit_radius_m}"
+            )
+        if not self.orbit_period_s > 0:
+            raise ConfigError(
+                f"orbit_period_s: expected a positive number of seconds, got {self.orbit_period_s}"
+            )
+        if self.orbit_lead_deg is not None and not -90 < self.orbit_lead_deg < 90:
+            raise ConfigError(
+                "orbit_lead_deg: expected -90 < degrees < 90 (ahead of the vehicle's bearing), "
+                f"got {self.orbit_lead_deg}"
+            )
 
 
 @dataclass(frozen=True)

@@ -12,9 +12,13 @@
    after this step's command is computed; with d = 0 it is computed and applied here, before
    the control, as the paper's pipeline does;
 4. during exploration (the first E steps, and until a first model is accepted) the command is
-   uniform random in the actuator box; afterwards it is the MPC's u_0, the cost taken on
-   ``s - s_ref`` for the goal (``navigation.goal``, :meth:`Pilot.set_goal`) inside the
-   operating area (``navigation.area``, the MPC's position box);
+   uniform random in the actuator box (a new draw every ``exploration.hold_steps`` steps);
+   afterwards it is the MPC's u_0, the cost taken on ``s - s_ref`` for the goal
+   (``navigation.goal``, :meth:`Pilot.set_goal`) inside the operating area
+   (``navigation.area``, the MPC's position box), plus a random dither for the steps
+   E <= n < E + ``exploration.dither_steps`` (clipped to the box), and for the steps
+   E <= n < E + ``exploration.orbit_steps`` the goal of the MPC's cost is a point on a circle
+   round the goal (:func:`lead_point` or :func:`orbit_point`; the goal itself is unchanged);
 5. the :class:`StepRecord` holds everything the step decided, for logs and replay.
 
 The same object is driven by ``simbridge episode``, ``simbridge sweep`` and the MAVLink
@@ -24,6 +28,7 @@ companion, so the code that flies is the code that is evaluated.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -51,7 +56,7 @@ from companion.nav.updates import (
     UpdateOutcome,
 )
 
-__all__ = ["Pilot", "StepRecord", "Phase"]
+__all__ = ["Pilot", "StepRecord", "Phase", "held_draw", "lead_point", "orbit_point"]
 
 
 _log = logging.getLogger(__name__)
@@ -157,6 +162,9 @@ class Pilot:
         self._prev_sample: np.ndarray | None = None
         self._prev_command: np.ndarray | None = None
         self._last_plan: MpcResult | None = None
+        self._held: np.ndarray | None = None  # the open-loop draw in use (hold_steps > 1)
+        self._dither: np.ndarray | None = None  # the dither in use (dither_hold_steps > 1)
+        self._orbit_phase: float | None = None  # rad, drawn at the orbit's first step
 
     # ------------------------------------------------------------------ public
 
@@ -170,6 +178,9 @@ class Pilot:
         self._prev_sample = None
         self._prev_command = None
         self._last_plan = None
+        self._held = None
+        self._dither = None
+        self._orbit_phase = None
         self.mpc.reset()  # a fallback must not replay a plan from before the jump
         if self.kf is not None:
             self.kf.x = None
@@ -251,15 +262,41 @@ class Pilot:
 
         # 4-5. control
         mpc_result: MpcResult | None = None
-        if n < cfg.exploration.steps or self.a is None:
+        ec = cfg.exploration
+        if n < ec.steps or self.a is None:
             phase = Phase.EXPLORATION
-            command = self.rng.uniform(-self.input_bound, self.input_bound)
+            self._held = held_draw(self.rng, self.input_bound, self._held, n, ec.hold_steps)
+            command = self._held.copy()
         else:
             phase = Phase.MPC
             offset = self._prediction_offset(estimate)
-            mpc_result = self.mpc.solve(estimate, offset=offset)
+            goal = self.mpc.goal_ne_m
+            if n < ec.steps + ec.orbit_steps:
+                if ec.orbit_lead_deg is not None:
+                    point = lead_point(goal, ec.orbit_radius_m, ec.orbit_lead_deg, estimate[:2])
+                else:
+                    if self._orbit_phase is None:
+                        self._orbit_phase = float(self.rng.uniform(0.0, 2.0 * np.pi))
+                    point = orbit_point(
+                        goal,
+                        ec.orbit_radius_m,
+                        ec.orbit_period_s,
+                        self._orbit_phase,
+                        (n - ec.steps) * self.dt_s,
+                    )
+                area = self.mpc.area
+                self.mpc.set_goal(np.clip(point, area.lower_ne_m, area.upper_ne_m))
+            try:
+                mpc_result = self.mpc.solve(estimate, offset=offset)
+            finally:
+                self.mpc.set_goal(goal)
             command = np.array(mpc_result.u0, dtype=float)
             self._last_plan = mpc_result
+            if n < ec.steps + ec.dither_steps:
+                self._dither = held_draw(
+                    self.rng, self.input_bound, self._dither, n - ec.steps, ec.dither_hold_steps
+                )
+                command = command + ec.dither_amplitude * self._dither
         command = np.clip(command, -self.input_bound, self.input_bound)
         t_control = time.perf_counter()
         if submit_after_control:
@@ -427,6 +464,48 @@ class Pilot:
         sel = self.disturbance
         field = field_accel(sel.kind, np.asarray(sel.params), positions)
         return disturbance_state(field, self.dt_s)
+
+
+def held_draw(
+    rng: np.random.Generator,
+    bound: np.ndarray,
+    previous: np.ndarray | None,
+    k: int,
+    period: int,
+) -> np.ndarray:
+    """Piecewise-constant random control ``(2,)``: a new ``rng.uniform(-bound, bound)`` when
+    ``k % period == 0`` or there is no ``previous`` draw, else ``previous`` (a copy).
+
+    ``bound (2,)`` is the actuator box; ``period`` 1 draws every call, as the paper's
+    exploration does (one draw of two numbers per step)."""
+    if previous is None or k % period == 0:
+        return np.asarray(rng.uniform(-bound, bound), dtype=float)
+    return np.array(previous, dtype=float)
+
+
+def orbit_point(
+    centre_ne_m: np.ndarray, radius_m: float, period_s: float, phase_rad: float, t_s: float
+) -> np.ndarray:
+    """``(2,)`` the point at ``radius_m`` from ``centre_ne_m (2,)`` at angle
+    ``phase_rad + 2 pi t_s / period_s`` (north, east in metres)."""
+    angle = phase_rad + 2.0 * np.pi * t_s / period_s
+    return np.asarray(centre_ne_m, dtype=float) + radius_m * np.array(
+        [np.cos(angle), np.sin(angle)]
+    )
+
+
+def lead_point(
+    centre_ne_m: np.ndarray, radius_m: float, lead_deg: float, position_ne_m: np.ndarray
+) -> np.ndarray:
+    """``(2,)`` the point at ``radius_m`` from ``centre_ne_m (2,)``, ``lead_deg`` degrees ahead
+    (from north towards east) of the bearing of ``position_ne_m (2,)`` from the centre: chased
+    by the MPC, it brings the vehicle onto the circle without crossing its middle for a lead
+    below 90 degrees, then round it (north, east in metres)."""
+    rel = np.asarray(position_ne_m, dtype=float) - np.asarray(centre_ne_m, dtype=float)
+    angle = math.atan2(rel[1], rel[0]) + math.radians(lead_deg)
+    return np.asarray(centre_ne_m, dtype=float) + radius_m * np.array(
+        [math.cos(angle), math.sin(angle)]
+    )
 
 
 def command_is_valid(command: np.ndarray, input_bound: np.ndarray) -> bool:
