@@ -6,6 +6,9 @@ dt_s: 0.1                   # control period (s); the vehicle streams at 1/dt
 known_friction_per_s: 0.5   # k_f, used only by model K
 exploration:
   steps: 20                 # random controls in the actuator box for the first E steps
+  orbit_steps: 60           # then the MPC circles the goal for this many steps (0: straight in),
+  orbit_radius_m: 3.0       # on this circle, chasing the point 45 deg ahead of its own bearing:
+  orbit_lead_deg: 45.0      # the field shows in every direction (docs/identification.md)
 identification:
   every: 5                  # re-estimate every 5 steps (paper 4.1.4)
   zero_threshold: 0.01      # entries of Â, B̂ below this are set to 0

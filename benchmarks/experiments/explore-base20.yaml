@@ -13,3 +13,4 @@ models: [K, T, TFDE]
 pilot:
   exploration:
     steps: 20
+    orbit_steps: 0       # uniform steps only (the companion's default adds a 60-step orbit)

@@ -146,10 +146,10 @@ class ExplorationConfig:
     dither_steps: int = 0
     dither_amplitude: float = 0.5
     dither_hold_steps: int = 1
-    orbit_steps: int = 0
-    orbit_radius_m: float = 2.0
+    orbit_steps: int = 60
+    orbit_radius_m: float = 3.0
     orbit_period_s: float = 8.0
-    orbit_lead_deg: float | None = None
+    orbit_lead_deg: float | None = 45.0
 
     def __post_init__(self) -> None:
         if self.steps < 0:

@@ -17,6 +17,10 @@ description: >
   disturbance inside the MPC prediction).
 models: [K, T, TCDE, TFDE, TCDE+D, TFDE+D, K+D]
 pilot:
+  exploration:                  # the companion's default (paper.yaml pins the paper's 20 steps)
+    orbit_steps: 60
+    orbit_radius_m: 3.0
+    orbit_lead_deg: 45.0
   identification:
     method: trajectory
     apply_delay_steps: 5

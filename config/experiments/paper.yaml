@@ -30,6 +30,9 @@ distributions:
   velocity_range: 2.0
 episode: {reach_radius: 1.0, fail_distance: 20.0, max_steps: 500}
 pilot:             # companion defaults (config/companion.yaml) except where the paper is explicit
+  exploration:
+    steps: 20                      # 20 random steps (the paper's protocol, as the authors' code)
+    orbit_steps: 0                 # no orbit round the goal (companion default: 60 steps at 3 m)
   identification:
     method: paper                  # eq. 19/21 + Algorithm 1/2 (companion default: trajectory)
     apply_delay_steps: 0           # each update is used in the step that computed it

@@ -44,10 +44,20 @@ def test_held_draw_draws_on_period_and_holds_between():
     np.testing.assert_array_equal(held_draw(rng, BOUND, None, 2, 3), ref.uniform(-BOUND, BOUND))
 
 
-def test_default_is_twenty_uniform_draws_per_step_as_before():
-    """steps 20, hold 1, no dither: command n is the n-th uniform(-bound, bound) of the rng."""
-    assert PilotConfig().exploration == ExplorationConfig(steps=20)
-    records = _drive(PilotConfig(model=ModelKind.K), 30, seed=7)
+def test_the_default_is_twenty_uniform_draws_then_the_lead_orbit():
+    """The companion's default: 20 uniform draws, then 60 steps of the 3 m lead orbit (no rng
+    draw), the calibrated choice of docs/identification.md."""
+    assert PilotConfig().exploration == ExplorationConfig(
+        steps=20, hold_steps=1, dither_steps=0, orbit_steps=60, orbit_radius_m=3.0,
+        orbit_lead_deg=45.0,
+    )
+
+
+def test_twenty_uniform_draws_per_step_as_before():
+    """steps 20, hold 1, no dither, no orbit (the paper's protocol, paper.yaml): command n is
+    the n-th uniform(-bound, bound) of the rng."""
+    paper = PilotConfig(model=ModelKind.K, exploration=ExplorationConfig(steps=20, orbit_steps=0))
+    records = _drive(paper, 30, seed=7)
     ref = np.random.default_rng(7)
     expected = np.array([ref.uniform(-BOUND, BOUND) for _ in range(20)])
     np.testing.assert_array_equal(_commands(records[:20]), expected)
@@ -58,7 +68,8 @@ def test_default_is_twenty_uniform_draws_per_step_as_before():
 
 @pytest.mark.parametrize("hold", [2, 5])
 def test_hold_is_piecewise_constant_in_the_box_and_deterministic(hold):
-    cfg = PilotConfig(model=ModelKind.K, exploration=ExplorationConfig(steps=20, hold_steps=hold))
+    ec = ExplorationConfig(steps=20, hold_steps=hold, orbit_steps=0)
+    cfg = PilotConfig(model=ModelKind.K, exploration=ec)
     records = _drive(cfg, 25, seed=3)
     u = _commands(records[:20])
     assert u.shape == (20, 2) and all(command_is_valid(c, BOUND) for c in u)
@@ -71,7 +82,8 @@ def test_hold_is_piecewise_constant_in_the_box_and_deterministic(hold):
 @pytest.mark.parametrize(("amplitude", "hold"), [(0.5, 1), (1.0, 4)])
 def test_dither_is_added_to_the_mpc_command_for_its_steps_only(amplitude, hold):
     ec = ExplorationConfig(
-        steps=20, dither_steps=12, dither_amplitude=amplitude, dither_hold_steps=hold
+        steps=20, dither_steps=12, dither_amplitude=amplitude, dither_hold_steps=hold,
+        orbit_steps=0,
     )
     records = _drive(PilotConfig(model=ModelKind.K, exploration=ec), 40, seed=11)
     ref = np.random.default_rng(11)
@@ -91,7 +103,7 @@ def test_dither_is_added_to_the_mpc_command_for_its_steps_only(amplitude, hold):
 def test_dither_draws_are_common_to_the_models():
     """K and T draw the same open-loop controls and the same dither (common random numbers),
     whatever their MPC commands."""
-    ec = ExplorationConfig(steps=20, dither_steps=10)
+    ec = ExplorationConfig(steps=20, dither_steps=10, orbit_steps=0)
     k = _drive(PilotConfig(model=ModelKind.K, exploration=ec), 30, seed=2)
     t = _drive(PilotConfig(model=ModelKind.T, exploration=ec), 30, seed=2)
     np.testing.assert_array_equal(_commands(k[:20]), _commands(t[:20]))
@@ -124,7 +136,9 @@ def _fly(cfg: PilotConfig, steps: int, seed: int = 0, start=(6.0, -4.0)):
 
 
 def test_orbit_keeps_the_vehicle_round_the_goal_then_lets_it_in():
-    ec = ExplorationConfig(steps=20, orbit_steps=130, orbit_radius_m=2.0, orbit_period_s=8.0)
+    ec = ExplorationConfig(
+        steps=20, orbit_steps=130, orbit_radius_m=2.0, orbit_period_s=8.0, orbit_lead_deg=None
+    )
     pilot, records = _fly(PilotConfig(model=ModelKind.K, exploration=ec), 220, seed=4)
     goal = np.asarray(pilot.config.navigation.goal)
     dist = np.array([np.linalg.norm(r.state_estimate[:2] - goal) for r in records])

@@ -17,6 +17,7 @@ import pytest
 from companion.errors import ConfigError
 from companion.nav.config import (
     DisturbanceFit,
+    ExplorationConfig,
     IdentificationMethod,
     ModelKind,
     PilotConfig,
@@ -53,6 +54,7 @@ def _config(
     """The reference episodes were recorded with the paper's method (the default then)."""
     cfg = PilotConfig(model=ModelKind(model), state_estimator=StateEstimatorKind(estimator))
     return cfg.replace(
+        exploration=ExplorationConfig(steps=20, orbit_steps=0),  # the protocol of then
         identification=replace(
             cfg.identification,
             disturbance_fit=DisturbanceFit(fit),
