@@ -26,7 +26,7 @@ trajectory:                 # identification.method: trajectory (companion/nav/t
   kinematics: isotropic     # velocity blocks a I, b I | diagonal: per axis
   families: [swirl, hcurrent, vcurrent, constant]
   threshold: 16.0           # LR a field needs against "no field" (calibrated, docs/identification.md)
-  simpler_margin: 2.0       # LR a 3-parameter family needs beyond the constant field
+  simpler_margin: 4.0       # LR a 3-parameter family needs beyond the constant field
   max_samples: 300          # fit the last 300 samples of the window
   full_every: 1             # compare all families on every k-th update (others: refit in use)
   max_field_m_s2: 3.0       # an estimated |k| above this is not used

@@ -111,7 +111,7 @@ class TrajectoryOptions:
     #: LR statistic a field needs against "none" (calibrated: docs/identification.md).
     threshold: float = 16.0
     #: LR a three-parameter family needs beyond the constant field to replace it.
-    simpler_margin: float = 2.0
+    simpler_margin: float = 4.0
     max_samples: int = 300
     min_samples: int = 10
     max_iter_cold: int = 30
