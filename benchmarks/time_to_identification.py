@@ -34,7 +34,7 @@ FAMILIES = ("swirl", "hcurrent", "vcurrent", "constant")
 
 def one(task: tuple[str, int, float]) -> tuple[str, float, int | None, int]:
     """(family, noise, identified_step or None, steps) of one TFDE episode of ours.yaml."""
-    from companion.nav.config import ModelKind, StateEstimatorKind
+    from companion.nav.config import StateEstimatorKind
     from simbridge.experiments.spec import ObservationSetting, load_experiment
     from simbridge.experiments.tasks import episode_seed
     from simbridge.sim.episode import run_episode
@@ -46,7 +46,7 @@ def one(task: tuple[str, int, float]) -> tuple[str, float, int | None, int]:
     spec = exp.scenario_spec(family, "partial")
     scenario = spec.resolve(episode_streams(seed), noise_std=noise)
     setting = ObservationSetting("partial", StateEstimatorKind.KF)
-    result = run_episode(scenario, exp.pilot_for(ModelKind.TFDE, setting), seed=seed)
+    result = run_episode(scenario, exp.pilot_for(exp.model("TFDE"), setting), seed=seed)
     return family, noise, result.identified_step, result.steps
 
 
