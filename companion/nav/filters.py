@@ -40,6 +40,8 @@ __all__ = [
     "sensitivities_transposed",
     "kaufman_transposed",
     "damped_step",
+    "project_at",
+    "jacobian_at",
     "levenberg_marquardt",
     "grid_gains",
     "warm_up",
@@ -412,7 +414,9 @@ def _unpack(eta: np.ndarray, n_a: int, n_theta: int) -> tuple[float, float, floa
 
 
 @numba.jit(**_JIT)
-def _project_at(eta, n_a, kind, dt, lengths, offsets, inputs, pos, field_col, y, singular_tol):
+def project_at(eta, n_a, kind, dt, lengths, offsets, inputs, pos, field_col, y, singular_tol):
+    """:func:`project_qr` of the design matrix at η (frictions then θ, as the fit orders them);
+    returns ``(rss, beta, ct, qt, resid, ok)``."""
     n_theta = 2 if kind >= _HCURRENT else 0
     a_x, a_y, th0, th1 = _unpack(eta, n_a, n_theta)
     ct = design_transposed(a_x, a_y, dt, lengths, offsets, inputs, kind, th0, th1, pos, field_col)
@@ -421,7 +425,8 @@ def _project_at(eta, n_a, kind, dt, lengths, offsets, inputs, pos, field_col, y,
 
 
 @numba.jit(**_JIT)
-def _jacobian_at(eta, beta, ct, qt, n_a, kind, dt, lengths, offsets, pos, col_field):
+def jacobian_at(eta, beta, ct, qt, n_a, kind, dt, lengths, offsets, pos, col_field):
+    """Kaufman's Jacobian transposed ``(len(η), rows)`` at η from :func:`project_at`'s result."""
     n_theta = 2 if kind >= _HCURRENT else 0
     a_x, a_y, th0, th1 = _unpack(eta, n_a, n_theta)
     k = beta[col_field] if n_theta else 0.0
@@ -457,12 +462,12 @@ def levenberg_marquardt(
     Stops when a step lowers the RSS by less than ``rel_tol`` of itself, when no step of 8
     tries (μ × 4 each) lowers it, or at ``max_iter`` iterations."""
     eta = np.minimum(np.maximum(eta0, lo), hi)
-    rss, beta, ct, qt, resid, ok = _project_at(
+    rss, beta, ct, qt, resid, ok = project_at(
         eta, n_a, kind, dt, lengths, offsets, inputs, pos, field_col, y, singular_tol
     )
     if not ok:
         return eta, rss, beta, 0
-    jt = _jacobian_at(eta, beta, ct, qt, n_a, kind, dt, lengths, offsets, pos, col_field)
+    jt = jacobian_at(eta, beta, ct, qt, n_a, kind, dt, lengths, offsets, pos, col_field)
     mu = 1e-3
     it = 0
     decrease = 0.0
@@ -475,13 +480,13 @@ def levenberg_marquardt(
                 mu *= 10.0
                 continue
             cand = np.minimum(np.maximum(eta + step, lo), hi)
-            rss_c, beta_c, ct_c, qt_c, resid_c, ok_c = _project_at(
+            rss_c, beta_c, ct_c, qt_c, resid_c, ok_c = project_at(
                 cand, n_a, kind, dt, lengths, offsets, inputs, pos, field_col, y, singular_tol
             )
             if ok_c and rss_c < rss:
                 decrease = rss - rss_c
                 eta, rss, beta, resid = cand, rss_c, beta_c, resid_c
-                jt = _jacobian_at(
+                jt = jacobian_at(
                     eta, beta, ct_c, qt_c, n_a, kind, dt, lengths, offsets, pos, col_field
                 )
                 mu = max(mu / 3.0, 1e-9)

@@ -387,11 +387,20 @@ class _Problem:
         :func:`companion.nav.model.field_jacobian` at the fitted k."""
         return self._derivatives_t(eta, beta, fitted).T
 
+    def _kernel_args(self) -> tuple[Any, ...]:
+        """What :func:`companion.nav.filters.project_at` and the LM kernel take after η."""
+        return (
+            self.n_a, self._code, self.dt, self._lengths, self._offsets, self._inputs,
+            self._pos, self.col_field - self.col_b,
+        )
+
     def project(self, eta: np.ndarray) -> tuple[float, np.ndarray, Any]:
         """RSS and β at η, and what :meth:`jacobian` needs (None when the design is
         singular: RSS inf)."""
-        ct = self._design_t(eta)
-        rss, beta, qt, resid, ok = filters.project_qr(ct, self.y, _SINGULAR_TOL)
+        eta = np.asarray(eta, dtype=float)
+        rss, beta, ct, qt, resid, ok = filters.project_at(
+            eta, *self._kernel_args(), self.y, _SINGULAR_TOL
+        )
         if not ok:
             return math.inf, np.zeros(self.n_lin), None
         return rss, beta, (ct, qt, resid)
@@ -402,8 +411,11 @@ class _Problem:
         """The projected residual and Kaufman's Jacobian ``(rows, len(η))`` at η, from
         :meth:`project`'s result."""
         ct, qt, resid = projected
-        d_t = self._derivatives_t(eta, beta, ct.T @ beta)
-        return resid, filters.kaufman_transposed(qt, d_t).T
+        jt = filters.jacobian_at(
+            np.asarray(eta, dtype=float), beta, ct, qt, self.n_a, self._code, self.dt,
+            self._lengths, self._offsets, self._pos, self.col_field,
+        )
+        return resid, jt.T
 
     def solve(self, eta: np.ndarray, *, jacobian: bool) -> tuple[float, np.ndarray, Any, Any]:
         """RSS, β, and (when asked) the projected residual and Kaufman's Jacobian."""
@@ -517,9 +529,8 @@ def _levenberg_marquardt(
     statistic ``N log RSS`` then moves by less than that, far below any decision margin."""
     eta, rss, beta, it = filters.levenberg_marquardt(
         np.asarray(eta0, dtype=float), np.asarray(lo, dtype=float), np.asarray(hi, dtype=float),
-        int(max_iter), _LR_TOLERANCE / problem.n_rows, problem.n_a, problem._code, problem.dt,
-        problem._lengths, problem._offsets, problem._inputs, problem._pos,
-        problem.col_field - problem.col_b, problem.col_field, problem.y, _SINGULAR_TOL,
+        int(max_iter), _LR_TOLERANCE / problem.n_rows, *problem._kernel_args(),
+        problem.col_field, problem.y, _SINGULAR_TOL,
     )
     return eta, float(rss), beta, int(it)
 
