@@ -58,7 +58,7 @@ KIND_CODE = {
 _HCURRENT, _VCURRENT, _SWIRL = 2, 3, 4
 _EPS2 = SWIRL_CORE_RADIUS_M**2
 
-_JIT = {"cache": True, "nogil": True, "nopython": True}
+_JIT = {"cache": True, "nogil": True, "nopython": True, "fastmath": {"reassoc", "contract"}}
 
 
 @numba.jit(**_JIT)
@@ -227,14 +227,13 @@ def project_qr(ct: np.ndarray, y: np.ndarray, singular_tol: float):
         for k in range(i + 1, n):
             s -= r[i, k] * beta[k]
         beta[i] = s / r[i, i]
-    resid = np.zeros(n_rows)
+    resid = y.copy()
+    for i in range(n):  # row-wise sweeps over contiguous memory (they vectorise)
+        for k in range(n_rows):
+            resid[k] -= qty[i] * qt[i, k]
     rss = 0.0
     for k in range(n_rows):
-        e = y[k]
-        for i in range(n):
-            e -= qty[i] * qt[i, k]
-        resid[k] = e
-        rss += e * e
+        rss += resid[k] * resid[k]
     return rss, beta, qt, resid, True
 
 
@@ -372,6 +371,7 @@ def grid_gains(
     col = np.zeros((1, n_rows))
     w = np.zeros((2, pos.shape[0]))
     h = np.zeros(n_fixed)
+    proj = np.zeros(n_rows)
     for g in range(thetas.shape[0]):
         t_end = 0
         for j in range(n_seg):
@@ -391,14 +391,16 @@ def grid_gains(
             for k in range(n_rows):
                 s += q0t[i, k] * c[k]
             h[i] = s
+        proj[:] = c  # row-wise sweeps over contiguous memory (they vectorise)
+        for i in range(n_fixed):
+            hi = h[i]
+            for k in range(n_rows):
+                proj[k] -= hi * q0t[i, k]
         norm2 = 0.0
         dot = 0.0
         for k in range(n_rows):
-            p = c[k]
-            for i in range(n_fixed):
-                p -= h[i] * q0t[i, k]
-            norm2 += p * p
-            dot += p * r0[k]
+            norm2 += proj[k] * proj[k]
+            dot += proj[k] * r0[k]
         out[g] = dot * dot / norm2 if norm2 > 1e-12 else 0.0
     return out
 
@@ -459,8 +461,9 @@ def levenberg_marquardt(
     """Minimise the projected RSS over η in the box [lo, hi] (Levenberg-Marquardt with
     Marquardt's scaling and Kaufman's Jacobian); returns ``(η, rss, β, iterations)``.
 
-    Stops when a step lowers the RSS by less than ``rel_tol`` of itself, when no step of 8
-    tries (μ × 4 each) lowers it, or at ``max_iter`` iterations."""
+    Stops when the Gauss-Newton step (inside the box) predicts a decrease below ``rel_tol``
+    of the RSS, when a step lowers the RSS by less than that, when no step of 8 tries (μ × 4
+    each) lowers it, or at ``max_iter`` iterations."""
     eta = np.minimum(np.maximum(eta0, lo), hi)
     rss, beta, ct, qt, resid, ok = project_at(
         eta, n_a, kind, dt, lengths, offsets, inputs, pos, field_col, y, singular_tol
@@ -472,6 +475,23 @@ def levenberg_marquardt(
     it = 0
     decrease = 0.0
     while it < max_iter:
+        # Converged when even the undamped (Gauss-Newton) step predicts a decrease below the
+        # tolerance: ``-gᵀδ`` for ``JᵀJ δ = -g``, ``g = Jᵀr``.  Without this test the last
+        # iteration spent 8 rejected tries (8 projections) on finding no lower RSS.
+        gn_step, gn_ok = damped_step(jt, resid, 0.0)
+        if gn_ok:
+            predicted = 0.0
+            for i in range(jt.shape[0]):
+                g_i = 0.0
+                for k in range(jt.shape[1]):
+                    g_i += jt[i, k] * resid[k]
+                predicted -= g_i * gn_step[i]
+            inside = True  # the prediction holds only if the step stays in the box
+            for i in range(eta.shape[0]):
+                if not lo[i] <= eta[i] + gn_step[i] <= hi[i]:
+                    inside = False
+            if inside and predicted <= rel_tol * rss:
+                break
         it += 1
         accepted = False
         for _try in range(8):

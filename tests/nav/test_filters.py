@@ -124,3 +124,25 @@ def test_kaufman_jacobian_and_the_damped_step_match_numpy():
     np.testing.assert_allclose(step, ref, rtol=1e-10)
     zero = np.zeros((2, 80))
     assert filters.damped_step(zero, resid, 0.0)[1] is False
+
+
+def test_levenberg_marquardt_restarted_at_its_minimum_takes_no_iteration():
+    """The Gauss-Newton prediction stops the loop at once at a minimum (before, the last
+    iteration spent 8 rejected tries there), and the minimum itself is the one found."""
+    lengths, offsets, pos, rng = _window((60,), seed=5)
+    inputs = np.zeros((2, 2, 60))
+    inputs[0] = rng.normal(size=(2, 60))
+    inputs[0][:, -1] = 0.0
+    eta_true = np.array([0.95, 0.5, -1.5])
+    ct = filters.design_transposed(0.95, 0.95, DT, lengths, offsets, inputs, 4, 0.5, -1.5, pos, 1)
+    beta_true = np.array([1.0, -2.0, 0.3, 0.1, 0.8, 1.2])
+    y = ct.T @ beta_true + 0.01 * rng.normal(size=ct.shape[1])
+    lo, hi = np.array([0.5, -20.0, -20.0]), np.array([1.0, 20.0, 20.0])
+    args = (1, 4, DT, lengths, offsets, inputs, pos, 1, 5, y, 1e-10)
+    eta, rss, _beta, it = filters.levenberg_marquardt(eta_true + 0.05, lo, hi, 50, 1e-9, *args)
+    assert 0 < it < 50
+    np.testing.assert_allclose(eta, eta_true, atol=0.05)
+    eta2, rss2, _beta2, it2 = filters.levenberg_marquardt(eta, lo, hi, 50, 1e-9, *args)
+    assert it2 == 0
+    assert rss2 == rss
+    np.testing.assert_array_equal(eta2, eta)
