@@ -43,6 +43,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from companion.errors import ConfigError
+from companion.nav import filters
 from companion.nav.config import (
     DisturbanceFit,
     Eq21Samples,
@@ -506,9 +507,16 @@ class ThreadExecutor:
 
 
 def _process_worker(conn: Any, identify_fn: IdentifyFn) -> None:
-    """The child's loop: (config or None, snapshot) in, UpdateOutcome out; None stops it."""
+    """The child's loop: (config or None, snapshot) in, UpdateOutcome out; None stops it.
+    It first loads the compiled kernels and says so (``_READY``): a lockstep run that waited
+    for that at its first update would stand still long enough for the vehicle's failsafe."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us, not the terminal
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    filters.warm_up()
+    try:
+        conn.send(_READY)
+    except (OSError, EOFError):
+        return
     config: PilotConfig | None = None
     while True:
         try:
@@ -542,14 +550,19 @@ class _PipeHandle:
 
 class ProcessExecutor:
     """One long-lived child process (spawned, so no lock or thread is inherited) fed the pickled
-    snapshot over a pipe; the config goes over once.  A dead child comes back as a failed
-    outcome and is started again at the next submit."""
+    snapshot over a pipe; the config goes over once.  Starting waits (at most
+    ``start_timeout_s``) until the child has loaded the compiled kernels, so the first update
+    does not pay the child's start-up.  A dead child comes back as a failed outcome and is
+    started again at the next submit."""
 
     kind = "process"
 
-    def __init__(self, *, wait: bool, identify_fn: IdentifyFn = identify) -> None:
+    def __init__(
+        self, *, wait: bool, identify_fn: IdentifyFn = identify, start_timeout_s: float = 120.0
+    ) -> None:
         self.wait = wait
         self.identify_fn = identify_fn
+        self.start_timeout_s = start_timeout_s
         self._ctx = multiprocessing.get_context("spawn")
         self._conn: Any = None
         self._proc: Any = None
@@ -567,6 +580,11 @@ class ProcessExecutor:
         proc.start()
         child.close()
         self._conn, self._proc, self._sent_config = parent, proc, None
+        try:  # a child that is slow or dead here shows at the first submit or result
+            if parent.poll(self.start_timeout_s):
+                parent.recv()
+        except (OSError, EOFError):
+            pass
 
     def submit(
         self,
@@ -595,7 +613,10 @@ class ProcessExecutor:
 
     def _receive(self) -> UpdateOutcome:
         try:
-            return self._conn.recv()
+            outcome = self._conn.recv()
+            while isinstance(outcome, str):  # _READY, late: the child started slowly
+                outcome = self._conn.recv()
+            return outcome
         except (OSError, EOFError, ValueError):
             self._proc = None if self._proc is None or not self._proc.is_alive() else self._proc
             return UpdateOutcome(
@@ -618,6 +639,9 @@ class ProcessExecutor:
         if conn is not None:
             conn.close()
 
+
+#: What the child sends once its kernels are loaded.
+_READY = "ready"
 
 EXECUTOR_KINDS = ("inline", "thread", "process")
 

@@ -347,6 +347,37 @@ def _raises_everywhere(snapshot, config):
     return 1 / 0
 
 
+def _says_if_the_kernels_are_loaded(snapshot, config):
+    from companion.nav import filters
+
+    raise RuntimeError(f"kernels loaded: {filters._warm}")
+
+
+def _tiny_snapshot() -> IdentificationSnapshot:
+    return IdentificationSnapshot(
+        step=10, method=IdentificationMethod.PAPER, model_kind=ModelKind.T, dt_s=0.1,
+        state=np.zeros((10, 4)), control=np.zeros((10, 2)), next_state=np.zeros((10, 4)),
+        a=None, b=None,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("start_timeout_s", [120.0, 0.0])
+def test_the_process_worker_loads_its_kernels_before_the_first_update(start_timeout_s):
+    """Started, the child has loaded the compiled kernels (a lockstep run that paid for them at
+    its first update stood still past the vehicle's failsafe); a child still starting when the
+    parent stops waiting (timeout 0) sends its ready note late, and the first result is still
+    the update's."""
+    executor = ProcessExecutor(
+        wait=True, identify_fn=_says_if_the_kernels_are_loaded, start_timeout_s=start_timeout_s
+    )
+    try:
+        outcome = executor.submit(_tiny_snapshot(), PilotConfig()).result()
+        assert outcome.update is None
+        assert "kernels loaded: True" in (outcome.error or "")
+    finally:
+        executor.shutdown()
+
+
 def test_eq21_on_the_whole_window_or_on_the_fdes_samples():
     """identification.eq21_samples: eq. 21 on the FDE's last fde.max_samples (default, the
     paper's M) or on the whole window (the authors' estimators.py)."""
