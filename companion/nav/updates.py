@@ -385,7 +385,7 @@ class UpdateOutcome:
     error: str | None = None  # formatted traceback
     elapsed_s: float = 0.0
     #: The controller's QP for the update's model, built by the worker (``prepare``), so the
-    #: control step only swaps it in; None when not prepared (process worker, failure).
+    #: control step only swaps it in; None when not prepared (no prepare given, a failure).
     prepared: Any = None
 
 
@@ -406,14 +406,22 @@ def run_update(
         update = fn(snapshot, config)
     except Exception:  # noqa: BLE001 - a failed update must never reach the control loop
         return UpdateOutcome(None, traceback.format_exc(), time.perf_counter() - t0)
-    elapsed = time.perf_counter() - t0
-    prepared = None
-    if prepare is not None and update.found and update.a is not None and update.is_finite():
-        try:
-            prepared = prepare(update.a, update.b)
-        except Exception:  # noqa: BLE001 - the control step then builds it itself
-            prepared = None
-    return UpdateOutcome(update, None, elapsed, prepared)
+    return with_prepared(UpdateOutcome(update, None, time.perf_counter() - t0), prepare)
+
+
+def with_prepared(outcome: UpdateOutcome, prepare: PrepareFn | None) -> UpdateOutcome:
+    """``outcome`` with the controller's QP for its model built by ``prepare`` (when given and
+    the update found a finite model); unchanged if ``prepare`` raises (the control step then
+    builds the QP itself)."""
+    update = outcome.update
+    if prepare is None or update is None or not update.found or update.a is None:
+        return outcome
+    if not update.is_finite():
+        return outcome
+    try:
+        return replace(outcome, prepared=prepare(update.a, update.b))
+    except Exception:  # noqa: BLE001 - the control step then builds it itself
+        return outcome
 
 
 class UpdateHandle(Protocol):
@@ -532,28 +540,14 @@ def _process_worker(conn: Any, identify_fn: IdentifyFn) -> None:
         conn.send(run_update(identify_fn, snapshot, config))
 
 
-class _PipeHandle:
-    def __init__(self, owner: ProcessExecutor) -> None:
-        self._owner = owner
-        self._outcome: UpdateOutcome | None = None
-
-    def done(self) -> bool:
-        if self._outcome is None and self._owner._poll():
-            self._outcome = self._owner._receive()
-        return self._outcome is not None
-
-    def result(self) -> UpdateOutcome:
-        if self._outcome is None:
-            self._outcome = self._owner._receive()
-        return self._outcome
-
-
 class ProcessExecutor:
     """One long-lived child process (spawned, so no lock or thread is inherited) fed the pickled
-    snapshot over a pipe; the config goes over once.  Starting waits (at most
-    ``start_timeout_s``) until the child has loaded the compiled kernels, so the first update
-    does not pay the child's start-up.  A dead child comes back as a failed outcome and is
-    started again at the next submit."""
+    snapshot over a pipe; the config goes over once.  The fit runs in the child, so its Python
+    never waits for the control step's GIL (nor the control step for its); a receiver thread
+    here waits for the result and builds the controller's next QP (``prepare``), as the
+    thread executor's worker does.  Starting waits (at most ``start_timeout_s``) until the child
+    has loaded the compiled kernels, so the first update does not pay the child's start-up.
+    A dead child comes back as a failed outcome and is started again at the next submit."""
 
     kind = "process"
 
@@ -567,6 +561,7 @@ class ProcessExecutor:
         self._conn: Any = None
         self._proc: Any = None
         self._sent_config: PilotConfig | None = None
+        self._receiver = ThreadPoolExecutor(max_workers=1, thread_name_prefix="identification")
         self._start()
 
     def _start(self) -> None:
@@ -592,9 +587,8 @@ class ProcessExecutor:
         config: PilotConfig,
         prepare: PrepareFn | None = None,
     ) -> UpdateHandle:
-        """``prepare`` is ignored: a PIQP solver cannot cross a process boundary, so the
-        control step builds the QP itself when it applies the update."""
-        del prepare
+        """The update in the child; then, in the receiver thread, ``prepare`` on its model (a
+        PIQP solver cannot cross a process boundary, so it is built on this side)."""
         if self._proc is None or not self._proc.is_alive():
             self._start()
         new = None if config is self._sent_config else config
@@ -603,13 +597,10 @@ class ProcessExecutor:
         except (OSError, EOFError, ValueError):
             return _Done(UpdateOutcome(None, traceback.format_exc()))
         self._sent_config = config
-        return _PipeHandle(self)
+        return _FutureHandle(self._receiver.submit(self._receive_prepared, prepare))
 
-    def _poll(self) -> bool:
-        try:
-            return bool(self._conn.poll(0))
-        except (OSError, EOFError, ValueError):
-            return True  # _receive reports it
+    def _receive_prepared(self, prepare: PrepareFn | None) -> UpdateOutcome:
+        return with_prepared(self._receive(), prepare)
 
     def _receive(self) -> UpdateOutcome:
         try:
@@ -626,6 +617,7 @@ class ProcessExecutor:
     def shutdown(self) -> None:
         proc, conn = self._proc, self._conn
         self._proc = self._conn = None
+        self._receiver.shutdown(wait=False, cancel_futures=True)
         if conn is not None:
             try:
                 conn.send(None)

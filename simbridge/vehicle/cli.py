@@ -442,6 +442,12 @@ def _add_bench(sub: Any) -> None:
     p.add_argument("--seeds", type=int, default=3, help="episodes, seeds 0..N-1 (default 3)")
     p.add_argument("--config", default=None, help="companion YAML (default: built-in, TFDE)")
     p.add_argument("--log-dir", default=None, help="also write MCAP logs (default: no logs)")
+    p.add_argument(
+        "--executor",
+        choices=("thread", "process"),
+        default=None,
+        help="the companion's --executor (default: the companion's own, thread)",
+    )
     p.add_argument("--json", action="store_true")
 
 
@@ -455,6 +461,7 @@ def _bench(args: argparse.Namespace) -> int:
                 workdir=Path(tmp) / str(seed),
                 log_dir=args.log_dir,
                 config=args.config,
+                extra_companion=["--executor", args.executor] if args.executor else None,
             )
             v, c = res["vehicle"], res["companion"]
             rows.append(
@@ -473,6 +480,7 @@ def _bench(args: argparse.Namespace) -> int:
     wall = sum(r["steps"] / r["steps_per_s"] for r in rows if r["steps_per_s"])
     result = {
         "scenario": args.scenario,
+        "executor": args.executor or "thread",
         "episodes": len(rows),
         "steps": steps,
         "steps_per_s": steps / wall if wall else None,
@@ -495,7 +503,7 @@ def _bench(args: argparse.Namespace) -> int:
             f"lockstep over UDP loopback: {result['steps_per_s']:.0f} steps/s over {steps} steps;"
             f" latency p50 {_us(result['latency_p50_us_median'])} (median of runs), p99 "
             f"{_us(result['latency_p99_us_worst'])} (worst run); deadline misses "
-            f"{result['deadline_misses']}"
+            f"{result['deadline_misses']}; executor {result['executor']}"
         )
     return 0
 

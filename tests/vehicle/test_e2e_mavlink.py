@@ -112,7 +112,12 @@ def _wait(proc, timeout_s, procs):
         raise AssertionError(f"process still running after {timeout_s} s\n{procs.text()}") from None
 
 
-def test_lockstep_reaches_the_target_and_equals_the_in_process_episode(procs, gcs, tmp_path):
+@pytest.mark.parametrize("executor", ["thread", "process"])
+def test_lockstep_reaches_the_target_and_equals_the_in_process_episode(
+    procs, gcs, tmp_path, executor
+):
+    """With either executor: the process one's child loads its kernels before the handshake
+    (paid at the first update, the wait outlasted the vehicle's failsafe and changed the run)."""
     port = free_udp_port()
     logs = tmp_path / "logs"
     comp = procs.start(
@@ -124,6 +129,8 @@ def test_lockstep_reaches_the_target_and_equals_the_in_process_episode(procs, gc
         "--log-dir",
         str(logs),
         "--lockstep",  # the identification worker's updates are waited for at their due step
+        "--executor",
+        executor,
         "--summary-json",
         "c.json",
     )
@@ -157,7 +164,7 @@ def test_lockstep_reaches_the_target_and_equals_the_in_process_episode(procs, gc
     np.testing.assert_allclose(np.array(v["states"]), ref.states, rtol=0, atol=1e-6)
     assert v["setpoints_applied"] == ref.steps and v["failsafes"] == 0
     assert c["steps"] == ref.steps and c["latency_us"]["p50"] is not None
-    assert c["executor"] == "thread" and c["lockstep"] is True
+    assert c["executor"] == executor and c["lockstep"] is True
     assert c["late_updates"] == 0 and c["failed_updates"] == 0 and c["skipped_updates"] == 0
     assert c["applied_updates"] > 0
     if importlib.util.find_spec("companion.log.recorder") is not None:
