@@ -44,6 +44,7 @@ __all__ = [
     "jacobian_at",
     "levenberg_marquardt",
     "grid_gains",
+    "refine_grid",
     "warm_up",
 ]
 
@@ -517,6 +518,96 @@ def levenberg_marquardt(
             break
     return eta, rss, beta, it
 
+@numba.jit(**_JIT)
+def refine_grid(
+    a_eta: np.ndarray,
+    thetas: np.ndarray,
+    count: int,
+    warm_eta: np.ndarray,
+    warm_rss: float,
+    warm_beta: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    max_iter: int,
+    rel_tol: float,
+    n_a: int,
+    kind: int,
+    dt: float,
+    lengths: np.ndarray,
+    offsets: np.ndarray,
+    inputs: np.ndarray,
+    pos: np.ndarray,
+    field_col: int,
+    col_field: int,
+    y: np.ndarray,
+    singular_tol: float,
+):
+    """A full update's cold starts of one varying-field family, in one call (one release of
+    the GIL instead of one per kernel): rank the θ grid ``thetas (G, 2)`` at frictions
+    ``a_eta`` (:func:`grid_gains` on the residual of the fixed columns), take the ``count``
+    best at least 2.5 apart, and refine them by :func:`levenberg_marquardt` from
+    ``clip((a_eta, θ), lo, hi)``.  ``warm_eta`` (empty: none) is the warm start's result with
+    ``warm_rss`` and ``warm_beta``: then the grid's best is always refined (a warm start can
+    sit in the basin an earlier, shorter window preferred) and the others only if they start
+    lower.  Returns ``(η, rss, β, its iterations, all iterations)`` of the lowest: the warm
+    one if none is lower (its iterations then -1), rss inf if nothing converged."""
+    n_theta = 2
+    n_eta = n_a + n_theta
+    eta0 = np.empty(n_eta)
+    eta0[:n_a] = a_eta
+    eta0[n_a:] = thetas[0]
+    a_x, a_y, th0, th1 = _unpack(eta0, n_a, n_theta)
+    ct = design_transposed(a_x, a_y, dt, lengths, offsets, inputs, kind, th0, th1, pos, field_col)
+    fixed_t = np.ascontiguousarray(ct[:col_field])
+    _rss, _beta, q0t, r0, ok = project_qr(fixed_t, y, singular_tol)
+    if ok:
+        gain = grid_gains(q0t, r0, a_x, a_y, dt, lengths, offsets, kind, thetas, pos)
+    else:  # the fits of this window will fail too; any spread of candidates will do
+        gain = np.zeros(thetas.shape[0])
+    order = np.argsort(-gain, kind="mergesort")  # stable: ties keep the grid's order
+    chosen = np.empty(count, dtype=np.int64)
+    n_chosen = 0
+    for i in order:
+        spaced = True
+        for c in range(n_chosen):
+            d0 = thetas[i, 0] - thetas[chosen[c], 0]
+            d1 = thetas[i, 1] - thetas[chosen[c], 1]
+            if not math.sqrt(d0 * d0 + d1 * d1) >= 2.5:
+                spaced = False
+                break
+        if spaced:
+            chosen[n_chosen] = i
+            n_chosen += 1
+            if n_chosen == count:
+                break
+    has_warm = warm_eta.shape[0] > 0
+    best_eta = warm_eta.copy()
+    best_rss = warm_rss if has_warm else math.inf
+    best_beta = warm_beta.copy()
+    found = has_warm
+    iterations = 0
+    best_it = -1
+    for rank in range(n_chosen):
+        start = np.empty(n_eta)
+        start[:n_a] = a_eta
+        start[n_a:] = thetas[chosen[rank]]
+        start = np.minimum(np.maximum(start, lo), hi)
+        if rank > 0 and has_warm and found:
+            rss0, _b, _c, _q, _r, ok0 = project_at(
+                start, n_a, kind, dt, lengths, offsets, inputs, pos, field_col, y, singular_tol
+            )
+            if (rss0 if ok0 else math.inf) >= best_rss:
+                continue
+        eta, rss, beta, it = levenberg_marquardt(
+            start, lo, hi, max_iter, rel_tol, n_a, kind, dt, lengths, offsets, inputs, pos,
+            field_col, col_field, y, singular_tol,
+        )
+        iterations += it
+        if math.isfinite(rss) and (not found or rss < best_rss):
+            best_eta, best_rss, best_beta, best_it, found = eta, rss, beta, it, True
+    return best_eta, best_rss, best_beta, best_it, iterations
+
+
 _warm = False
 
 
@@ -541,6 +632,11 @@ def warm_up() -> float:
     )
     damped_step(kaufman_transposed(qt, d_t), resid, 1e-3)
     grid_gains(qt[:4], resid, 0.9, 0.9, 0.1, lengths, offsets, _SWIRL, pos[:2], pos)
+    refine_grid(
+        np.array([0.9]), pos[:3].copy(), 2, np.empty(0), math.inf, np.empty(0),
+        np.array([0.5, -9.0, -9.0]), np.array([1.0, 9.0, 9.0]), 2, 1e-6, 1, _SWIRL, 0.1,
+        lengths, offsets, inputs, pos, 1, 5, y, 1e-10,
+    )  # fmt: skip
     for n_a in (1, 2):
         eta = np.array([0.9] * n_a + [0.5, 0.5])
         levenberg_marquardt(

@@ -493,30 +493,32 @@ class _Problem:
         gc, gw = np.meshgrid(centres, widths, indexing="ij")
         return np.column_stack([gc.ravel(), gw.ravel()])
 
-    def best_on_grid(self, a_eta: np.ndarray, thetas: np.ndarray, count: int) -> np.ndarray:
-        """The ``count`` θ of ``thetas`` ``(count, 2)``, at least 2.5 apart, whose k column
-        explains most of the residual left by the
-        fixed columns (initial states and gains) at frictions ``a_eta``: a rank-one
-        projection per candidate, all candidates in one compiled pass (filters.grid_gains)."""
-        eta0 = np.r_[a_eta, thetas[0]]
-        fixed_t = np.ascontiguousarray(self._design_t(eta0)[: self.col_field])
-        _rss, _beta, q0t, r0, ok = filters.project_qr(fixed_t, self.y, _SINGULAR_TOL)
-        a = self.axis_friction(eta0)
-        if ok:
-            gain = filters.grid_gains(
-                q0t, r0, a[0], a[1], self.dt, self._lengths, self._offsets, self._code,
-                np.ascontiguousarray(thetas, dtype=float), self._pos,
-            )
-        else:  # the fits of this window will fail too; any spread of candidates will do
-            gain = np.zeros(thetas.shape[0])
-        # the best candidates at least 2.5 m apart (centres; widths count as a coordinate)
-        chosen: list[int] = []
-        for i in np.argsort(-gain, kind="stable"):
-            if all(np.linalg.norm(thetas[i] - thetas[c]) >= 2.5 for c in chosen):
-                chosen.append(int(i))
-                if len(chosen) == count:
-                    break
-        return thetas[chosen]
+    def refine_grid(
+        self,
+        a_eta: np.ndarray,
+        warm: tuple[np.ndarray, float, np.ndarray, int] | None,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        opts: TrajectoryOptions,
+    ) -> tuple[tuple[np.ndarray, float, np.ndarray, int], int]:
+        """The grid's cold starts, ranked at frictions ``a_eta``, refined against the warm
+        start's result ``warm`` (:func:`companion.nav.filters.refine_grid`, one compiled
+        call); returns the best fit ``(η, rss, β, its iterations)`` (``warm`` if no start
+        ends lower; rss inf when nothing converged) and the iterations of all starts."""
+        empty = np.empty(0)
+        warm_eta, warm_rss, warm_beta = (
+            (empty, math.inf, empty) if warm is None else (warm[0], warm[1], warm[2])
+        )
+        eta, rss, beta, best_it, total = filters.refine_grid(
+            np.asarray(a_eta, dtype=float), np.ascontiguousarray(self.grid(), dtype=float),
+            int(opts.grid_starts), np.asarray(warm_eta, dtype=float), float(warm_rss),
+            np.asarray(warm_beta, dtype=float), np.asarray(lo, dtype=float),
+            np.asarray(hi, dtype=float), int(opts.max_iter_cold), _LR_TOLERANCE / self.n_rows,
+            *self._kernel_args(), self.col_field, self.y, _SINGULAR_TOL,
+        )  # fmt: skip
+        if warm is not None and best_it < 0:
+            return warm, int(total)
+        return (eta, float(rss), beta, int(best_it)), int(total)
 
 
 def _levenberg_marquardt(
@@ -622,23 +624,11 @@ def fit_trajectory(
             best = _levenberg_marquardt(problem, a0, lo, hi, opts.max_iter_cold)
             iterations += best[3]
         if problem.n_theta and (full or warm is None):
-            # The grid's candidates, ranked at the no-field frictions.
-            candidates = problem.best_on_grid(a0, problem.grid(), opts.grid_starts)
-            for rank, theta0 in enumerate(candidates):
-                eta0 = np.clip(np.r_[a0, theta0], lo, hi)
-                # The grid's best is always refined: a warm start can sit in the basin an
-                # earlier, shorter window preferred.  The others only if they start lower.
-                if (
-                    rank > 0
-                    and warm is not None
-                    and best is not None
-                    and problem.solve(eta0, jacobian=False)[0] >= best[1]
-                ):
-                    continue
-                cand = _levenberg_marquardt(problem, eta0, lo, hi, opts.max_iter_cold)
-                iterations += cand[3]
-                if math.isfinite(cand[1]) and (best is None or cand[1] < best[1]):
-                    best = cand
+            # The grid's candidates, ranked at the no-field frictions, refined (the grid's best
+            # always: a warm start can sit in the basin an earlier, shorter window preferred;
+            # the others only if they start lower than the warm fit).
+            best, total = problem.refine_grid(a0, best, lo, hi, opts)
+            iterations += total
         if best is not None and not math.isfinite(best[1]):
             best = None
         if best is None:

@@ -146,3 +146,60 @@ def test_levenberg_marquardt_restarted_at_its_minimum_takes_no_iteration():
     assert it2 == 0
     assert rss2 == rss
     np.testing.assert_array_equal(eta2, eta)
+
+
+def _reference_refine(a_eta, thetas, count, warm, lo, hi, args):
+    """refine_grid written out with the single kernels, as the Python loop was."""
+    n_a, kind, dt, lengths, offsets, inputs, pos, field_col, col_field, y, tol = args
+    eta0 = np.r_[a_eta, thetas[0]]
+    ct = filters.design_transposed(
+        eta0[0], eta0[0], dt, lengths, offsets, inputs, kind, eta0[1], eta0[2], pos, field_col
+    )
+    _rss, _beta, q0t, r0, ok = filters.project_qr(np.ascontiguousarray(ct[:col_field]), y, tol)
+    assert ok
+    gain = filters.grid_gains(q0t, r0, eta0[0], eta0[0], dt, lengths, offsets, kind, thetas, pos)
+    chosen: list[int] = []
+    for i in np.argsort(-gain, kind="stable"):
+        if all(np.linalg.norm(thetas[i] - thetas[c]) >= 2.5 for c in chosen):
+            chosen.append(int(i))
+            if len(chosen) == count:
+                break
+    best = warm
+    for rank, i in enumerate(chosen):
+        start = np.clip(np.r_[a_eta, thetas[i]], lo, hi)
+        if rank > 0 and warm is not None:
+            rss0 = filters.project_at(start, *args[:8], y, tol)[0]
+            if rss0 >= best[1]:
+                continue
+        cand = filters.levenberg_marquardt(start, lo, hi, 30, 1e-9, *args)
+        if np.isfinite(cand[1]) and (best is None or cand[1] < best[1]):
+            best = cand
+    return best
+
+
+@pytest.mark.parametrize("warm_start", [False, True])
+def test_refine_grid_equals_ranking_and_refining_candidate_by_candidate(warm_start):
+    lengths, offsets, pos, rng = _window((80,), seed=6)
+    inputs = np.zeros((2, 2, 80))
+    inputs[0] = rng.normal(size=(2, 80))
+    inputs[0][:, -1] = 0.0
+    ct = filters.design_transposed(0.95, 0.95, DT, lengths, offsets, inputs, 4, 1.0, -2.0, pos, 1)
+    y = ct.T @ np.array([1.0, -2.0, 0.3, 0.1, 0.8, 1.2]) + 0.05 * rng.normal(size=ct.shape[1])
+    lo, hi = np.array([0.5, -20.0, -20.0]), np.array([1.0, 20.0, 20.0])
+    args = (1, 4, DT, lengths, offsets, inputs, pos, 1, 5, y, 1e-10)
+    gx, gy = np.meshgrid(np.linspace(-8, 8, 9), np.linspace(-8, 8, 9), indexing="ij")
+    thetas = np.ascontiguousarray(np.column_stack([gx.ravel(), gy.ravel()]))
+    warm = None
+    if warm_start:  # a warm fit stuck away from the truth
+        warm = filters.levenberg_marquardt(np.array([0.9, 6.0, 6.0]), lo, hi, 3, 1e-9, *args)
+    ref = _reference_refine(np.array([0.94]), thetas, 3, warm, lo, hi, args)
+    empty = np.empty(0)
+    w_eta, w_rss, w_beta = (empty, np.inf, empty) if warm is None else warm[:3]
+    eta, rss, beta, best_it, total = filters.refine_grid(
+        np.array([0.94]), thetas, 3, w_eta, w_rss, w_beta, lo, hi, 30, 1e-9, *args
+    )
+    assert rss == ref[1] and np.isfinite(rss)
+    np.testing.assert_array_equal(eta, ref[0])
+    np.testing.assert_array_equal(beta, ref[2])
+    assert best_it == ref[3] and total >= best_it > 0
+    np.testing.assert_allclose(eta[1:], [1.0, -2.0], atol=0.3)
