@@ -518,6 +518,7 @@ def levenberg_marquardt(
             break
     return eta, rss, beta, it
 
+
 @numba.jit(**_JIT)
 def refine_grid(
     a_eta: np.ndarray,
