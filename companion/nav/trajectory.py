@@ -451,8 +451,7 @@ class _Problem:
         lo = [0.5] * self.n_a
         hi = [1.0] * self.n_a
         if self.n_theta:
-            pos = np.vstack([obs[:, :2] for obs, _ in self.segments])
-            pmin, pmax = pos.min(axis=0), pos.max(axis=0)
+            pmin, pmax = self._pos.min(axis=0), self._pos.max(axis=0)
             d = opts.max_distance_m
             if self.kind is K.SWIRL:
                 lo += [pmin[0] - d, pmin[1] - d]
@@ -481,8 +480,7 @@ class _Problem:
 
     def grid(self) -> np.ndarray:
         """Candidate θ ``(G, 2)`` on a coarse grid around the window's positions."""
-        pos = np.vstack([obs[:, :2] for obs, _ in self.segments])
-        pmin, pmax = pos.min(axis=0) - 5.0, pos.max(axis=0) + 5.0
+        pmin, pmax = self._pos.min(axis=0) - 5.0, self._pos.max(axis=0) + 5.0
         if self.kind is K.SWIRL:
             xs, ys = np.linspace(pmin[0], pmax[0], 9), np.linspace(pmin[1], pmax[1], 9)
             gx, gy = np.meshgrid(xs, ys, indexing="ij")
