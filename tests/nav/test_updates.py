@@ -24,13 +24,17 @@ from companion.nav.config import (
     StateEstimatorKind,
     load_mapping,
 )
+from companion.nav.model import paper_matrices
 from companion.nav.pilot import Pilot
 from companion.nav.updates import (
     IdentificationSnapshot,
+    IdentificationUpdate,
     InlineExecutor,
     ProcessExecutor,
     ThreadExecutor,
+    UpdateOutcome,
     identify,
+    with_prepared,
 )
 from simbridge.sim.episode import run_episode
 from simbridge.sim.scenario import episode_streams, load_scenario
@@ -409,3 +413,43 @@ def test_eq21_on_the_whole_window_or_on_the_fdes_samples():
     assert whole.least_squares.n_samples == 500
     assert whole.field.kind is DisturbanceKind.CONSTANT
     np.testing.assert_allclose(whole.a, a, atol=1e-9)
+
+
+def _found_model(snapshot, config):
+    a, b = paper_matrices()
+    return IdentificationUpdate(True, a, b, None, None, None, None, 0.0, "ok")
+
+
+def _builds(a, b):
+    return ("QP for", a.shape, b.shape)
+
+
+def _raises(a, b):
+    raise RuntimeError("no solver today")
+
+
+def test_with_prepared_builds_the_qp_only_for_a_found_finite_model_and_survives_a_failure():
+    found = UpdateOutcome(_found_model(None, None))
+    assert with_prepared(found, _builds).prepared == ("QP for", (4, 4), (4, 2))
+    assert with_prepared(found, _raises) is found  # the control step builds it itself then
+    assert with_prepared(found, None) is found
+    assert with_prepared(UpdateOutcome(None, "Traceback ..."), _builds).prepared is None
+    a, b = paper_matrices()
+    a = a.copy()
+    a[0, 0] = np.nan
+    bad = UpdateOutcome(IdentificationUpdate(True, a, b, None, None, None, None, 0.0, "ok"))
+    assert with_prepared(bad, _builds).prepared is None
+    lost = UpdateOutcome(IdentificationUpdate(False, None, None, None, None, None, None, 0, "x"))
+    assert with_prepared(lost, _builds).prepared is None
+
+
+def test_the_process_executor_prepares_the_next_qp_on_this_side():
+    """The update comes from the child; its QP is built by the receiver thread, not in the
+    control step (which then only swaps it in)."""
+    executor = ProcessExecutor(wait=True, identify_fn=_found_model)
+    try:
+        outcome = executor.submit(_tiny_snapshot(), PilotConfig(), prepare=_builds).result()
+    finally:
+        executor.shutdown()
+    assert outcome.error is None and outcome.update is not None and outcome.update.found
+    assert outcome.prepared == ("QP for", (4, 4), (4, 2))
