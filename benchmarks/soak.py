@@ -11,8 +11,9 @@ would.  Every ``--sample-s`` it reads the resident memory (``VmRSS``) of each pr
 its children (the companion's log writer).  At the end it prints:
 
 * steps, wall time, steps/s;
-* each side's resident memory at the first sample at or after ``--warmup`` steps and at the end,
-  and the growth between (target: 20 MB or less from 10^4 to 10^5 steps);
+* each side's resident memory at the first sample at or after ``--warmup`` steps and at the last
+  sample taken while the episode ran, and the growth between (target: 20 MB or less from 10^4
+  to 10^5 steps); then the last sample of all, taken while the processes shut down;
 * the companion's deadline misses and late updates, with the log's own counters (records
   dropped, write errors) beside them: a miss caused by the log shows as a dropped record or a
   write error, and the log's writer runs in its own process;
@@ -161,7 +162,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     vs = json.loads(vjson.read_text(encoding="utf-8"))
     cs = json.loads(cjson.read_text(encoding="utf-8"))
     warm = _first_at_or_after(samples, args.warmup)
-    end = [s for s in samples if s[1] and s[3]][-1]
+    alive = [s for s in samples if s[1] and s[3]]
+    # The end is the last sample taken while the episode ran: once the final step is reached
+    # the vehicle closes its log (its writer exits) and builds its summary (every state of
+    # the episode, for the end-to-end checks), which is shutdown, not steady state.  The
+    # last sample of all is reported beside it.
+    running = [s for s in alive if s[0] < alive[-1][0]] or alive
+    end, last = running[-1], alive[-1]
     mcaps = sorted(str(p) for p in logs.glob("*.mcap"))
     inspected = {Path(p).name: _inspect(p) for p in mcaps}
     return {
@@ -177,6 +184,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "companion_writer": _growth(warm[2], end[2]),
             "vehicle": _growth(warm[3], end[3]),
             "vehicle_writer": _growth(warm[4], end[4]),
+            "at_shutdown_step": last[0],
+            "at_shutdown": {
+                side: last[i] / 1024.0
+                for i, side in enumerate(
+                    ("companion", "companion_writer", "vehicle", "vehicle_writer"), start=1
+                )
+            },
         },
         "companion": {
             key: cs.get(key)
@@ -232,6 +246,8 @@ def main(argv: list[str] | None = None) -> int:
         a, b, g = m[side]
         print(f"  {side:16s} RSS at step {m['warmup_step']}: {a:6.1f} MB, at step "
               f"{m['end_step']}: {b:6.1f} MB, growth {g:+.1f} MB")  # fmt: skip
+    shut = ", ".join(f"{k} {v:.1f} MB" for k, v in m["at_shutdown"].items())
+    print(f"  at shutdown (the last sample, step {m['at_shutdown_step']}): {shut}")
     c = r["companion"]
     print(f"  companion: {c['steps']} steps, deadline misses {c['deadline_misses']}, late updates "
           f"{c['late_updates']}, failed {c['failed_updates']}, log {c['recorder']}")  # fmt: skip
