@@ -21,6 +21,10 @@ last sample of each segment drives nothing.  Every response is the recursion of 
 The field's unit shapes g(p; θ) (k = 1) are those of :func:`companion.nav.model.field_accel`,
 and their θ-derivatives those of :func:`companion.nav.model.field_jacobian`, written again here
 as scalar code; ``tests/nav/test_filters.py`` checks them against the numpy originals.
+
+Size: one module on purpose.  The kernels share the row layout above and call one another
+(numba compiles a kernel's callees with it); split up, a change of the layout would have to be
+made in several files at once, as in :mod:`companion.nav.trajectory`.
 """
 
 from __future__ import annotations
@@ -582,10 +586,9 @@ def refine_grid(
             if n_chosen == count:
                 break
     has_warm = warm_eta.shape[0] > 0
-    best_eta = warm_eta.copy()
+    best_eta, best_beta = warm_eta.copy(), warm_beta.copy()
     best_rss = warm_rss if has_warm else math.inf
-    best_beta = warm_beta.copy()
-    found = has_warm
+    found = has_warm  # best_* hold a fit (the warm one, or a refined start)
     iterations = 0
     best_it = -1
     for rank in range(n_chosen):
@@ -593,7 +596,7 @@ def refine_grid(
         start[:n_a] = a_eta
         start[n_a:] = thetas[chosen[rank]]
         start = np.minimum(np.maximum(start, lo), hi)
-        if rank > 0 and has_warm and found:
+        if rank > 0 and has_warm:
             rss0, _b, _c, _q, _r, ok0 = project_at(
                 start, n_a, kind, dt, lengths, offsets, inputs, pos, field_col, y, singular_tol
             )
