@@ -24,6 +24,11 @@ What is reported and how it is computed:
 * ``dropped``: records the recorder dropped (its final stats when finished, else the last
   counter in ``/companion/timing``).
 
+Memory: ``companion inspect`` decodes only the fields it reports (:data:`SUMMARY_FIELDS`, and
+:data:`PLOT_FIELDS` with ``--plot``) and only counts the other messages, so the Foxglove display
+topics (tracks, scenes, plans) of a long run are never held; ``read_log(path)`` without ``fields``
+keeps every decoded message.
+
 Size: the reader (indexed, and a linear scan for cut-off files), the summary and the plots all
 work on the one :class:`LogData` this module defines.
 """
@@ -38,17 +43,22 @@ import re
 import struct
 import sys
 from collections import Counter
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-__all__ = ["LogData", "read_log", "summarize", "format_summary", "plot", "main", "build_parser"]
+__all__ = [
+    "LogData", "read_log", "summarize", "format_summary", "plot", "main", "build_parser",
+    "SUMMARY_FIELDS", "PLOT_FIELDS",
+]
 
 Q_DIAG = np.array([100.0, 100.0, 1.0, 1.0])
 R_DIAG = np.array([0.1, 0.1])
@@ -56,6 +66,27 @@ DEFAULT_REACH_RADIUS_M = 1.0
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _LEVEL_NAMES = {0: "unknown", 1: "debug", 2: "info", 3: "warning", 4: "error", 5: "fatal"}
 _REACHED = re.compile(r"(?<!not )\breached\b", re.IGNORECASE)
+
+
+#: topic -> the payload keys :func:`summarize` reads (None: the whole payload).  A topic absent
+#: from the map given to :func:`read_log` is counted, not decoded.
+SUMMARY_FIELDS: dict[str, tuple[str, ...] | None] = {
+    "/companion/timing": ("step", "total_us", "deadline_missed", "recorder_dropped"),
+    "/companion/estimate": ("step", "x_m", "y_m", "vx_m_s", "vy_m_s", "distance_m"),
+    "/companion/command": ("step", "phase", "ax_m_s2", "ay_m_s2"),
+    "/companion/mpc": ("step", "ran", "solve_time_us", "deadline_missed", "fallback_reason",
+                       "status"),
+    "/companion/disturbance": ("step", "kind", "param_names", "params"),
+    "/events": None,
+    "/simbridge/truth": ("step", "x_m", "y_m", "vx_m_s", "vy_m_s", "command_ax_m_s2",
+                         "command_ay_m_s2", "distance_m"),
+}
+#: what :func:`plot` reads beyond :data:`SUMMARY_FIELDS`
+PLOT_FIELDS: dict[str, tuple[str, ...] | None] = {
+    **SUMMARY_FIELDS, "/companion/observation": ("step", "x_m", "y_m"),
+}
+
+Fields = Mapping[str, "tuple[str, ...] | None"]
 
 
 class InspectError(Exception):
@@ -75,6 +106,7 @@ class LogData:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     attachments: dict[str, bytes] = field(default_factory=dict)
     undecodable: int = 0
+    counts: Counter[str] = field(default_factory=Counter)  # topic -> messages, decoded or not
 
     def topic(self, name: str) -> list[tuple[int, dict[str, Any]]]:
         return self.messages.get(name, [])
@@ -92,36 +124,62 @@ def _ends_with_magic(path: Path) -> bool:
         return f.read() == _MCAP_MAGIC
 
 
-def _add_message(data: LogData, topic: str, schema_name: str, msg: Message) -> None:
+_ALL = object()  # a topic whose whole payload is kept
+
+
+def _add_message(
+    data: LogData, topic: str, schema_name: str, msg: Message, fields: Fields | None
+) -> None:
+    data.counts[topic] += 1
+    data.schemas.setdefault(topic, schema_name)
+    keep = _ALL if fields is None else fields.get(topic, ())
+    if keep == ():
+        return
     try:
         payload = json.loads(msg.data)
     except (UnicodeDecodeError, json.JSONDecodeError):
         data.undecodable += 1
         return
-    data.schemas.setdefault(topic, schema_name)
+    if isinstance(keep, tuple) and isinstance(payload, dict):
+        payload = {k: payload[k] for k in keep if k in payload}
     data.messages.setdefault(topic, []).append((msg.log_time, payload))
 
 
-def _read_indexed(path: Path) -> LogData:
+def _read_indexed(path: Path, fields: Fields | None) -> LogData:
+    """Through the summary's chunk index, one chunk at a time (the reader's ``iter_messages``
+    either merges every chunk by log time, which costs more than the rest of the read, or, in
+    file order, expands every chunk before it yields the first message)."""
     data = LogData(path=path, finished=True, recovered=False, read_error=None)
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
         if summary is None or not summary.chunk_indexes:
             raise McapError("no summary or chunk index")
-        for schema, channel, msg in reader.iter_messages(log_time_order=True):
-            _add_message(data, channel.topic, "" if schema is None else schema.name, msg)
+        for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            f.seek(index.chunk_start_offset + 1 + 8)  # opcode and record length
+            for record in breakup_chunk(Chunk.read(ReadDataStream(f))):
+                if isinstance(record, Message):
+                    channel = summary.channels[record.channel_id]
+                    schema = summary.schemas.get(channel.schema_id)
+                    _add_message(data, channel.topic, "" if schema is None else schema.name,
+                                 record, fields)
         for meta in reader.iter_metadata():
             data.metadata[meta.name] = dict(meta.metadata)
         for att in reader.iter_attachments():
             data.attachments[att.name] = bytes(att.data)
+    _sort_by_log_time(data)
     return data
+
+
+def _sort_by_log_time(data: LogData) -> None:
+    for items in data.messages.values():
+        items.sort(key=lambda m: m[0])
 
 
 _SCAN_ERRORS = (McapError, EOFError, struct.error, ValueError, OverflowError, MemoryError)
 
 
-def _read_linear(path: Path) -> LogData:
+def _read_linear(path: Path, fields: Fields | None) -> LogData:
     """Every complete record up to the first truncated or corrupt one (chunk CRCs checked)."""
     data = LogData(path=path, finished=False, recovered=True, read_error=None)
     schemas: dict[int, Schema] = {}
@@ -138,7 +196,8 @@ def _read_linear(path: Path) -> LogData:
                 data.undecodable += 1
                 return
             schema = schemas.get(channel.schema_id)
-            _add_message(data, channel.topic, "" if schema is None else schema.name, record)
+            _add_message(data, channel.topic, "" if schema is None else schema.name, record,
+                         fields)
         elif isinstance(record, Metadata):
             data.metadata[record.name] = dict(record.metadata)
         elif isinstance(record, Attachment):
@@ -169,8 +228,7 @@ def _read_linear(path: Path) -> LogData:
                 break
             else:
                 handle(record)
-    for items in data.messages.values():
-        items.sort(key=lambda m: m[0])
+    _sort_by_log_time(data)
     return data
 
 
@@ -180,8 +238,12 @@ def _scan_error(exc: BaseException, offset: int) -> str:
     return f"{name} near byte {offset}: {text}"
 
 
-def read_log(path: str | Path) -> LogData:
-    """Read a finished (indexed) or unfinished (linear scan) MCAP file."""
+def read_log(path: str | Path, fields: Fields | None = None) -> LogData:
+    """Read a finished (indexed) or unfinished (linear scan) MCAP file.
+
+    ``fields`` (topic -> payload keys, None for all of them): decode only these topics and keep
+    only these keys; every other message is counted in ``LogData.counts``.  Without it every
+    message is decoded and kept whole."""
     p = Path(path)
     if not p.is_file():
         raise InspectError(f"{p}: no such file")
@@ -190,10 +252,10 @@ def read_log(path: str | Path) -> LogData:
             raise InspectError(f"{p}: not an MCAP file (bad magic)")
     if _ends_with_magic(p):
         try:
-            return _read_indexed(p)
+            return _read_indexed(p, fields)
         except _SCAN_ERRORS:
             pass
-    return _read_linear(p)
+    return _read_linear(p, fields)
 
 
 # ------------------------------------------------------------------------------- summarising
@@ -337,7 +399,7 @@ def summarize(log: LogData, truth: LogData | None = None) -> dict[str, Any]:
                                                      strict=False))}
     else:
         out["disturbance_final"] = None
-    out["disturbance_updates"] = len(log.topic("/companion/disturbance_fit"))
+    out["disturbance_updates"] = log.counts["/companion/disturbance_fit"]
 
     # drops and events
     recorder = log.metadata.get("recorder")
@@ -354,7 +416,7 @@ def summarize(log: LogData, truth: LogData | None = None) -> dict[str, Any]:
         "notable": [f"[{_LEVEL_NAMES.get(int(e['level']), '?')}] {e['message']}"
                     for e in events if int(e.get("level", 0)) >= 3][:20],
     }
-    out["messages"] = {topic: len(items) for topic, items in sorted(log.messages.items())}
+    out["messages"] = dict(sorted(log.counts.items()))
     out["metadata"] = {k: v for k, v in log.metadata.items() if k in ("run", "versions")}
     out["attachments"] = sorted(log.attachments)
     if truth_summary is not None:
@@ -581,9 +643,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str]) -> int:
     """``companion inspect`` entry point; returns the process exit code."""
     args = build_parser().parse_args(argv)
+    fields = PLOT_FIELDS if args.plot else SUMMARY_FIELDS
     try:
-        log = read_log(args.log)
-        truth = read_log(args.truth) if args.truth else None
+        log = read_log(args.log, fields)
+        truth = read_log(args.truth, fields) if args.truth else None
     except (InspectError, OSError) as exc:
         print(f"companion inspect: {exc}", file=sys.stderr)
         return 1

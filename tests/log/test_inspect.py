@@ -8,7 +8,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from companion.log.inspect import main, read_log, summarize
+from companion.log.inspect import PLOT_FIELDS, SUMMARY_FIELDS, main, read_log, summarize
 from companion.log.recorder import McapRecorder
 from companion.nav.config import ModelKind, PilotConfig, StateEstimatorKind
 from simbridge.sim.episode import run_episode
@@ -110,6 +110,29 @@ def test_cli_json_text_and_plot(run, capsys, tmp_path):
     for word in ("steps", "duration", "reached", "cost", "MPC solve", "p99", "deadline misses",
                  "fallbacks", "disturbance", "dropped records", "on the state estimate"):
         assert word in text
+
+
+@pytest.mark.parametrize("cut", [None, 0.6], ids=["finished", "cut"])
+def test_the_summary_of_the_fields_it_reads_equals_the_full_reads(run, tmp_path, cut):
+    """``companion inspect`` decodes only SUMMARY_FIELDS (bounded memory on long runs): the
+    same summary, every other message counted and none of its payload kept."""
+    _, log_path, truth_path = run
+    if cut is not None:
+        data = log_path.read_bytes()
+        log_path = tmp_path / "cut.mcap"
+        log_path.write_bytes(data[: int(len(data) * cut)])
+    full, full_truth = read_log(log_path), read_log(truth_path)
+    slim, slim_truth = read_log(log_path, SUMMARY_FIELDS), read_log(truth_path, SUMMARY_FIELDS)
+    assert summarize(slim, slim_truth) == summarize(full, full_truth)
+    assert slim.counts == full.counts == Counter(
+        {topic: len(items) for topic, items in full.messages.items()})
+    assert set(slim.messages) <= set(SUMMARY_FIELDS)
+    assert "/companion/trajectory" in full.messages  # a display topic: counted only
+    for topic, items in slim.messages.items():
+        keys = SUMMARY_FIELDS[topic]
+        assert all(keys is None or set(m) <= set(keys) for _, m in items)
+    assert set(read_log(log_path, PLOT_FIELDS).messages) == set(slim.messages) | {
+        "/companion/observation"}
 
 
 def test_unfinished_files_are_read_up_to_the_last_complete_chunk(run, tmp_path):
