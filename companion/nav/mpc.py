@@ -349,6 +349,7 @@ class MpcController:
         self._last_state0: np.ndarray | None = None
         self._last_offset: np.ndarray | None = None
         self._ub = np.array(st.input_bound)
+        self._lb = -self._ub
         # The state box (4,) per component: positions from the area, velocities symmetric.
         self._box_hi = np.concatenate([self.area.upper_ne_m, np.array(sb[2:])])
         self._box_lo = np.concatenate([self.area.lower_ne_m, -np.array(sb[2:])])
@@ -488,11 +489,11 @@ class MpcController:
         s0 = _array("state0", state0, (N_STATE,))
         off = np.zeros((n, N_STATE)) if offset is None else _array("offset", offset, (n, N_STATE))
         self._last_state0 = self._last_offset = None
-        if not np.all(np.isfinite(s0)):
+        if not np.isfinite(s0).all():
             return self._fallback(
                 FallbackReason.NONFINITE_STATE, NOT_RUN, 0, 0.0, None, None, t_start
             )
-        if not np.all(np.isfinite(off)):
+        if not np.isfinite(off).all():
             return self._fallback(
                 FallbackReason.NONFINITE_OFFSET, NOT_RUN, 0, 0.0, None, None, t_start
             )
@@ -520,20 +521,23 @@ class MpcController:
         if status != piqp.PIQP_SOLVED:
             return self._fallback(_PIQP_REASONS.get(status_name, FallbackReason.UNSOLVED),
                                   status_name, iters, elapsed, s0, off, t_start)  # fmt: skip
+        # ndarray methods, not the np.* wrappers: right after the solve every call runs with
+        # cold caches, and this tail cost a third of the solve's time (docs/performance.md)
         x = np.array(result.x, dtype=float).reshape(n, _STAGE)
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             return self._fallback(
                 FallbackReason.NONFINITE_SOLUTION, status_name, iters, elapsed, s0, off, t_start
             )
-        plan_u = x[:, _U].copy()
-        overshoot = np.max(np.abs(plan_u) - self._ub)
+        plan_u = x[:, _U]
+        overshoot = float((np.abs(plan_u) - self._ub).max())
         if overshoot > self.settings.input_box_tolerance:
             return self._fallback(
                 FallbackReason.INPUT_BOX_VIOLATION, status_name, iters, elapsed, s0, off, t_start
             )
-        plan_u = np.clip(plan_u, -self._ub, self._ub)
-        plan_s = np.vstack([s0, x[:, _S]])
-        max_slack = max(0.0, float(np.max(x[:, _SIG])))
+        plan_u = plan_u.clip(self._lb, self._ub)  # a new array
+        plan_s = np.empty((n + 1, N_STATE))
+        plan_s[0], plan_s[1:] = s0, x[:, _S]
+        max_slack = max(0.0, float(x[:, _SIG].max()))
         return self._finish(
             found=True, plan_u=plan_u, plan_s=plan_s, status=MpcStatus.SOLVED,
             solver_status=status_name, iterations=iters, solve_time_s=elapsed, reason=None,
@@ -555,7 +559,7 @@ class MpcController:
             plan_u = np.zeros((n, N_INPUT))
         else:
             plan_u = np.vstack([self._prev_plan[1:], self._prev_plan[-1:]])
-        plan_u = np.clip(plan_u, -self._ub, self._ub)
+        plan_u = plan_u.clip(self._lb, self._ub)
         if s0 is None or off is None:
             plan_s = np.full((n + 1, N_STATE), np.nan)
             max_slack = math.nan
@@ -584,11 +588,11 @@ class MpcController:
         t_start: float,
     ) -> MpcResult:
         # Last line of defence: the command is finite and inside the box, exactly.
-        plan_u = np.clip(plan_u, -self._ub, self._ub)
-        if not np.all(np.isfinite(plan_u)):  # pragma: no cover - plans are finite by construction
+        plan_u = plan_u.clip(self._lb, self._ub)
+        if not np.isfinite(plan_u).all():  # pragma: no cover - plans are finite by construction
             raise AssertionError("MPC produced a non-finite plan")
         u0 = plan_u[0].copy()
-        assert np.all(np.abs(u0) <= self._ub), "u0 outside the input box"
+        assert (np.abs(u0) <= self._ub).all(), "u0 outside the input box"
         self._prev_plan = plan_u.copy()
         for arr in (u0, plan_u, plan_s):
             arr.setflags(write=False)
