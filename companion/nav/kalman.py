@@ -14,7 +14,7 @@ import numpy as np
 
 from companion.errors import ShapeError
 
-__all__ = ["kf_predict", "kf_update", "KalmanFilter"]
+__all__ = ["kf_predict", "kf_update", "kf_update_direct", "KalmanFilter"]
 
 
 def kf_predict(
@@ -51,8 +51,24 @@ def kf_update(
     return x_post, 0.5 * (p_post + p_post.T)
 
 
+def kf_update_direct(
+    x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`kf_update` with ``h = I`` (the whole state observed), without the products by
+    ``h``: ``K = P S^-1`` with ``S = P + R``, then the same Joseph form.  Equal to
+    ``kf_update(x, p, z, np.eye(n), r)`` up to rounding (a unit test checks it); it costs
+    about a third of it on the control step."""
+    s = p + r
+    gain = np.linalg.solve(s, p).T  # p s^-1: p and s are symmetric
+    x_post = x + gain @ (z - x)
+    i_k = -gain
+    i_k.flat[:: i_k.shape[0] + 1] += 1.0  # I - K
+    p_post = i_k @ p @ i_k.T + gain @ r @ gain.T
+    return x_post, 0.5 * (p_post + p_post.T)
+
+
 class KalmanFilter:
-    """Stateful wrapper over :func:`kf_predict` / :func:`kf_update` with H = I."""
+    """Stateful wrapper over :func:`kf_predict` / :func:`kf_update_direct` (H = I)."""
 
     def __init__(self, *, q: np.ndarray, r: np.ndarray, p0: np.ndarray) -> None:
         self.q = np.array(q, dtype=float)
@@ -62,7 +78,6 @@ class KalmanFilter:
         for name, m in (("q", self.q), ("r", self.r), ("p0", self.p0)):
             if m.shape != (n, n):
                 raise ShapeError(f"KalmanFilter: {name} must have shape ({n}, {n}), got {m.shape}")
-        self.h = np.eye(n)
         self.x: np.ndarray | None = None
         self.p = self.p0.copy()
         #: A fixed ``(n, n)`` transition for the covariance prediction instead of the model's
@@ -94,8 +109,8 @@ class KalmanFilter:
         x_prior, p_prior = kf_predict(
             self.x, self.p, a, b, u, self.q, offset, covariance_a=self.covariance_a
         )
-        self.x, self.p = kf_update(x_prior, p_prior, z, self.h, self.r)
-        if not (np.all(np.isfinite(self.x)) and np.all(np.isfinite(self.p))):
+        self.x, self.p = kf_update_direct(x_prior, p_prior, z, self.r)
+        if not (np.isfinite(self.x).all() and np.isfinite(self.p).all()):
             # A diverged estimate is worth less than the raw observation: restart from it.
             return self.reset(z)
         return self.x

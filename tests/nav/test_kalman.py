@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.nav.kalman import KalmanFilter, kf_predict, kf_update
+from companion.nav.kalman import KalmanFilter, kf_predict, kf_update, kf_update_direct
 from companion.nav.model import paper_matrices
 
 
@@ -16,6 +16,21 @@ def test_scalar_update_matches_closed_form():
     x1, p1 = kf_update(x, p, z, h, r)
     assert np.isclose(x1[0], 4.0 / 5.0 * 2.0)
     assert np.isclose(p1[0, 0], 4.0 * 1.0 / 5.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), scale=st.floats(1e-6, 1e3))
+def test_the_direct_update_equals_the_general_one_with_h_identity(seed, scale):
+    rng = np.random.default_rng(seed)
+    m = rng.normal(size=(4, 4))
+    p = scale * (m @ m.T + 1e-3 * np.eye(4))
+    r = np.diag(rng.uniform(1e-4, 1.0, 4))
+    x, z = rng.normal(size=4), rng.normal(size=4)
+    x1, p1 = kf_update_direct(x, p, z, r)
+    x2, p2 = kf_update(x, p, z, np.eye(4), r)
+    np.testing.assert_allclose(x1, x2, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(p1, p2, rtol=1e-9, atol=1e-12 * scale)
+    assert np.array_equal(p1, p1.T)
 
 
 def test_class_agrees_with_free_functions():
