@@ -547,7 +547,8 @@ class ProcessExecutor:
     here waits for the result and builds the controller's next QP (``prepare``), as the
     thread executor's worker does.  Starting waits (at most ``start_timeout_s``) until the child
     has loaded the compiled kernels, so the first update does not pay the child's start-up.
-    A dead child comes back as a failed outcome and is started again at the next submit."""
+    A dead child comes back as a failed outcome and is started again, in the receiver thread,
+    for the next update."""
 
     kind = "process"
 
@@ -561,6 +562,7 @@ class ProcessExecutor:
         self._conn: Any = None
         self._proc: Any = None
         self._sent_config: PilotConfig | None = None
+        self._closed = False
         self._receiver = ThreadPoolExecutor(max_workers=1, thread_name_prefix="identification")
         self._start()
 
@@ -588,25 +590,34 @@ class ProcessExecutor:
         prepare: PrepareFn | None = None,
     ) -> UpdateHandle:
         """The update in the child; then, in the receiver thread, ``prepare`` on its model (a
-        PIQP solver cannot cross a process boundary, so it is built on this side)."""
+        PIQP solver cannot cross a process boundary, so it is built on this side).  Returns at
+        once: the snapshot is sent, and a dead child started again, by the receiver thread, so
+        a restart (1-2 s) never stalls the control step."""
+        if self._closed:
+            return _Done(UpdateOutcome(None, "the identification executor is shut down"))
+        return _FutureHandle(self._receiver.submit(self._run, snapshot, config, prepare))
+
+    def _run(
+        self, snapshot: IdentificationSnapshot, config: PilotConfig, prepare: PrepareFn | None
+    ) -> UpdateOutcome:
+        if self._closed:
+            return UpdateOutcome(None, "the identification executor is shut down")
         if self._proc is None or not self._proc.is_alive():
             self._start()
+        conn = self._conn
         new = None if config is self._sent_config else config
         try:
-            self._conn.send((new, snapshot))
+            conn.send((new, snapshot))
         except (OSError, EOFError, ValueError):
-            return _Done(UpdateOutcome(None, traceback.format_exc()))
+            return UpdateOutcome(None, traceback.format_exc())
         self._sent_config = config
-        return _FutureHandle(self._receiver.submit(self._receive_prepared, prepare))
+        return with_prepared(self._receive(conn), prepare)
 
-    def _receive_prepared(self, prepare: PrepareFn | None) -> UpdateOutcome:
-        return with_prepared(self._receive(), prepare)
-
-    def _receive(self) -> UpdateOutcome:
+    def _receive(self, conn: Any) -> UpdateOutcome:
         try:
-            outcome = self._conn.recv()
+            outcome = conn.recv()
             while isinstance(outcome, str):  # _READY, late: the child started slowly
-                outcome = self._conn.recv()
+                outcome = conn.recv()
             return outcome
         except (OSError, EOFError, ValueError):
             self._proc = None if self._proc is None or not self._proc.is_alive() else self._proc
@@ -615,6 +626,7 @@ class ProcessExecutor:
             )
 
     def shutdown(self) -> None:
+        self._closed = True
         proc, conn = self._proc, self._conn
         self._proc = self._conn = None
         self._receiver.shutdown(wait=False, cancel_futures=True)

@@ -382,6 +382,47 @@ def test_the_process_worker_loads_its_kernels_before_the_first_update(start_time
         executor.shutdown()
 
 
+def _sleeps(snapshot, config):
+    import time
+
+    time.sleep(60.0)
+
+
+def test_a_killed_process_worker_is_a_failed_update_and_is_started_again_off_the_control_step():
+    """SIGKILL of the child mid-update (the OOM killer, say): that update comes back as a
+    failure naming the dead worker; the next submit returns at once (the restart runs in the
+    receiver thread) and its update runs in a new child."""
+    import signal
+    import time
+
+    executor = ProcessExecutor(wait=True, identify_fn=_sleeps)
+    try:
+        first = executor._proc
+        handle = executor.submit(_tiny_snapshot(), PilotConfig())
+        time.sleep(0.5)  # the child is in the update
+        first.kill()
+        outcome = handle.result()
+        assert outcome.update is None and "worker process died" in (outcome.error or "")
+        assert first.exitcode == -signal.SIGKILL
+        executor.identify_fn = _says_if_the_kernels_are_loaded  # what a new child will run
+        started_by = []
+        start = executor._start
+
+        def recorded_start():
+            started_by.append(threading.current_thread())
+            start()
+
+        executor._start = recorded_start
+        outcome = executor.submit(_tiny_snapshot(), PilotConfig()).result()
+        assert "kernels loaded: True" in (outcome.error or "")
+        assert executor._proc is not first and executor._proc.is_alive()
+        assert len(started_by) == 1 and started_by[0] is not threading.main_thread()
+    finally:
+        executor.shutdown()
+    assert executor.submit(_tiny_snapshot(), PilotConfig()).result().error == (
+        "the identification executor is shut down")
+
+
 def test_eq21_on_the_whole_window_or_on_the_fdes_samples():
     """identification.eq21_samples: eq. 21 on the FDE's last fde.max_samples (default, the
     paper's M) or on the whole window (the authors' estimators.py)."""
