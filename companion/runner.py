@@ -298,6 +298,7 @@ class Runner:
             "mpc_solve_us": percentiles_us(self.mpc_solve_s),
             "update_waits": len(self.update_wait_s),
             "update_wait_us": percentiles_us(self.update_wait_s),
+            "update_wait_s_total": float(sum(self.update_wait_s)),
             "fallbacks": sum(self.fallbacks.values()),
             "fallback_reasons": dict(self.fallbacks),
             "handshakes": self.handshakes,

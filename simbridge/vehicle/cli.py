@@ -474,10 +474,13 @@ def _bench(args: argparse.Namespace) -> int:
                     "mpc_solve_us": c["mpc_solve_us"],
                     "pilot_step_us": c["pilot_step_us"],
                     "deadline_misses": c["deadline_misses"],
+                    "answer_latency_us": v["answer_latency_us"],
+                    "update_wait_s_total": c["update_wait_s_total"],
                 }
             )
     steps = sum(r["steps"] for r in rows)
     wall = sum(r["steps"] / r["steps_per_s"] for r in rows if r["steps_per_s"])
+    mpc_p50 = _median_of(rows, "mpc_solve_us")
     result = {
         "scenario": args.scenario,
         "executor": args.executor or "thread",
@@ -487,6 +490,15 @@ def _bench(args: argparse.Namespace) -> int:
         "latency_p50_us_median": float(np.median([r["latency_us"]["p50"] for r in rows])),
         "latency_p99_us_worst": float(max(r["latency_us"]["p99"] for r in rows)),
         "deadline_misses": sum(r["deadline_misses"] for r in rows),
+        # where a step goes: the vehicle's wait for the answer, the companion's parts of it
+        "step_us": 1e6 * wall / steps if steps else None,
+        "answer_latency_us_p50_median": _median_of(rows, "answer_latency_us"),
+        "pilot_step_us_p50_median": _median_of(rows, "pilot_step_us"),
+        "mpc_solve_us_p50_median": mpc_p50,
+        "update_wait_us_per_step": (
+            1e6 * sum(r["update_wait_s_total"] for r in rows) / steps if steps else None
+        ),
+        "solve_bound_steps_per_s": 1e6 / mpc_p50 if mpc_p50 else None,
         "runs": rows,
     }
     if args.json:
@@ -505,7 +517,23 @@ def _bench(args: argparse.Namespace) -> int:
             f"{_us(result['latency_p99_us_worst'])} (worst run); deadline misses "
             f"{result['deadline_misses']}; executor {result['executor']}"
         )
+        if steps:
+            bound = result["solve_bound_steps_per_s"]
+            print(
+                f"a step: {_us(result['step_us'])}; the vehicle waits "
+                f"{_us(result['answer_latency_us_p50_median'])} for the answer (p50), Pilot.step "
+                f"{_us(result['pilot_step_us_p50_median'])} (p50), of which the MPC solve "
+                f"{_us(result['mpc_solve_us_p50_median'])} (p50: alone it allows at most "
+                f"{'-' if bound is None else f'{bound:.0f}'} steps/s); waits for due updates "
+                f"{_us(result['update_wait_us_per_step'])} a step"
+            )
     return 0
+
+
+def _median_of(rows: list[dict[str, Any]], key: str) -> float | None:
+    """The median over runs of each run's p50 of ``key`` (None if no run has one)."""
+    values = [r[key]["p50"] for r in rows if r[key]["p50"] is not None]
+    return float(np.median(values)) if values else None
 
 
 def register(sub: Any, handlers: dict[str, Handler]) -> None:
