@@ -56,8 +56,8 @@ def kf_update_direct(
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`kf_update` with ``h = I`` (the whole state observed), without the products by
     ``h``: ``K = P S^-1`` with ``S = P + R``, then the same Joseph form.  Equal to
-    ``kf_update(x, p, z, np.eye(n), r)`` up to rounding (a unit test checks it); it costs
-    about a third of it on the control step."""
+    ``kf_update(x, p, z, np.eye(n), r)`` up to rounding (a unit test checks it), with about
+    half the matrix products."""
     s = p + r
     gain = np.linalg.solve(s, p).T  # p s^-1: p and s are symmetric
     x_post = x + gain @ (z - x)

@@ -522,7 +522,8 @@ class MpcController:
             return self._fallback(_PIQP_REASONS.get(status_name, FallbackReason.UNSOLVED),
                                   status_name, iters, elapsed, s0, off, t_start)  # fmt: skip
         # ndarray methods, not the np.* wrappers: right after the solve every call runs with
-        # cold caches, and this tail cost a third of the solve's time (docs/performance.md)
+        # cold caches, and this tail took about a fifth of the solve's own time
+        # (docs/performance.md, "The lockstep loop on 2026-12-20")
         x = np.array(result.x, dtype=float).reshape(n, _STAGE)
         if not np.isfinite(x).all():
             return self._fallback(
