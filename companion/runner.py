@@ -18,8 +18,10 @@ States (:class:`RunnerState`)::
   MISSION_ITEM_REACHED); the navigator moves the Pilot's goal.  AUTO (3) is flown like GUIDED.
 * PAUSED: someone else disarmed the vehicle or left GUIDED (or AUTO); we stop sending and do
   not fight the operator; back to ACTIVE when it is armed in GUIDED (or AUTO) again.  After a
-  link loss or a vehicle restart (``time_boot_ms`` going backwards) the whole handshake is
-  redone.
+  link loss or a vehicle restart (its SYSTEM_TIME epoch changed, or ``time_boot_ms`` earlier
+  than the last step's for ``restart_confirm_s`` with no later one between) the whole
+  handshake is redone.  A lone earlier observation is a stale, reordered or replayed datagram:
+  ignored and counted (``stale_observations``), never a restart.
 * Whenever control resumes after an interruption the Pilot is ``restart()``-ed so no sample of
   its identification window links across the gap.
 
@@ -97,6 +99,10 @@ class LinkSettings:
     target_component: int = 1
     max_handshake_failures: int | None = None  # None: keep trying forever
     report_period_s: float = 5.0  # how often "still waiting" is said
+    # LOCAL_POSITION_NED earlier than the last stepped one is a vehicle restart only once such
+    # observations have come for this long with none at or after it in between; before that
+    # they are stale, reordered or replayed datagrams, ignored and counted
+    restart_confirm_s: float = 0.3
 
     def __post_init__(self) -> None:
         for name in (
@@ -105,6 +111,7 @@ class LinkSettings:
             "ack_timeout_s",
             "time_budget_s",
             "report_period_s",
+            "restart_confirm_s",
         ):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -213,6 +220,7 @@ class Runner:
         self._last_report_s = now
         self._epoch_us: int | None = None
         self._last_t_ms: int | None = None
+        self._backwards_since_s: float | None = None  # the first of a run of earlier times
         self._cached_setpoint: SetpointLocalNed | None = None
         self._restart_pilot = False
         # statistics
@@ -221,6 +229,7 @@ class Runner:
         self.setpoints_resent = 0
         self.deadline_misses = 0
         self.bad_observations = 0
+        self.stale_observations = 0
         self.handshakes = 0
         self.handshake_failures = 0
         self.link_losses = 0
@@ -293,6 +302,7 @@ class Runner:
             "time_budget_s": self.settings.time_budget_s,
             "deadline_misses": self.deadline_misses,
             "bad_observations": self.bad_observations,
+            "stale_observations": self.stale_observations,
             "latency_us": percentiles_us(self.latency_s),
             "pilot_step_us": percentiles_us(self.pilot_step_s),
             "mpc_solve_us": percentiles_us(self.mpc_solve_s),
@@ -382,14 +392,25 @@ class Runner:
         self.vehicle_restarts += 1
         self.say("warning", f"the vehicle restarted ({why}): redoing the handshake")
         self._last_t_ms = None
+        self._backwards_since_s = None
         self._begin_handshake()
 
     def _on_observation(self, item: Inbound) -> None:
         lpn = cast(LocalPositionNed, item.message)
         t_ms = int(lpn.time_boot_ms)
         if self._last_t_ms is not None and t_ms < self._last_t_ms:
-            self._vehicle_restarted(f"its time went back from {self._last_t_ms} to {t_ms} ms")
+            now = item.received_s
+            if self._backwards_since_s is None:
+                self._backwards_since_s = now
+            if now - self._backwards_since_s >= self.settings.restart_confirm_s:
+                self._vehicle_restarted(
+                    f"its time went back from {self._last_t_ms} to {t_ms} ms for "
+                    f"{now - self._backwards_since_s:.1f} s"
+                )
+            else:
+                self.stale_observations += 1
             return
+        self._backwards_since_s = None
         if self.state is not RunnerState.ACTIVE:
             return
         if t_ms == self._last_t_ms:
@@ -510,6 +531,7 @@ class Runner:
         if self.steps > 0:
             self._restart_pilot = True
         self._last_t_ms = None
+        self._backwards_since_s = None
         self._cached_setpoint = None
         self.state = RunnerState.ACTIVE
 

@@ -511,6 +511,28 @@ def test_runner_notices_a_restarted_vehicle():
     assert loop.run(2.0, until=lambda: new.setpoints_applied >= 3)
 
 
+@pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "real time"])
+def test_stale_or_replayed_observations_are_counted_never_a_restart(lockstep):
+    """LOCAL_POSITION_NED earlier than the last step's, between the vehicle's own (a reordered
+    UDP datagram, or a signed frame replayed from another of the vehicle's channels, which
+    passes the signature check): counted, ignored, and the run goes on.  Taking it for a
+    vehicle restart redid the handshake on every such datagram."""
+    loop = Loop(lockstep=lockstep)
+    r = loop.runner
+    assert loop.run(2.0, until=lambda: r.steps >= 5)
+    old = MavlinkLink(MemoryTransport(), 1, 1)  # the vehicle's identity, an old time
+    for _ in range(3):
+        for t_ms in (0, 100, 200):  # a burst inside restart_confirm_s, polled one by one
+            r.link.transport.inject(old.encode(LocalPositionNed(t_ms, 50.0, 50.0)))
+            r.poll(0.0)
+        steps = r.steps
+        assert loop.run(2.0, until=lambda steps=steps: r.steps >= steps + 3)
+    assert r.vehicle_restarts == 0 and r.handshakes == 1 and r.state is RunnerState.ACTIVE
+    assert r.stale_observations == 9
+    assert all(abs(o[0]) < 20 for o in loop.pilot.observations)
+    assert r.summary()["stale_observations"] == 9
+
+
 def test_runner_ignores_spoofed_telemetry_with_signing():
     loop = Loop(key=KEY)
     r = loop.runner
