@@ -220,7 +220,8 @@ class Runner:
         self._last_report_s = now
         self._epoch_us: int | None = None
         self._last_t_ms: int | None = None
-        self._backwards_since_s: float | None = None  # the first of a run of earlier times
+        # the first of a run of observations earlier than _last_t_ms (cleared by any other)
+        self._backwards_since_s: float | None = None
         self._cached_setpoint: SetpointLocalNed | None = None
         self._restart_pilot = False
         # statistics
@@ -392,7 +393,6 @@ class Runner:
         self.vehicle_restarts += 1
         self.say("warning", f"the vehicle restarted ({why}): redoing the handshake")
         self._last_t_ms = None
-        self._backwards_since_s = None
         self._begin_handshake()
 
     def _on_observation(self, item: Inbound) -> None:
@@ -531,7 +531,6 @@ class Runner:
         if self.steps > 0:
             self._restart_pilot = True
         self._last_t_ms = None
-        self._backwards_since_s = None
         self._cached_setpoint = None
         self.state = RunnerState.ACTIVE
 

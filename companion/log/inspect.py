@@ -124,23 +124,20 @@ def _ends_with_magic(path: Path) -> bool:
         return f.read() == _MCAP_MAGIC
 
 
-_ALL = object()  # a topic whose whole payload is kept
-
-
 def _add_message(
     data: LogData, topic: str, schema_name: str, msg: Message, fields: Fields | None
 ) -> None:
     data.counts[topic] += 1
     data.schemas.setdefault(topic, schema_name)
-    keep = _ALL if fields is None else fields.get(topic, ())
-    if keep == ():
-        return
+    if fields is not None and topic not in fields:
+        return  # counted, not decoded
+    keep = None if fields is None else fields[topic]  # None: the whole payload
     try:
         payload = json.loads(msg.data)
     except (UnicodeDecodeError, json.JSONDecodeError):
         data.undecodable += 1
         return
-    if isinstance(keep, tuple) and isinstance(payload, dict):
+    if keep is not None and isinstance(payload, dict):
         payload = {k: payload[k] for k in keep if k in payload}
     data.messages.setdefault(topic, []).append((msg.log_time, payload))
 
