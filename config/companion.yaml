@@ -23,13 +23,18 @@ identification:
                             # | paper: eq 19/21 + Algorithm 1/2 (or their joint form)
   apply_delay_steps: 5      # an update started at step n is applied at n + 5 (0: inside step n)
 trajectory:                 # identification.method: trajectory (companion/nav/trajectory.py)
-  kinematics: isotropic     # velocity blocks a I, b I | diagonal: per axis
+  kinematics: auto          # isotropic: velocity blocks a I, b I | diagonal: per axis | auto: chosen
+  lag_s: [0.0, 0.1, 0.2, 0.3, 0.5]  # input-lag time constants the fit chooses among (0: no lag state)
+  structure_penalty: 12.0   # LR an extra kinematic parameter (diagonal, lag) must buy
+  noise_model: ar2          # ar2: residual as an AR(2) process per block | white: white noise
   families: [swirl, hcurrent, vcurrent, constant]
-  threshold: 16.0           # LR a field needs against "no field" (calibrated, docs/identification.md)
+  threshold: 80.0           # LR a field needs against "no field" (calibrated on mismatched worlds,
+                            # docs/identification.md)
   simpler_margin: 4.0       # LR a 3-parameter family needs beyond the constant field
   max_samples: 300          # fit the last 300 samples of the window
   full_every: 1             # compare all families on every k-th update (others: refit in use)
   max_field_m_s2: 3.0       # an estimated |k| above this is not used
+  min_field_m_s2: 0.05      # nor one below this (2.5 % of the input bound)
   min_width_m: 0.5          # nor a current narrower than this
 kalman:
   observation_noise_std: [0.1, 0.1, 0.1, 0.1]

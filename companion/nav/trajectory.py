@@ -43,7 +43,8 @@ undefined at k = 0), so the threshold ``threshold`` is calibrated by simulation 
 no-field windows, not read from a χ² table (docs/identification.md).  The constant field is
 the limit of a far swirl and of a wide current, so a three-parameter family replaces it only when
 it beats it by ``simpler_margin`` in LR.  A fit whose field is implausible (|k| above
-``max_field_m_s2``, a current narrower than ``min_width_m``) is not selected.
+``max_field_m_s2`` or below ``min_field_m_s2``, a current narrower than ``min_width_m``) is not
+selected.
 
 Non-convergence and ill-posed windows are results (``found=False`` and a reason), never
 exceptions; malformed arrays raise :class:`ShapeError`.
@@ -115,17 +116,33 @@ class Kinematics(enum.StrEnum):
 
     ISOTROPIC = "isotropic"  # a_x = a_y, b_x = b_y (the paper's eq. 34 shape)
     DIAGONAL = "diagonal"  # a_x, a_y, b_x, b_y
+    AUTO = "auto"  # isotropic or diagonal, chosen from the data (``structure_penalty``)
+
+
+class NoiseModel(enum.StrEnum):
+    """What the selection assumes of the output error's residual (module docstring)."""
+
+    WHITE = "white"  # white observation noise: N log(RSS_none / RSS_f)
+    AR2 = "ar2"  # an AR(2) process per block (positions, velocities), fitted to each residual
 
 
 @dataclass(frozen=True)
 class TrajectoryOptions:
     """Settings of :func:`fit_trajectory` (validated on construction; errors name the field)."""
 
-    kinematics: Kinematics = Kinematics.ISOTROPIC
+    kinematics: Kinematics = Kinematics.AUTO
     #: Field families compared with "none" (a subset of swirl, hcurrent, vcurrent, constant).
     families: tuple[DisturbanceKind, ...] = FDE_FAMILIES
-    #: LR statistic a field needs against "none" (calibrated: docs/identification.md).
-    threshold: float = 16.0
+    #: LR statistic a field needs against "none" (calibrated on mismatched worlds:
+    #: docs/identification.md).
+    threshold: float = 80.0
+    #: Input-lag time constants (s) the fit may put between the command and the velocity (one
+    #: first-order lag state; 0: none), chosen from the data with the kinematics.
+    lag_s: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.5)
+    #: LR (2 Δ log-likelihood) an extra kinematic parameter (a diagonal's second friction and
+    #: gain, a lag) must buy to be used: the order-selection criterion.
+    structure_penalty: float = 12.0
+    noise_model: NoiseModel = NoiseModel.AR2
     #: LR a three-parameter family needs beyond the constant field to replace it.
     simpler_margin: float = 4.0
     max_samples: int = 300
@@ -136,6 +153,10 @@ class TrajectoryOptions:
     #: family in use (1: always compare all).
     full_every: int = 1
     max_field_m_s2: float = 3.0
+    #: Nor one weaker than this (2.5 % of the 2 m/s^2 input bound): under process noise a long
+    #: window's residual wanders, and fields of 0.01-0.04 m/s^2 fit the wander
+    #: (docs/identification.md).  0 turns the floor off.
+    min_field_m_s2: float = 0.05
     min_width_m: float = 0.5
     max_width_m: float = 20.0
     #: A swirl's centre within this distance (m) of the window's positions (a far swirl is
@@ -152,6 +173,15 @@ class TrajectoryOptions:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kinematics", Kinematics(self.kinematics))
+        object.__setattr__(self, "noise_model", NoiseModel(self.noise_model))
+        lags = tuple(float(v) for v in self.lag_s)
+        if (
+            not lags
+            or any(not (math.isfinite(v) and v >= 0) for v in lags)
+            or len(set(lags)) != (len(lags))
+        ):
+            raise ConfigError(f"lag_s: expected distinct numbers >= 0 (s), got {list(self.lag_s)}")
+        object.__setattr__(self, "lag_s", lags)
         fams = tuple(K(f) for f in self.families)
         object.__setattr__(self, "families", fams)
         bad = [f.value for f in fams if f not in FDE_FAMILIES]
@@ -160,7 +190,7 @@ class TrajectoryOptions:
                 f"families: expected distinct names among "
                 f"{[f.value for f in FDE_FAMILIES]}, got {[f.value for f in fams]}"
             )
-        for name in ("threshold", "simpler_margin", "min_gain_t"):
+        for name in ("threshold", "simpler_margin", "min_gain_t", "structure_penalty"):
             if not (getattr(self, name) >= 0 and math.isfinite(getattr(self, name))):
                 raise ConfigError(f"{name}: expected a number >= 0, got {getattr(self, name)}")
         for name in (
@@ -175,6 +205,11 @@ class TrajectoryOptions:
                 raise ConfigError(f"{name}: expected an integer >= 1, got {getattr(self, name)}")
         if self.min_samples < 4:
             raise ConfigError(f"min_samples: expected >= 4, got {self.min_samples}")
+        if not (0 <= self.min_field_m_s2 < self.max_field_m_s2):
+            raise ConfigError(
+                f"min_field_m_s2: expected a number in [0, max_field_m_s2), got "
+                f"{self.min_field_m_s2}"
+            )
         for name in (
             "max_field_m_s2",
             "min_width_m",
@@ -227,6 +262,8 @@ class TrajectoryEstimate:
     elapsed_s: float
     reason: str
     meta: dict[str, float] = field(default_factory=dict)
+    #: The kinematic structure the fits are of: (velocity blocks, input lag in s).
+    structure: tuple[Kinematics, float] = (Kinematics.ISOTROPIC, 0.0)
 
     def fit(self, kind: DisturbanceKind) -> TrajectoryFit | None:
         for f in self.fits:
@@ -299,8 +336,8 @@ def simulate(
     accel = field_accel(kind, np.asarray(params, dtype=float), obs[:n, :2])
     for j in range(n):
         out[j + 1, :2] = out[j, :2] + dt_s * out[j, 2:]
-        out[j + 1, 2:] = np.asarray(friction) * out[j, 2:] + np.asarray(gain) * u[j] + dt_s * (
-            accel[j]
+        out[j + 1, 2:] = (
+            np.asarray(friction) * out[j, 2:] + np.asarray(gain) * u[j] + dt_s * (accel[j])
         )
     return out
 
@@ -324,6 +361,8 @@ class _Problem:
     ) -> None:
         self.segments = segments
         self.kind = kind
+        if kinematics is Kinematics.AUTO:
+            raise ShapeError("a fit is of one structure: isotropic or diagonal, not auto")
         self.iso = kinematics is Kinematics.ISOTROPIC
         self.dt = dt_s
         self.n_a = 1 if self.iso else 2
@@ -376,8 +415,17 @@ class _Problem:
         a = self.axis_friction(eta)
         th0, th1 = self._theta_pair(eta)
         return filters.design_transposed(
-            a[0], a[1], self.dt, self._lengths, self._offsets, self._inputs, self._code, th0,
-            th1, self._pos, self.col_field - self.col_b,
+            a[0],
+            a[1],
+            self.dt,
+            self._lengths,
+            self._offsets,
+            self._inputs,
+            self._code,
+            th0,
+            th1,
+            self._pos,
+            self.col_field - self.col_b,
         )
 
     def columns(self, eta: np.ndarray) -> np.ndarray:
@@ -390,8 +438,18 @@ class _Problem:
         th0, th1 = self._theta_pair(eta)
         k = float(beta[self.col_field]) if self.kind in _THREE else 0.0
         return filters.sensitivities_transposed(
-            a[0], a[1], self.dt, self._lengths, self._offsets, np.ascontiguousarray(fitted),
-            self.iso, self._code, k, th0, th1, self._pos,
+            a[0],
+            a[1],
+            self.dt,
+            self._lengths,
+            self._offsets,
+            np.ascontiguousarray(fitted),
+            self.iso,
+            self._code,
+            k,
+            th0,
+            th1,
+            self._pos,
         )
 
     def trajectory_derivatives(
@@ -406,8 +464,14 @@ class _Problem:
     def _kernel_args(self) -> tuple[Any, ...]:
         """What :func:`companion.nav.filters.project_at` and the LM kernel take after η."""
         return (
-            self.n_a, self._code, self.dt, self._lengths, self._offsets, self._inputs,
-            self._pos, self.col_field - self.col_b,
+            self.n_a,
+            self._code,
+            self.dt,
+            self._lengths,
+            self._offsets,
+            self._inputs,
+            self._pos,
+            self.col_field - self.col_b,
         )
 
     def project(self, eta: np.ndarray) -> tuple[float, np.ndarray, Any]:
@@ -428,8 +492,17 @@ class _Problem:
         :meth:`project`'s result."""
         ct, qt, resid = projected
         jt = filters.jacobian_at(
-            np.asarray(eta, dtype=float), beta, ct, qt, self.n_a, self._code, self.dt,
-            self._lengths, self._offsets, self._pos, self.col_field,
+            np.asarray(eta, dtype=float),
+            beta,
+            ct,
+            qt,
+            self.n_a,
+            self._code,
+            self.dt,
+            self._lengths,
+            self._offsets,
+            self._pos,
+            self.col_field,
         )
         return resid, jt.T
 
@@ -544,9 +617,15 @@ def _levenberg_marquardt(
     Stops when a step lowers the RSS by less than ``_LR_TOLERANCE / N`` of itself: the LR
     statistic ``N log RSS`` then moves by less than that, far below any decision margin."""
     eta, rss, beta, it = filters.levenberg_marquardt(
-        np.asarray(eta0, dtype=float), np.asarray(lo, dtype=float), np.asarray(hi, dtype=float),
-        int(max_iter), _LR_TOLERANCE / problem.n_rows, *problem._kernel_args(),
-        problem.col_field, problem.y, _SINGULAR_TOL,
+        np.asarray(eta0, dtype=float),
+        np.asarray(lo, dtype=float),
+        np.asarray(hi, dtype=float),
+        int(max_iter),
+        _LR_TOLERANCE / problem.n_rows,
+        *problem._kernel_args(),
+        problem.col_field,
+        problem.y,
+        _SINGULAR_TOL,
     )
     return eta, float(rss), beta, int(it)
 
@@ -569,7 +648,17 @@ def _kinematics_matrices(
 
 def _failed(reason: str, t0: float, index: int, n: int = 0, segs: int = 0) -> TrajectoryEstimate:
     return TrajectoryEstimate(
-        False, None, (), None, None, n, segs, math.nan, False, index, time.perf_counter() - t0,
+        False,
+        None,
+        (),
+        None,
+        None,
+        n,
+        segs,
+        math.nan,
+        False,
+        index,
+        time.perf_counter() - t0,
         reason,
     )
 
@@ -614,67 +703,61 @@ def fit_trajectory(
     full = previous is None or not previous.found or index % opts.full_every == 0
     families = [K.NONE, *opts.families]
     if not full and previous is not None and previous.selected is not None:
-        families = [K.NONE] + ([previous.selected.kind] if previous.selected.kind in
-                               opts.families else [])
+        families = [K.NONE] + (
+            [previous.selected.kind] if previous.selected.kind in opts.families else []
+        )
     n_obs = sum(4 * obs.shape[0] for obs, _ in segments)
     floor = n_obs * opts.noise_floor_m**2
-    fits: list[TrajectoryFit] = []
-    iterations = 0
-    a_none: np.ndarray | None = None
-    rss_none = math.inf
-    for kind in families:
-        problem = _Problem(segments, kind, opts.kinematics, dt_s)
-        lo, hi = problem.bounds(opts)
-        prev_fit = previous.fit(kind) if previous is not None and previous.found else None
-        warm = None
-        if prev_fit is not None and len(prev_fit.eta) == problem.n_a + problem.n_theta:
-            warm = np.asarray(prev_fit.eta)
-        a0 = a_none if a_none is not None else np.full(problem.n_a, 1.0 - 0.5 * dt_s)
-        best: tuple[np.ndarray, float, np.ndarray, int] | None = None
-        if warm is not None:
-            best = _levenberg_marquardt(problem, warm, lo, hi, opts.max_iter_warm)
-            iterations += best[3]
-        elif problem.n_theta == 0:
-            best = _levenberg_marquardt(problem, a0, lo, hi, opts.max_iter_cold)
-            iterations += best[3]
-        if problem.n_theta and (full or warm is None):
-            # The grid's candidates, ranked at the no-field frictions, refined (the grid's best
-            # always: a warm start can sit in the basin an earlier, shorter window preferred;
-            # the others only if they start lower than the warm fit).
-            best, total = problem.refine_grid(a0, best, lo, hi, opts)
-            iterations += total
-        if best is not None and not math.isfinite(best[1]):
-            best = None
-        if best is None:
-            continue
-        eta, rss, beta, it = best
-        if kind is K.NONE:
-            a_none, rss_none = eta[: problem.n_a].copy(), rss
-        params = problem.params(eta, beta)
-        plausible = kind is K.NONE or abs(params[0]) <= opts.max_field_m_s2
-        if kind in (K.HCURRENT, K.VCURRENT):
-            plausible = plausible and params[2] >= opts.min_width_m
-        fits.append(
-            TrajectoryFit(
-                kind=kind,
-                params=params,
-                friction=problem.axis_friction(eta),
-                gain=problem.gains(beta),
-                rss=rss,
-                statistic=0.0,  # against "none": set once every family is fitted
-                iterations=it,
-                plausible=plausible,
-                eta=tuple(float(v) for v in eta),
+    structures = candidate_structures(opts)
+    base = structures[0]
+    if previous is not None and previous.found and previous.structure in structures:
+        base = previous.structure
+    lagged = {lag: [(obs, lagged_controls(u, dt_s, lag)) for obs, u in segments]
+              for lag in {st[1] for st in structures}}  # fmt: skip
+    # The base structure (the previous update's) gets the whole search (warm starts, the θ
+    # grid); every other candidate structure starts from the base's fit of the same family.
+    prev_fits = {}
+    if previous is not None and previous.found:
+        prev_fits = {f.kind: f for f in previous.fits}
+    fitted: dict[tuple[Kinematics, float], list[TrajectoryFit]] = {}
+    fitted[base], iterations = _fit_families(
+        lagged[base[1]], base[0], families, opts, dt_s, prev_fits, search=True, full=full
+    )
+    # The other structures are judged on "none" and the base's best field (what decides
+    # _choose_structure); the chosen one, if not the base, then fits the remaining families.
+    seeds = {f.kind: f for f in fitted[base]}
+    plausible = [f for f in fitted[base] if f.kind is not K.NONE and f.plausible]
+    judged = [K.NONE] + ([min(plausible, key=lambda f: f.rss).kind] if plausible else [])
+    for st in structures:
+        if st != base:
+            fitted[st], it = _fit_families(
+                lagged[st[1]],
+                st[0],
+                [k for k in judged if k in seeds],
+                opts,
+                dt_s,
+                seeds,
+                search=False,
+                full=full,
             )
+            iterations += it
+    structure = _choose_structure(fitted, base, n_obs, floor, opts)
+    fits = fitted[structure]
+    rest = [k for k in families if k in seeds and all(f.kind is not k for f in fits)]
+    if rest:
+        more, it = _fit_families(
+            lagged[structure[1]], structure[0], rest, opts, dt_s, seeds, search=False, full=full
         )
+        fits, iterations = fits + more, iterations + it
+        fits.sort(key=lambda f: families.index(f.kind))
+    kinematics, lag = structure
+    segments = lagged[lag]
+    rss_none = next((f.rss for f in fits if f.kind is K.NONE), math.inf)
     if not math.isfinite(rss_none):
         return _failed("the no-field fit failed (ill-posed window)", t0, index, m, len(segments))
-    scored = [
-        replace(f, statistic=n_obs * math.log(max(rss_none, floor) / max(f.rss, floor)))
-        for f in fits
-    ]
+    scored = _score(fits, segments, kinematics, dt_s, n_obs, floor, opts)
     selected = select_family(scored, opts)
-    sel_problem = _Problem(segments, selected.kind, opts.kinematics, dt_s)
+    sel_problem = _Problem(segments, selected.kind, kinematics, dt_s)
     gain_t = sel_problem.gain_t_statistics(np.asarray(selected.eta))
     if not np.all(gain_t >= opts.min_gain_t):
         return _failed(
@@ -688,7 +771,7 @@ def fit_trajectory(
     a_mat, b_mat = _kinematics_matrices(selected.friction, selected.gain, dt_s)
     if not (np.all(np.isfinite(a_mat)) and np.all(np.isfinite(b_mat))):
         return _failed("non-finite kinematics", t0, index, m, len(segments))
-    n_par = 4 * len(segments) + (2 if opts.kinematics is Kinematics.ISOTROPIC else 4)
+    n_par = 4 * len(segments) + (2 if kinematics is Kinematics.ISOTROPIC else 4)
     noise = math.sqrt(max(rss_none, 0.0) / max(n_obs - n_par, 1))
     return TrajectoryEstimate(
         found=True,
@@ -703,8 +786,217 @@ def fit_trajectory(
         update_index=index,
         elapsed_s=time.perf_counter() - t0,
         reason="ok",
-        meta={"iterations": float(iterations)},
+        meta={"iterations": float(iterations), "structures": float(len(structures))},
+        structure=structure,
     )
+
+
+def candidate_structures(opts: TrajectoryOptions) -> list[tuple[Kinematics, float]]:
+    """The kinematic structures ``(velocity blocks, input lag s)`` a fit chooses among, the
+    simplest first."""
+    kins = (
+        [Kinematics.ISOTROPIC, Kinematics.DIAGONAL]
+        if opts.kinematics is Kinematics.AUTO
+        else [opts.kinematics]
+    )
+    lags = sorted(opts.lag_s)
+    return [(k, lag) for k in kins for lag in lags]
+
+
+def structure_parameters(structure: tuple[Kinematics, float]) -> int:
+    """Kinematic parameters a structure adds to the simplest one (isotropic, no lag)."""
+    kin, lag = structure
+    return (2 if kin is Kinematics.DIAGONAL else 0) + (1 if lag > 0 else 0)
+
+
+def lagged_controls(controls: np.ndarray, dt_s: float, lag_s: float) -> np.ndarray:
+    """The commands ``(n, 2)`` through a first-order lag of time constant ``lag_s``, discretised
+    exactly for commands held over a step: ``w_n = φ w_{n-1} + (1 - φ) u_n``, φ = exp(-Δ/τ),
+    starting at rest on the first command (``w_{-1} = u_0``).  ``lag_s`` 0: the commands."""
+    u = np.asarray(controls, dtype=float)
+    if lag_s <= 0 or u.shape[0] == 0:
+        return u
+    phi = math.exp(-dt_s / lag_s)
+    out = np.empty_like(u)
+    for axis in range(u.shape[1]):
+        col = u[:, axis].tolist()
+        w = col[0]
+        res = out[:, axis]
+        for n, value in enumerate(col):
+            w = phi * w + (1.0 - phi) * value
+            res[n] = w
+    return out
+
+
+def _fit_families(
+    segments: list[tuple[np.ndarray, np.ndarray]],
+    kinematics: Kinematics,
+    families: list[DisturbanceKind],
+    opts: TrajectoryOptions,
+    dt_s: float,
+    starts: dict[DisturbanceKind, TrajectoryFit],
+    *,
+    search: bool,
+    full: bool,
+) -> tuple[list[TrajectoryFit], int]:
+    """Every family's output-error fit under one kinematic structure (``segments`` carry its
+    lagged commands), started from ``starts`` (a fit per family, of this structure or another:
+    the frictions are mapped); ``search``: also the cold starts and the θ grid (the base
+    structure).  Returns the fits (statistic 0) and the iterations."""
+    fits: list[TrajectoryFit] = []
+    iterations = 0
+    a_none: np.ndarray | None = None
+    for kind in families:
+        problem = _Problem(segments, kind, kinematics, dt_s)
+        lo, hi = problem.bounds(opts)
+        warm = _start_eta(starts.get(kind), problem)
+        a0 = a_none if a_none is not None else np.full(problem.n_a, 1.0 - 0.5 * dt_s)
+        best: tuple[np.ndarray, float, np.ndarray, int] | None = None
+        if warm is not None:
+            best = _levenberg_marquardt(problem, np.clip(warm, lo, hi), lo, hi, opts.max_iter_warm)
+            iterations += best[3]
+        elif problem.n_theta == 0:
+            best = _levenberg_marquardt(problem, a0, lo, hi, opts.max_iter_cold)
+            iterations += best[3]
+        if search and problem.n_theta and (full or warm is None):
+            # The grid's candidates, ranked at the no-field frictions, refined (the grid's best
+            # always: a warm start can sit in the basin an earlier, shorter window preferred;
+            # the others only if they start lower than the warm fit).
+            best, total = problem.refine_grid(a0, best, lo, hi, opts)
+            iterations += total
+        if best is not None and not math.isfinite(best[1]):
+            best = None
+        if best is None:
+            continue
+        eta, rss, beta, it = best
+        if kind is K.NONE:
+            a_none = eta[: problem.n_a].copy()
+        params = problem.params(eta, beta)
+        strength = abs(params[0]) if params else 0.0
+        plausible = kind is K.NONE or opts.min_field_m_s2 <= strength <= opts.max_field_m_s2
+        if kind in (K.HCURRENT, K.VCURRENT):
+            plausible = plausible and params[2] >= opts.min_width_m
+        fits.append(
+            TrajectoryFit(
+                kind=kind,
+                params=params,
+                friction=problem.axis_friction(eta),
+                gain=problem.gains(beta),
+                rss=rss,
+                statistic=0.0,  # against "none": set by _score
+                iterations=it,
+                plausible=plausible,
+                eta=tuple(float(v) for v in eta),
+            )
+        )
+    return fits, iterations
+
+
+def _start_eta(fit: TrajectoryFit | None, problem: _Problem) -> np.ndarray | None:
+    """A start for ``problem`` from a fit of the same family under any structure: its θ, and
+    its frictions averaged (to isotropic) or repeated (to diagonal)."""
+    if fit is None or len(fit.eta) == 0:
+        return None
+    n_a_fit = len(fit.eta) - problem.n_theta
+    if n_a_fit not in (1, 2):
+        return None
+    frictions = np.asarray(fit.eta[:n_a_fit])
+    a = np.full(problem.n_a, frictions.mean()) if n_a_fit != problem.n_a else frictions
+    return np.concatenate([a, np.asarray(fit.eta[n_a_fit:])])
+
+
+def _choose_structure(
+    fitted: dict[tuple[Kinematics, float], list[TrajectoryFit]],
+    base: tuple[Kinematics, float],
+    n_obs: int,
+    floor: float,
+    opts: TrajectoryOptions,
+) -> tuple[Kinematics, float]:
+    """The structure whose best plausible family (or "none") has the highest log-likelihood
+    under white noise, ``-N log RSS``, less ``structure_penalty`` per parameter it adds
+    (:func:`structure_parameters`); a structure without a no-field fit is not a candidate.
+    Judged by its best family, not by "none" alone: an unmodelled field makes "none" prefer
+    the more flexible kinematics that absorb part of it."""
+    best, best_score = base, -math.inf
+    for st, fits in fitted.items():
+        if not any(f.kind is K.NONE for f in fits):
+            continue
+        top = min(max(f.rss, floor) for f in fits if f.kind is K.NONE or f.plausible)
+        score = -n_obs * math.log(top) - opts.structure_penalty * structure_parameters(st)
+        if score > best_score or (score == best_score and st == base):
+            best, best_score = st, score
+    return best
+
+
+def _score(
+    fits: list[TrajectoryFit],
+    segments: list[tuple[np.ndarray, np.ndarray]],
+    kinematics: Kinematics,
+    dt_s: float,
+    n_obs: int,
+    floor: float,
+    opts: TrajectoryOptions,
+) -> list[TrajectoryFit]:
+    """Each fit with its LR statistic against "none" under ``opts.noise_model``: white,
+    ``N log(RSS_none / RSS_f)``; AR(2), twice the difference of the residuals' log-likelihoods
+    under an AR(2) process fitted to each (:func:`ar_log_likelihood`)."""
+    rss_none = next(f.rss for f in fits if f.kind is K.NONE)
+    if opts.noise_model is NoiseModel.WHITE:
+        return [
+            replace(f, statistic=n_obs * math.log(max(rss_none, floor) / max(f.rss, floor)))
+            for f in fits
+        ]
+    lengths = [obs.shape[0] for obs, _ in segments]
+    loglik = {}
+    for f in fits:
+        problem = _Problem(segments, f.kind, kinematics, dt_s)
+        _rss, _beta, projected = problem.project(np.asarray(f.eta))
+        loglik[f.kind] = (
+            -math.inf if projected is None
+            else ar_log_likelihood(projected[2], lengths, floor_m=opts.noise_floor_m)
+        )  # fmt: skip
+    return [replace(f, statistic=loglik[f.kind] - loglik[K.NONE]) for f in fits]
+
+
+def ar_log_likelihood(
+    residual: np.ndarray, lengths: list[int], *, order: int = 2, floor_m: float = 1e-6
+) -> float:
+    """Twice the profiled conditional log-likelihood (constants dropped) of an output-error
+    residual ``(Σ 4 L_j,)`` in the fit's row layout (per segment of ``lengths[j]`` samples:
+    x positions, y positions, x velocities, y velocities) under an AR(``order``) process with
+    its own coefficients and innovation variance for the positions and for the velocities
+    (pooled over axes and segments; least squares, conditional on each run's first ``order``
+    values): ``-Σ_blocks n_b log(σ̂_b²)``.
+
+    Why: with process noise, lags or drag the model does not have, the residual of the
+    no-field fit is a slow, correlated wander, and a white-noise likelihood ratio credits any
+    field that bends along it with hundreds of independent observations.  An AR(2) per block
+    can represent that wander (a position residual integrates a velocity residual), so a field
+    wins only by what the innovations, not the raw residual, lose."""
+    r = np.asarray(residual, dtype=float)
+    total = 0.0
+    offset = 0
+    targets: dict[int, list[np.ndarray]] = {0: [], 1: []}
+    lagged: dict[int, list[np.ndarray]] = {0: [], 1: []}
+    for n in lengths:
+        for block in range(4):
+            run = r[offset + block * n : offset + (block + 1) * n]
+            if n > order:
+                kind = 0 if block < 2 else 1
+                targets[kind].append(run[order:])
+                lagged[kind].append(
+                    np.column_stack([run[order - k - 1 : n - k - 1] for k in range(order)])
+                    if order else np.zeros((n, 0))
+                )  # fmt: skip
+        offset += 4 * n
+    for kind in (0, 1):
+        if not targets[kind]:
+            continue
+        y = np.concatenate(targets[kind])
+        x = np.vstack(lagged[kind])
+        e = y - x @ np.linalg.lstsq(x, y, rcond=None)[0] if order else y
+        total -= y.size * math.log(max(float(e @ e) / y.size, floor_m**2))
+    return total
 
 
 def select_family(fits: list[TrajectoryFit], opts: TrajectoryOptions) -> TrajectoryFit:

@@ -122,7 +122,7 @@ def test_an_xy_coupling_in_the_truth_degrades_gracefully(coupling):
 
 
 @pytest.mark.parametrize(("kind", "params"), [(K.NONE, ()), *CASES])
-@pytest.mark.parametrize("kinematics", list(Kinematics))
+@pytest.mark.parametrize("kinematics", [Kinematics.ISOTROPIC, Kinematics.DIAGONAL])
 def test_analytic_jacobian_matches_finite_differences(kind, params, kinematics):
     """The trajectory's sensitivities, and 2 J^T r as the gradient of the projected RSS."""
     s, u, s_next = _trajectory(kind, params, sigma=0.1, n=50, seed=5)
