@@ -9,6 +9,8 @@ exploration:
   orbit_steps: 60           # then the MPC circles the goal for this many steps (0: straight in),
   orbit_radius_m: 3.0       # on this circle, chasing the point 45 deg ahead of its own bearing:
   orbit_lead_deg: 45.0      # the field shows in every direction (docs/identification.md)
+  at_new_goal: unconfident  # orbit a later goal (mission item) again: never | always | unconfident
+  confident_lr: 40.0        # unconfident: the family's LR is not this far above every other's
 identification:
   every: 5                  # re-estimate every 5 steps (paper 4.1.4)
   zero_threshold: 0.01      # entries of Â, B̂ below this are set to 0

@@ -117,6 +117,14 @@ class IdentificationMethod(enum.StrEnum):
     PAPER = "paper"  # eq. 19/21 with Algorithm 1/2, or their joint least-squares form
 
 
+class NewGoalExploration(enum.StrEnum):
+    """Whether the Pilot orbits a new goal (:class:`ExplorationConfig.at_new_goal`)."""
+
+    NEVER = "never"
+    ALWAYS = "always"
+    UNCONFIDENT = "unconfident"
+
+
 @dataclass(frozen=True)
 class ExplorationConfig:
     """The excitation that lets the identification see the kinematics and the field.
@@ -149,8 +157,18 @@ class ExplorationConfig:
     orbit_radius_m: float = 3.0
     orbit_period_s: float = 8.0
     orbit_lead_deg: float | None = 45.0
+    #: At a new goal (:meth:`companion.nav.pilot.Pilot.set_goal`: a mission item, a new
+    #: target) orbit it again for ``orbit_steps``: ``never``; ``always``; ``unconfident``: when
+    #: the identification is not confident of its family (the selected family's statistic is
+    #: not ``confident_lr`` above every other's; for "no field", the best field's is not
+    #: ``confident_lr`` below the threshold).
+    at_new_goal: NewGoalExploration = NewGoalExploration.UNCONFIDENT
+    confident_lr: float = 40.0
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "at_new_goal", NewGoalExploration(self.at_new_goal))
+        if not (self.confident_lr >= 0 and math.isfinite(self.confident_lr)):
+            raise ConfigError(f"confident_lr: expected a number >= 0, got {self.confident_lr}")
         if self.steps < 0:
             raise ConfigError(f"steps: expected an integer >= 0, got {self.steps}")
         if self.hold_steps < 1:

@@ -18,7 +18,10 @@
    (``navigation.area``, the MPC's position box), plus a random dither for the steps
    E <= n < E + ``exploration.dither_steps`` (clipped to the box), and for the steps
    E <= n < E + ``exploration.orbit_steps`` the goal of the MPC's cost is a point on a circle
-   round the goal (:func:`lead_point` or :func:`orbit_point`; the goal itself is unchanged);
+   round the goal (:func:`lead_point` or :func:`orbit_point`; the goal itself is unchanged),
+   and again for ``orbit_steps`` from a later new goal (a mission item) when
+   ``exploration.at_new_goal`` asks for it: by default when the identification is not
+   confident of its family (:meth:`Pilot.identification_confident`);
 5. the :class:`StepRecord` holds everything the step decided, for logs and replay.
 
 The same object is driven by ``simbridge episode``, ``simbridge sweep`` and the MAVLink
@@ -37,6 +40,7 @@ import numpy as np
 from companion.errors import ShapeError
 from companion.nav.config import (
     IdentificationMethod,
+    NewGoalExploration,
     PilotConfig,
     SampleSource,
     StateEstimatorKind,
@@ -45,8 +49,16 @@ from companion.nav.disturbance import DisturbanceEstimate, FamilyFit
 from companion.nav.identification import LeastSquaresResult, SampleWindow
 from companion.nav.kalman import KalmanFilter
 from companion.nav.kernels import KernelGate
-from companion.nav.model import N_INPUT, N_STATE, disturbance_state, field_accel, paper_matrices
+from companion.nav.model import (
+    N_INPUT,
+    N_STATE,
+    DisturbanceKind,
+    disturbance_state,
+    field_accel,
+    paper_matrices,
+)
 from companion.nav.mpc import MpcController, MpcResult, PreparedModel
+from companion.nav.trajectory import TrajectoryEstimate
 from companion.nav.updates import (
     NO_FIT_TIMES,
     IdentificationSnapshot,
@@ -56,7 +68,15 @@ from companion.nav.updates import (
     UpdateOutcome,
 )
 
-__all__ = ["Pilot", "StepRecord", "Phase", "held_draw", "lead_point", "orbit_point"]
+__all__ = [
+    "Pilot",
+    "StepRecord",
+    "Phase",
+    "held_draw",
+    "lead_point",
+    "orbit_point",
+    "selection_margin",
+]
 
 
 _log = logging.getLogger(__name__)
@@ -179,6 +199,10 @@ class Pilot:
         self._held: np.ndarray | None = None  # the open-loop draw in use (hold_steps > 1)
         self._dither: np.ndarray | None = None  # the dither in use (dither_hold_steps > 1)
         self._orbit_phase: float | None = None  # rad, drawn at the orbit's first step
+        #: the step the current orbit round the goal starts at (the exploration's end, then
+        #: every new goal the identification is not confident at: ExplorationConfig)
+        self._orbit_start = config.exploration.steps
+        self.new_goal_orbits = 0  # orbits started at a new goal
 
     # ------------------------------------------------------------------ public
 
@@ -206,9 +230,37 @@ class Pilot:
         return self.mpc.goal_ne_m
 
     def set_goal(self, goal_ne_m: tuple[float, float] | np.ndarray) -> None:
-        """Go to ``goal_ne_m`` from the next step on: only the MPC's cost vector changes.
-        A goal outside ``navigation.area`` raises ``GoalOutsideArea`` naming it."""
-        self.mpc.set_goal(np.asarray(goal_ne_m, dtype=float))
+        """Go to ``goal_ne_m`` from the next step on: the MPC's cost vector changes, and, once
+        past the first exploration, the Pilot orbits the new goal for ``orbit_steps`` if
+        ``exploration.at_new_goal`` says so (:meth:`identification_confident`).  A goal
+        outside ``navigation.area`` raises ``GoalOutsideArea`` naming it."""
+        goal = np.asarray(goal_ne_m, dtype=float)
+        new = not np.array_equal(goal, self.mpc.goal_ne_m)
+        self.mpc.set_goal(goal)
+        ec = self.config.exploration
+        if not new or ec.orbit_steps == 0 or self.n <= ec.steps:
+            return  # the first orbit has not started yet: it goes round this goal
+        if not self.config.model.estimates_transition:
+            return  # nothing is identified: nothing to explore for
+        mode = ec.at_new_goal
+        if mode is NewGoalExploration.ALWAYS or (
+            mode is NewGoalExploration.UNCONFIDENT and not self.identification_confident()
+        ):
+            self._orbit_start = self.n
+            self._orbit_phase = None
+            self.new_goal_orbits += 1
+
+    def identification_confident(self) -> bool:
+        """The last accepted trajectory fit is decisive: its family's statistic is at least
+        ``exploration.confident_lr`` above every other family's (for "no field": the best
+        plausible field's is that far below ``trajectory.threshold``).  False without a fit,
+        or with the paper's method (it has no such statistic)."""
+        est = self._warm_start.get(IdentificationMethod.TRAJECTORY)
+        if not isinstance(est, TrajectoryEstimate) or not est.found or est.selected is None:
+            return False
+        return selection_margin(est, self.config.trajectory.threshold) >= (
+            self.config.exploration.confident_lr
+        )
 
     def step(self, observation: np.ndarray) -> tuple[np.ndarray, StepRecord]:
         """One control step for observation ``(4,)``; returns command ``(2,)`` and the record."""
@@ -289,7 +341,7 @@ class Pilot:
             phase = Phase.MPC
             offset = self._prediction_offset(estimate)
             goal = self.mpc.goal_ne_m
-            if n < ec.steps + ec.orbit_steps:
+            if self._orbit_start <= n < self._orbit_start + ec.orbit_steps:
                 if ec.orbit_lead_deg is not None:
                     point = lead_point(goal, ec.orbit_radius_m, ec.orbit_lead_deg, estimate[:2])
                 else:
@@ -300,7 +352,7 @@ class Pilot:
                         ec.orbit_radius_m,
                         ec.orbit_period_s,
                         self._orbit_phase,
-                        (n - ec.steps) * self.dt_s,
+                        (n - self._orbit_start) * self.dt_s,
                     )
                 area = self.mpc.area
                 self.mpc.set_goal(np.clip(point, area.lower_ne_m, area.upper_ne_m))
@@ -438,6 +490,7 @@ class Pilot:
             "skipped_updates": self.skipped_updates,
             "failed_updates": self.failed_updates,
             "updates_deferred_compiling": self.updates_deferred_compiling,
+            "new_goal_orbits": self.new_goal_orbits,
         }
 
     def _kernels_ready(self) -> bool:
@@ -497,6 +550,21 @@ class Pilot:
         sel = self.disturbance
         field = field_accel(sel.kind, np.asarray(sel.params), positions)
         return disturbance_state(field, self.dt_s)
+
+
+def selection_margin(estimate: TrajectoryEstimate, threshold: float) -> float:
+    """How decisive a trajectory fit's selection is, in LR units: the selected field's
+    statistic less the best other plausible candidate's ("none" counts 0); for "no field"
+    selected, ``threshold`` less the best plausible field's statistic."""
+    selected = estimate.selected
+    others = [
+        f.statistic
+        for f in estimate.fits
+        if f.kind is not DisturbanceKind.NONE and f.plausible and f.kind is not selected.kind
+    ]
+    if selected.kind is DisturbanceKind.NONE:
+        return threshold - max(others, default=-math.inf)
+    return selected.statistic - max([0.0, *others])
 
 
 def held_draw(

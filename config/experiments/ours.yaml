@@ -21,6 +21,7 @@ pilot:
     orbit_steps: 60
     orbit_radius_m: 3.0
     orbit_lead_deg: 45.0
+    at_new_goal: unconfident    # orbit a later goal again when the identification is unsure
   identification:
     method: trajectory
     apply_delay_steps: 5

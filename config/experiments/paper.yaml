@@ -33,6 +33,7 @@ pilot:             # companion defaults (config/companion.yaml) except where the
   exploration:
     steps: 20                      # 20 random steps (the paper's protocol, as the authors' code)
     orbit_steps: 0                 # no orbit round the goal (companion default: 60 steps at 3 m)
+    at_new_goal: never             # nor at a later goal (companion default: when unconfident)
   identification:
     method: paper                  # eq. 19/21 + Algorithm 1/2 (companion default: trajectory)
     apply_delay_steps: 0           # each update is used in the step that computed it
