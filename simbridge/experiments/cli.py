@@ -31,7 +31,9 @@ def register(
         help="run an experiment grid (paper Section 4) and write tables and figures",
         description=(
             "Run every episode of EXPERIMENT.yaml (the same Pilot and physics as `simbridge "
-            "episode`) and write DIR/episodes.csv, summary.json, tables.md and figures/."
+            "episode`) and write DIR/episodes.csv, summary.json, tables.md and figures/. A grid "
+            "with a plant axis (plants:) also prints its identification and cost-gain tables "
+            "per plant variant."
         ),
     )
     p.add_argument(
@@ -127,4 +129,8 @@ def sweep_main(args: argparse.Namespace) -> int:
         f"wrote {result.out_dir}/episodes.csv, summary.json, tables.md"
         + ("" if args.no_figures else ", figures/")
     )
+    if experiment.plants and result.summary is not None:  # the plant axis's headline tables
+        from simbridge.experiments.report import render_plant_section
+
+        print("\n".join(["", *render_plant_section(result.summary)]))
     return 0

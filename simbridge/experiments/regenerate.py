@@ -48,7 +48,7 @@ def _seed_from(source: Path, target: Path, experiment: Experiment) -> int:
     wanted = {t.key for t in expand(experiment)}
     rows = [r for r in read_rows(source / "episodes.csv") if row_key(r) in wanted]
     target.mkdir(parents=True, exist_ok=True)
-    write_rows(target / "episodes.csv", rows)
+    write_rows(target / "episodes.csv", rows, plant=bool(experiment.plants))
     state = json.loads((source / "sweep.json").read_text(encoding="utf-8"))
     state["runs"] = []  # this directory's own runs start now
     (target / "sweep.json").write_text(json.dumps(state, indent=1, default=str), encoding="utf-8")

@@ -22,12 +22,20 @@ import numpy as np
 from simbridge.experiments import intervals, metrics
 from simbridge.experiments.figures import DISTURBANCE_NAMES as _NAMES
 from simbridge.experiments.figures import write_figures
+from simbridge.sim.plants.spec import PaperPlantSpec, parse_plant
 
 __all__ = [
     "PAPER_TABLE1",
     "PAPER_TABLE2",
     "PAPER_TABLE3",
+    "IDENTIFICATION_TARGETS",
+    "NO_FIELD_GAIN_TARGET",
+    "PLANT_GAINS",
+    "build_plant_summary",
     "build_summary",
+    "plant_cells",
+    "render_plant_section",
+    "render_plant_tables",
     "render_tables",
     "write_report",
 ]
@@ -556,14 +564,31 @@ def _comparison_table(comparisons: Sequence[dict[str, Any]]) -> list[str]:
     ]
 
 
-def render_tables(summary: dict[str, Any]) -> str:
-    """tables.md: every cell ``ours (paper)``; NaN/undefined as —."""
-    exp = summary["experiment"]
-    paper_like = (
+def _paper_like(exp: dict[str, Any]) -> bool:
+    """The paper's distributions, actuator box, noise and plant: its values are comparable."""
+    return (
         exp["distributions"]["k_range"] == [-1.5, 1.5]
         and exp["pilot"]["mpc"]["input_bound"] == [2.0, 2.0]
         and exp["noise_std"] == 0.1
+        and _exact_paper_plant(exp.get("plant"))
     )
+
+
+def _exact_paper_plant(plant: Any) -> bool:
+    """``plant:`` absent or the paper's plant with every knob at its default."""
+    if plant is None:
+        return True
+    spec = parse_plant(plant)
+    return isinstance(spec, PaperPlantSpec) and spec.is_default
+
+
+def render_tables(summary: dict[str, Any]) -> str:
+    """tables.md: every cell ``ours (paper)``; NaN/undefined as —.  A grid with a plant axis:
+    :func:`render_plant_tables`."""
+    if "by_plant" in summary:
+        return render_plant_tables(summary)
+    exp = summary["experiment"]
+    paper_like = _paper_like(exp)
     out = [
         f"# Sweep `{exp['name']}`",
         "",
@@ -593,6 +618,14 @@ def render_tables(summary: dict[str, Any]) -> str:
         *_settings_lines(summary),
         "",
     ]
+    return "\n".join(out + _table_lines(summary, paper_like))
+
+
+def _table_lines(summary: dict[str, Any], paper_like: bool) -> list[str]:
+    """Tables 1-3, our models, outcomes, box and bound violations, mean costs and figures of
+    one plant's summary (:func:`build_summary`)."""
+    exp = summary["experiment"]
+    out: list[str] = []
     p1 = PAPER_TABLE1 if paper_like else {}
     p2 = PAPER_TABLE2 if paper_like else {}
     p3 = PAPER_TABLE3 if paper_like else {}
@@ -721,6 +754,242 @@ def render_tables(summary: dict[str, Any]) -> str:
     figs = summary.get("figures") or []
     if figs:
         out += ["## Figures", ""] + [f"![{Path(f).stem}]({f})" for f in figs] + [""]
+    return out
+
+
+# --------------------------------------------------------------------------- plant axis
+
+#: Issue 21's must-show on held-out mismatch grids, per true family: (comparison, target) of
+#: TFDE's share ending with a field ("none": false fields) or on the true family.
+IDENTIFICATION_TARGETS: dict[str, tuple[str, float]] = {
+    "none": ("<=", 0.10),
+    "swirl": (">=", 0.8),
+    "hcurrent": (">=", 0.6),
+    "vcurrent": (">=", 0.6),
+    "constant": (">=", 0.8),
+}
+#: Issue 21: "TFDE/T cost gain >= -1 % in every no-field cell" (%).
+NO_FIELD_GAIN_TARGET = -1.0
+#: The cost comparisons against T printed per plant and cell (when the grid has the models).
+PLANT_GAINS = (("TFDE", "T"), ("TFDE+D", "T"))
+
+
+def _meets(value: float | None, op: str, target: float) -> bool | None:
+    if value is None or not math.isfinite(value):
+        return None
+    return value <= target if op == "<=" else value >= target
+
+
+def plant_cells(rows: Sequence[dict[str, Any]], plants: Sequence[str]) -> list[dict[str, Any]]:
+    """One entry per (plant variant, obs, state, disturbance): TFDE's identification share
+    (for "none" the share ending with a field, else ending on the true family) with its Wilson
+    interval and issue 21's target, and each :data:`PLANT_GAINS` comparison in full
+    (:func:`intervals.paired_comparison`, keyed ``"TFDE/T"``)."""
+    out = []
+    for name in plants:
+        mine = [r for r in rows if r.get("plant") == name]
+        for cell, by_model in metrics.cells(mine).items():
+            entry: dict[str, Any] = {
+                "plant": name,
+                "obs": cell[0],
+                "state": cell[1],
+                "disturbance": cell[2],
+            }
+            fde = by_model.get("TFDE")
+            if fde:
+                share, ci = metrics.true_family_share(fde)
+                op, target = IDENTIFICATION_TARGETS.get(cell[2], (">=", math.nan))
+                entry["identification"] = {
+                    "share": share,
+                    "ci": list(ci),
+                    "episodes": len(fde),
+                    "measures": "false_fields" if cell[2] == "none" else "true_family",
+                    "target": [op, target],
+                    "meets_target": _meets(share, op, target),
+                }
+            gains = {}
+            for first, second in PLANT_GAINS:
+                a, b = by_model.get(first), by_model.get(second)
+                if a and b:
+                    c = intervals.paired_comparison(a, b, first=first, second=second)
+                    if cell[2] == "none" and (first, second) == ("TFDE", "T"):
+                        c["target"] = [">=", NO_FIELD_GAIN_TARGET]
+                        c["meets_target"] = _meets(c["gain"], ">=", NO_FIELD_GAIN_TARGET)
+                    gains[c["comparison"]] = c
+            entry["gains"] = gains
+            out.append(entry)
+    return out
+
+
+def build_plant_summary(
+    experiment: Any,
+    rows: Sequence[dict[str, Any]],
+    *,
+    wall_s: float,
+    runs: Sequence[dict[str, Any]] = (),
+) -> dict[str, Any]:
+    """summary.json of a grid with a plant axis: ``plant_cells`` (:func:`plant_cells`), and
+    ``by_plant``: per variant the whole one-plant summary (:func:`build_summary` of
+    :meth:`Experiment.variant` on that variant's rows), every table broken down by plant."""
+    names = list(experiment.plant_names)
+    by_plant = {
+        name: build_summary(
+            experiment.variant(name),
+            [r for r in rows if r.get("plant") == name],
+            wall_s=math.nan,  # the sweep's wall time is not per plant (top-level wall_s)
+        )
+        for name in names
+    }
+    return _clean(
+        {
+            "plants": [v.as_dict() for v in experiment.plants],
+            "plant_cells": plant_cells(rows, names),
+            "episodes": len(rows),
+            "wall_s": wall_s,
+            "experiment": {
+                **experiment.resolved(),
+                "observations_short": [[o.obs, o.state] for o in experiment.observations],
+            },
+            "source": experiment.source,
+            "pilot_changes": experiment.pilot_changes(),
+            "runs": list(runs),
+            "by_plant": by_plant,
+        }
+    )
+
+
+def _plant_text(plant: Any) -> str:
+    if isinstance(plant, dict):
+        return "{" + ", ".join(f"{k}: {_plant_text(v)}" for k, v in plant.items()) + "}"
+    if isinstance(plant, list):
+        return "[" + ", ".join(_plant_text(v) for v in plant) + "]"
+    return str(plant)
+
+
+def _mark(meets: bool | None) -> str:
+    return " ✗" if meets is False else ""
+
+
+def render_plant_section(summary: dict[str, Any]) -> list[str]:
+    """Markdown of the plant axis: per (observation, estimator) setting, TFDE's identification
+    per plant and field with Wilson intervals, and the cost gains of :data:`PLANT_GAINS` with
+    their paired intervals (``simbridge sweep`` also prints these lines)."""
+    exp = summary["experiment"]
+    dists = exp["disturbances"]
+    cells = summary["plant_cells"]
+    out = [
+        "## Plant variants: identification and cost gains",
+        "",
+        "| Plant | `plant:` |",
+        "|---|---|",
+        *(f"| {v['name']} | `{_plant_text(v['plant'])}` |" for v in summary["plants"]),
+        "",
+    ]
+    for obs, state in exp["observations_short"]:
+        mine = [c for c in cells if (c["obs"], c["state"]) == (obs, state)]
+        at = {(c["plant"], c["disturbance"]): c for c in mine}
+        head = "| Plant | " + " | ".join(_NAMES.get(d, d) for d in dists) + " |"
+        rule = "|---|" + "---|" * len(dists)
+        if any("identification" in c for c in mine):
+            out += [
+                f"### TFDE's identification, {obs}/{state}",
+                "",
+                head.replace("| None |", "| None (false fields) |", 1),
+                rule,
+            ]
+            for v in summary["plants"]:
+                row = []
+                for d in dists:
+                    ident = (at.get((v["name"], d)) or {}).get("identification")
+                    row.append(
+                        "—"
+                        if ident is None
+                        else f"{_share_ci(ident['share'], ident['ci'])} "
+                        f"({ident['episodes']}){_mark(ident['meets_target'])}"
+                    )
+                out.append(f"| {v['name']} | " + " | ".join(row) + " |")
+            targets = ", ".join(
+                f"{_NAMES.get(d, d)} {op} {t:g}" for d, (op, t) in IDENTIFICATION_TARGETS.items()
+            )
+            out += [
+                "",
+                "None: the share of TFDE's no-field episodes that end with a field (false "
+                "fields); the other columns: the share that ends on the true family. 95 % Wilson "
+                "intervals, (episodes). `✗`: the share misses issue 21's target "
+                f"({targets}).",
+                "",
+            ]
+        present = {k for c in mine for k in c["gains"]}
+        for comp in (f"{a}/{b}" for a, b in PLANT_GAINS if f"{a}/{b}" in present):
+            out += [f"### Cost gain {comp}, {obs}/{state} (%)", "", head, rule]
+            for v in summary["plants"]:
+                row = []
+                for d in dists:
+                    g = ((at.get((v["name"], d)) or {}).get("gains") or {}).get(comp)
+                    if g is None:
+                        row.append("—")
+                        continue
+                    nr = g["not_reached"]
+                    row.append(
+                        f"{_gain_ci(g['gain'], g['gain_ci'])}"
+                        f"{_mark(g.get('meets_target'))} "
+                        f"(not reached {nr[g['first']]}/{nr[g['second']]})"
+                    )
+                out.append(f"| {v['name']} | " + " | ".join(row) + " |")
+            out += [
+                "",
+                f"Gain {comp} = 100 (C_T − C_{comp.split('/')[0]}) / C_T over every episode of the "
+                "cell, with its 95 % paired bootstrap interval over the initial states; `*`: the "
+                "interval excludes zero; (not reached: episodes of each model that did not "
+                "reach the target)."
+                + (
+                    f" `✗`: below issue 21's {NO_FIELD_GAIN_TARGET:g} % in a no-field cell."
+                    if comp == "TFDE/T"
+                    else ""
+                ),
+                "",
+            ]
+    return out
+
+
+def render_plant_tables(summary: dict[str, Any]) -> str:
+    """tables.md of a grid with a plant axis: the settings, :func:`render_plant_section`, then
+    per plant variant every table of a one-plant sweep (the paper's values beside ours on the
+    exact paper plant only)."""
+    exp = summary["experiment"]
+    out = [
+        f"# Sweep `{exp['name']}`",
+        "",
+        (exp["description"] + "\n") if exp["description"] else "",
+        f"**{summary['episodes']} episodes, {len(summary['plants'])} plant variants, wall time "
+        f"{summary['wall_s']:.1f} s** ({len(summary['runs'])} run(s): "
+        + ", ".join(
+            f"{r['episodes_run']} on {r['backend']} in {r['wall_s']:.1f} s"
+            for r in summary["runs"]
+            if r
+        )
+        + ").",
+        "",
+        "Every plant variant runs the same initial states with the same seeds (common random "
+        "numbers across plants as across models). Gains are in %, higher is better. Each "
+        f"cell averages {exp['episodes']} initial states. In each plant's own tables a cell "
+        "reads `ours (paper)` on the exact paper plant only.",
+        "",
+        "## Settings that produced these tables",
+        "",
+        *_settings_lines(summary),
+        "- plant variants: "
+        + "; ".join(f"{v['name']} `{_plant_text(v['plant'])}`" for v in summary["plants"]),
+        "",
+        *render_plant_section(summary),
+    ]
+    for v in summary["plants"]:
+        one = summary["by_plant"][v["name"]]
+        out += [f"## Plant `{v['name']}`: `{_plant_text(v['plant'])}`", ""]
+        out += [
+            ("#" + line) if line.startswith("#") else line
+            for line in _table_lines(one, _paper_like(one["experiment"]))
+        ]
     return "\n".join(out)
 
 
@@ -734,10 +1003,23 @@ def write_report(
     trajectories: dict[str, dict[str, Any]] | None = None,
     figures: bool = True,
 ) -> dict[str, Any]:
-    """Write summary.json, tables.md and figures/ into ``out_dir``; returns the summary."""
+    """Write summary.json, tables.md and figures/ into ``out_dir``; returns the summary.  A
+    grid with a plant axis (:func:`build_plant_summary`): ``trajectories`` is keyed by plant
+    variant, and each variant's figures go to ``figures/<variant>/``."""
     out_dir = Path(out_dir)
-    summary = build_summary(experiment, rows, wall_s=wall_s, runs=runs)
-    if figures:
+    if experiment.plants:
+        summary = build_plant_summary(experiment, rows, wall_s=wall_s, runs=runs)
+        for name in experiment.plant_names if figures else ():
+            paths = write_figures(
+                experiment.variant(name),
+                [r for r in rows if r.get("plant") == name],
+                out_dir / "figures" / name,
+                (trajectories or {}).get(name),
+            )
+            summary["by_plant"][name]["figures"] = [str(p.relative_to(out_dir)) for p in paths]
+    else:
+        summary = build_summary(experiment, rows, wall_s=wall_s, runs=runs)
+    if figures and not experiment.plants:
         paths = write_figures(experiment, rows, out_dir / "figures", trajectories)
         summary["figures"] = [str(p.relative_to(out_dir)) for p in paths]
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1), encoding="utf-8")

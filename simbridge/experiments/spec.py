@@ -21,10 +21,23 @@ Experiment file (``config/experiments/*.yaml``; every key optional except where 
     figure_index: 3              # initial state of the trajectory figures (default: per
                                  # disturbance, the first one at least 8 m from the target)
     plant: bluerov2              # a scenario's plant: key (absent: the paper plant, exactly)
+    plants:                      # OR a plant axis: named variants, each a plant: value
+      - {name: exact, plant: paper}
+      - {name: lag-0.15, plant: {model: paper, actuator_lag_s: 0.15}}
     sensors: {dvl: {...}}        # a scenario's sensors: key (bluerov2 only)
     autopilot: ardusub           # ideal | ardusub: what runs each episode (absent: ideal)
 
 Unknown keys and bad values raise :class:`ExperimentError` naming the file and the key.
+
+The plant axis (``plants:``): one file sweeps several plants.  Each variant has a ``name``
+(letters, digits, ``.``, ``_``, ``-``: it names the ``plant`` column of ``episodes.csv``, the
+report's sections and ``figures/<name>/``) and a ``plant`` (anything the ``plant:`` key takes;
+``sensors`` and ``autopilot`` apply to every variant).  ``plant`` and ``plants`` exclude each
+other.  Every variant runs the whole grid with the same seeds (common random numbers across
+plants too: variant ``a`` and ``b`` of one (disturbance, initial state) share the field, the
+initial state, the noise and the exploration).  :meth:`Experiment.variant` is one variant as a
+one-plant experiment; a file without ``plants`` is exactly as before (its ``resolved()``, its
+fingerprint and its ``episodes.csv`` do not mention the axis).
 
 Settings that give the Pilot a part of the truth exist here only, never in the companion's
 configuration (:mod:`simbridge.sim.truth`): the model ``K+D`` (the oracle: known kinematics
@@ -53,6 +66,7 @@ import enum
 import hashlib
 import json
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -60,6 +74,7 @@ from typing import Any
 from companion.errors import CompanionError
 from companion.nav.config import ModelKind, PilotConfig, StateEstimatorKind, load_mapping, read_yaml
 from simbridge.errors import ExperimentError, ScenarioError
+from simbridge.sim.plants.spec import parse_plant
 from simbridge.sim.scenario import Distributions, ScenarioSpec, parse_scenario
 from simbridge.sim.truth import BURN_IN_SOURCES, TruthAccess
 
@@ -71,6 +86,7 @@ __all__ = [
     "DISTURBANCE_CODES",
     "PAPER_DEFAULTS",
     "ObservationSetting",
+    "PlantVariant",
     "Experiment",
     "load_experiment",
     "parse_experiment",
@@ -96,6 +112,7 @@ _TOP_KEYS = (
     "pilot",
     "figure_index",
     "plant",
+    "plants",
     "sensors",
     "autopilot",
 )
@@ -103,6 +120,8 @@ _TOP_KEYS = (
 #: fingerprint mentions them (files written before they existed keep their fingerprint).
 _OPTIONAL_SCENARIO_KEYS = ("plant", "sensors", "autopilot")
 _EPISODE_KEYS = ("reach_radius", "fail_distance", "max_steps")
+_VARIANT_KEYS = ("name", "plant")
+_VARIANT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 PAPER_DEFAULTS: dict[str, Any] = {
     "seed": 0,
     "episodes": 100,
@@ -164,6 +183,17 @@ class ObservationSetting:
 
 
 @dataclass(frozen=True)
+class PlantVariant:
+    """One variant of the plant axis: its ``name`` and its ``plant:`` value as written."""
+
+    name: str
+    plant: Any
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "plant": _jsonable(copy.deepcopy(self.plant))}
+
+
+@dataclass(frozen=True)
 class Experiment:
     """A validated experiment file (module docstring); ``mapping`` is the merged YAML."""
 
@@ -188,6 +218,8 @@ class Experiment:
     mapping: dict[str, Any]
     #: ``plant`` / ``sensors`` / ``autopilot`` as written (absent keys are not here)
     scenario_keys: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: the plant axis (``plants:``); empty: one plant, ``scenario_keys``'s
+    plants: tuple[PlantVariant, ...] = ()
 
     def with_episodes(self, episodes: int) -> Experiment:
         if (
@@ -203,7 +235,27 @@ class Experiment:
 
     @property
     def n_episodes(self) -> int:
-        return self.episodes * len(self.disturbances) * len(self.observations) * len(self.models)
+        per_plant = (
+            self.episodes * len(self.disturbances) * len(self.observations) * len(self.models)
+        )
+        return per_plant * max(1, len(self.plants))
+
+    @property
+    def plant_names(self) -> tuple[str, ...]:
+        return tuple(v.name for v in self.plants)
+
+    def variant(self, name: str) -> Experiment:
+        """The plant variant ``name`` as a one-plant experiment (``plant:`` set to its value,
+        no axis): its grid, scenarios and report are those of a file with that ``plant:``."""
+        for v in self.plants:
+            if v.name == name:
+                keys = {**self.scenario_keys, "plant": copy.deepcopy(v.plant)}
+                mapping = {k: val for k, val in self.mapping.items() if k != "plants"}
+                mapping["plant"] = copy.deepcopy(v.plant)
+                return dataclasses.replace(self, plants=(), scenario_keys=keys, mapping=mapping)
+        raise ExperimentError(
+            f"{self.source}: no plant variant {name!r} (plants: {', '.join(self.plant_names)})"
+        )
 
     def fingerprint(self) -> str:
         """Hash of the settings that determine one episode's row: everything but the grid's
@@ -246,6 +298,7 @@ class Experiment:
             "pilot": _jsonable(dataclasses.asdict(self.pilot)),
             "figure_index": self.figure_index,
             **_jsonable(self.scenario_keys),
+            **({"plants": [v.as_dict() for v in self.plants]} if self.plants else {}),
         }
 
     def pilot_changes(self) -> dict[str, Any]:
@@ -261,6 +314,11 @@ class Experiment:
         return {k: v for k, v in mine.items() if base.get(k) != v}
 
     def scenario_spec(self, disturbance: str, observation: str) -> ScenarioSpec:
+        if self.plants:
+            raise ExperimentError(
+                f"{self.source}: a grid with a plant axis has one scenario per plant variant "
+                "(use Experiment.variant(name))"
+            )
         noise = 0.0 if observation == "total" else self.noise_std
         data = {
             "disturbance": {"type": disturbance},
@@ -509,7 +567,14 @@ def _parse(data: Any, source: str) -> Experiment:
             figure_index = 0
 
     scenario_keys = {k: d[k] for k in _OPTIONAL_SCENARIO_KEYS if d.get(k) is not None}
+    plants = _plant_variants(d.get("plants"))
+    if plants and "plant" in scenario_keys:
+        raise ExperimentError(
+            "plant, plants: exclude each other (plant: one plant for the whole grid; plants: "
+            "a plant axis, each variant with its own plant)"
+        )
     exp = Experiment(
+        plants=plants,
         scenario_keys=scenario_keys,
         name=name,
         source=source,
@@ -531,8 +596,53 @@ def _parse(data: Any, source: str) -> Experiment:
         figure_index=figure_index,
         mapping=d,
     )
-    for dist in exp.disturbances:  # validates the scenario side once, early
-        exp.scenario_spec(dist, "partial" if noise_std > 0 else "total")
+    observation = "partial" if noise_std > 0 else "total"
+    for v in plants or (None,):  # validates the scenario side once, early
+        one = exp if v is None else exp.variant(v.name)
+        try:
+            for dist in exp.disturbances:
+                one.scenario_spec(dist, observation)
+        except ScenarioError as exc:
+            if v is None:
+                raise
+            raise ExperimentError(f"plants ({v.name}): {exc}") from None
     return exp
+
+
+def _plant_variants(value: Any) -> tuple[PlantVariant, ...]:
+    """The ``plants:`` axis (module docstring): each entry's keys, name and plant checked."""
+    if value is None:
+        return ()
+    variants = []
+    for i, entry in enumerate(_list(value, "plants")):
+        where = f"plants[{i}]"
+        if not isinstance(entry, dict):
+            raise ExperimentError(
+                f"{where}: expected a mapping {{name: ..., plant: ...}}, got {entry!r}"
+            )
+        for key in entry:
+            if key not in _VARIANT_KEYS:
+                raise ExperimentError(
+                    f"{where}.{key}: unknown key (expected one of: {', '.join(_VARIANT_KEYS)})"
+                )
+        for key in _VARIANT_KEYS:
+            if entry.get(key) is None:
+                raise ExperimentError(f"{where}.{key}: missing")
+        name = entry["name"]
+        if not isinstance(name, str) or not _VARIANT_NAME.fullmatch(name):
+            raise ExperimentError(
+                f"{where}.name: expected a name of letters, digits, '.', '_', '-' (not first), "
+                f"got {name!r}"
+            )
+        try:
+            parse_plant(entry["plant"], where=f"{where}.plant")
+        except ScenarioError as exc:
+            raise ExperimentError(str(exc)) from None
+        variants.append(PlantVariant(name, copy.deepcopy(entry["plant"])))
+    names = [v.name for v in variants]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise ExperimentError(f"plants: duplicate names {', '.join(map(repr, dupes))}")
+    return tuple(variants)
 
 

@@ -67,6 +67,7 @@ class SweepResult:
     wall_s: float  # this invocation
     total_wall_s: float  # summed over resumed invocations
     out_dir: Path
+    summary: dict[str, Any] | None = None  # summary.json's content (None: no report)
 
 
 #: Source files whose content determines an episode's row (hashed into sweep.json).
@@ -143,13 +144,15 @@ def run_sweep(
     keep = [r for r in existing if row_key(r) in wanted]
     extra = [r for r in existing if row_key(r) not in wanted]  # e.g. more initial states before
 
+    axis = bool(experiment.plants)
     # rewrite cleanly (drops a truncated last line), then append as episodes finish
-    write_rows(csv_path, existing)
+    write_rows(csv_path, existing, plant=axis)
     backend = f"dask {scheduler}" if scheduler else f"local x{workers}"
     if log:
         log(
-            f"sweep {experiment.name}: {len(tasks)} episodes ({experiment.episodes} initial "
-            f"states x "
+            f"sweep {experiment.name}: {len(tasks)} episodes ("
+            + (f"{len(experiment.plants)} plant variants x " if axis else "")
+            + f"{experiment.episodes} initial states x "
             f"{len(experiment.disturbances)} disturbances x {len(experiment.observations)} "
             f"observation settings x {len(experiment.models)} models), {len(tasks) - len(todo)} "
             f"already done, {len(todo)} to run on {backend}"
@@ -162,7 +165,7 @@ def run_sweep(
         writer = csv.writer(fh, lineterminator="\n")
 
         def on_row(row: dict[str, Any]) -> None:
-            writer.writerow(csv_line(row))
+            writer.writerow(csv_line(row, plant=axis))
             fh.flush()
             new_rows.append(row)
             progress.update()
@@ -181,7 +184,7 @@ def run_sweep(
             }
             _write_state(state_path, experiment, fingerprint, code, previous_runs, run_info)
     rows = sorted(keep + new_rows, key=grid_order(experiment))
-    write_rows(csv_path, rows + sorted(extra, key=grid_order(experiment)))
+    write_rows(csv_path, rows + sorted(extra, key=grid_order(experiment)), plant=axis)
     total_wall = sum(r["wall_s"] for r in previous_runs) + wall
     result = SweepResult(
         experiment, rows, len(new_rows), len(tasks) - len(todo), wall, total_wall, out
@@ -189,8 +192,15 @@ def run_sweep(
     if report:
         from simbridge.experiments import report as report_mod
 
-        trajectories = trajectory_results(experiment) if figures else None
-        report_mod.write_report(
+        trajectories = None
+        if figures and axis:
+            trajectories = {
+                name: trajectory_results(experiment.variant(name))
+                for name in experiment.plant_names
+            }
+        elif figures:
+            trajectories = trajectory_results(experiment)
+        result.summary = report_mod.write_report(
             experiment,
             rows,
             out,
@@ -227,7 +237,8 @@ def trajectory_results(
 ) -> dict[str, dict[str, Any]]:
     """For each disturbance, the full results (trajectories) of ``models`` on the figure's
     initial state, re-run deterministically with the same seed as the grid (paper Figure 2:
-    partial observation with a KF when the grid has it)."""
+    partial observation with a KF when the grid has it).  One plant: a grid with a plant axis
+    gives each :meth:`Experiment.variant` its own."""
     setting = next(
         (
             o

@@ -1,11 +1,16 @@
-"""The grid of a sweep: one :class:`EpisodeTask` per (disturbance, initial state, observation,
-model) with common-random-number seeds, and the ``episodes.csv`` rows it produces (columns,
-formatting, reading back for ``--resume``)."""
+"""The grid of a sweep: one :class:`EpisodeTask` per (plant variant, disturbance, initial state,
+observation, model) with common-random-number seeds, and the ``episodes.csv`` rows it produces
+(columns, formatting, reading back for ``--resume``).
+
+A grid with a plant axis (``plants:``) writes one more column, ``plant`` (the variant's name),
+before :data:`COLUMNS`; a grid without one writes exactly :data:`COLUMNS`, and its rows carry
+``plant`` None."""
 
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -30,6 +35,7 @@ __all__ = [
     "grid_order",
     "COLUMNS",
     "COLUMN_NAMES",
+    "PLANT_COLUMN",
     "TIMING_COLUMNS",
     "row_from_summary",
     "write_rows",
@@ -62,14 +68,22 @@ class EpisodeTask:
     pilot: PilotConfig
     burn_in_source: str = "pilot"
     truth: TruthAccess = NO_TRUTH
+    plant: str | None = None  # the plant variant's name (None: a grid without a plant axis)
 
     @property
-    def key(self) -> tuple[str, int, str, str, str]:
-        return (self.disturbance, self.index, self.obs, self.state, self.model)
+    def key(self) -> tuple[str, int, str, str, str, str | None]:
+        return (self.disturbance, self.index, self.obs, self.state, self.model, self.plant)
 
 
 def expand(experiment: Experiment) -> list[EpisodeTask]:
-    """Every episode of the grid in a fixed order (disturbance, obs setting, index, model)."""
+    """Every episode of the grid in a fixed order (plant variant, disturbance, obs setting,
+    index, model).  Every plant variant runs the same seeds."""
+    if experiment.plants:
+        return [
+            dataclasses.replace(task, plant=name)
+            for name in experiment.plant_names
+            for task in expand(experiment.variant(name))
+        ]
     tasks = []
     for dist in experiment.disturbances:
         for setting in experiment.observations:
@@ -102,9 +116,11 @@ def grid_order(experiment: Experiment) -> Callable[[dict[str, Any]], tuple]:
     dists = {d: i for i, d in enumerate(experiment.disturbances)}
     obs = {(o.obs, o.state): i for i, o in enumerate(experiment.observations)}
     models = {m.value: i for i, m in enumerate(experiment.models)}
+    plants = {name: i for i, name in enumerate(experiment.plant_names)}
 
     def key(row: dict[str, Any]) -> tuple:
         return (
+            plants.get(row.get("plant"), 99),
             dists.get(row["disturbance"], 99),
             obs.get((row["obs"], row["state"]), 99),
             int(row["index"]),
@@ -162,6 +178,8 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     ("step_max_us", "float?"),
 )
 COLUMN_NAMES = tuple(name for name, _ in COLUMNS)
+#: The first column of a grid with a plant axis: the plant variant's name.
+PLANT_COLUMN = ("plant", "str")
 #: Columns that measure time and so differ between runs of the same episode.
 TIMING_COLUMNS = (
     "wall_s",
@@ -181,6 +199,7 @@ def row_from_summary(task: EpisodeTask, summary: dict[str, Any]) -> dict[str, An
     true_params = summary["true_params"] or {}
     det_params = summary["disturbance_params"] or {}
     row: dict[str, Any] = {
+        "plant": task.plant,
         "disturbance": task.disturbance,
         "index": task.index,
         "obs": task.obs,
@@ -252,27 +271,40 @@ def _parse_cell(text: str, kind: str, where: str) -> Any:
         raise ExperimentError(f"{where}: expected {base}, got {text!r}") from None
 
 
-def csv_line(row: dict[str, Any]) -> list[str]:
-    return [_format(row.get(name), kind) for name, kind in COLUMNS]
+def _columns(plant: bool) -> tuple[tuple[str, str], ...]:
+    return (PLANT_COLUMN, *COLUMNS) if plant else COLUMNS
 
 
-def write_rows(path: Path, rows: Iterable[dict[str, Any]]) -> None:
-    """Write ``rows`` (header first) atomically (temporary file then rename)."""
+def csv_line(row: dict[str, Any], *, plant: bool = False) -> list[str]:
+    """The cells of ``row``; ``plant``: with the ``plant`` column first (a plant axis)."""
+    return [_format(row.get(name), kind) for name, kind in _columns(plant)]
+
+
+def write_rows(path: Path, rows: Iterable[dict[str, Any]], *, plant: bool = False) -> None:
+    """Write ``rows`` (header first) atomically (temporary file then rename); ``plant``: with
+    the ``plant`` column first (a grid with a plant axis)."""
     tmp = path.with_suffix(".csv.tmp")
     with tmp.open("w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh, lineterminator="\n")
-        writer.writerow(COLUMN_NAMES)
+        writer.writerow([name for name, _ in _columns(plant)])
         for row in rows:
-            writer.writerow(csv_line(row))
+            writer.writerow(csv_line(row, plant=plant))
     os.replace(tmp, path)
 
 
 def read_rows(path: Path) -> list[dict[str, Any]]:
-    """Typed rows of an episodes.csv; a truncated last line (killed writer) is dropped."""
+    """Typed rows of an episodes.csv; a truncated last line (killed writer) is dropped.  A
+    file with the ``plant`` column first (a plant axis) gives each row its variant's name,
+    any other file ``plant`` None."""
     with path.open(newline="", encoding="utf-8") as fh:
         lines = list(csv.reader(fh))
     if not lines:
         return []
+    if lines[0][:1] == [PLANT_COLUMN[0]]:
+        plants = [cells[0] if cells else "" for cells in lines[1:]]
+        lines = [cells[1:] for cells in lines]
+    else:
+        plants = [None] * (len(lines) - 1)
     header = tuple(lines[0])
     kinds = dict(COLUMNS)
     older = (
@@ -298,8 +330,11 @@ def read_rows(path: Path) -> list[dict[str, Any]]:
         try:
             rows.append(
                 {
-                    name: _parse_cell(text, kind, f"{path}:{i}: {name}")
-                    for (name, kind), text in zip(COLUMNS, cells, strict=True)
+                    "plant": plants[i - 2],
+                    **{
+                        name: _parse_cell(text, kind, f"{path}:{i}: {name}")
+                        for (name, kind), text in zip(COLUMNS, cells, strict=True)
+                    },
                 }
             )
         except ExperimentError:
@@ -316,7 +351,14 @@ def _widen(header: tuple[str, ...], cells: list[str]) -> list[str]:
     return [by_name.get(name, "") for name in COLUMN_NAMES]
 
 
-def row_key(row: dict[str, Any]) -> tuple[str, int, str, str, str]:
-    return (row["disturbance"], int(row["index"]), row["obs"], row["state"], row["model"])
+def row_key(row: dict[str, Any]) -> tuple[str, int, str, str, str, str | None]:
+    return (
+        row["disturbance"],
+        int(row["index"]),
+        row["obs"],
+        row["state"],
+        row["model"],
+        row.get("plant"),
+    )
 
 
