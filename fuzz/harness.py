@@ -272,11 +272,13 @@ def experiment_input(data: bytes) -> None:
         exp.fingerprint()
         json.dumps(exp.resolved())  # summary.json
         exp.pilot_changes()
-        for dist in exp.disturbances:
-            for setting in exp.observations:
-                exp.scenario_spec(dist, setting.observation).resolve(episode_streams(exp.seed))
-                for model in exp.models:
-                    exp.pilot_for(model, setting)
+        for one in [exp.variant(name) for name in exp.plant_names] or [exp]:  # plant axis
+            for dist in one.disturbances:
+                for setting in one.observations:
+                    spec = one.scenario_spec(dist, setting.observation)
+                    spec.resolve(episode_streams(one.seed))
+                    for model in one.models:
+                        one.pilot_for(model, setting)
     except _OURS:
         pass
 
