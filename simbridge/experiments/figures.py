@@ -27,9 +27,12 @@ def write_figures(
     rows: Sequence[dict[str, Any]],
     figures_dir: Path,
     trajectories: dict[str, dict[str, Any]] | None,
+    *,
+    label: str = "",
 ) -> list[Path]:
     """Per disturbance: the field with a TCDE and a TFDE trajectory (Figure 2), and the cost
-    per model (box plots per observation setting).  Returns the files written."""
+    per model (box plots per observation setting).  ``label`` (e.g. the plant variant) is
+    added to every title.  Returns the files written."""
     try:
         import matplotlib
 
@@ -88,7 +91,7 @@ def write_figures(
         params = ", ".join(f"{k}={v:.2f}" for k, v in field.as_dict().items())
         ax.set_title(
             f"{DISTURBANCE_NAMES.get(dist, dist)} ({params})\n{info['setting']}, initial state "
-            f"#{info['index']}",
+            f"#{info['index']}" + (f", {label}" if label else ""),
             fontsize=9,
         )
         ax.set_xlim(-lim, lim)
@@ -132,7 +135,8 @@ def write_figures(
             ax.set_title(label, fontsize=9)
         axes[0][0].set_ylabel("total cost (log)")
         name = DISTURBANCE_NAMES.get(dist, dist)
-        fig.suptitle(f"Cost per model — {name} (triangle: mean)", fontsize=10)
+        suffix = f", {label}" if label else ""
+        fig.suptitle(f"Cost per model — {name}{suffix} (triangle: mean)", fontsize=10)
         fig.tight_layout()
         path = figures_dir / f"cost_{dist}.png"
         fig.savefig(path, dpi=110)

@@ -1015,6 +1015,7 @@ def write_report(
                 [r for r in rows if r.get("plant") == name],
                 out_dir / "figures" / name,
                 (trajectories or {}).get(name),
+                label=f"plant {name}",
             )
             summary["by_plant"][name]["figures"] = [str(p.relative_to(out_dir)) for p in paths]
     else:
