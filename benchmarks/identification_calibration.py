@@ -25,7 +25,10 @@ realistic sensors, ``config/scenarios/bluerov2-none.yaml``), closed-loop, ``--ep
 seeds ``--seed-offset`` + i (default 900000: disjoint from every grid the project reports, whose
 seeds are small).  It prints each world's rate and the overall rate with Wilson 95 % intervals,
 and exits 1 when the overall rate is above ``--target`` (default 0.05, the issue's): the
-calibration of a selection that admits its mismatch must make it pass.
+calibration of a selection that admits its mismatch must make it pass.  The companion's
+defaults since 2026-12-21 (structure chosen from the data, an AR(2) residual model, threshold
+80) were calibrated on these worlds and seeds (docs/identification.md, "When the world is not
+the model"); the held-out check is ``simbridge sweep config/experiments/mismatch.yaml``.
 """
 
 from __future__ import annotations

@@ -247,7 +247,9 @@ class TrajectoryFit:
 @dataclass(frozen=True)
 class TrajectoryEstimate:
     """Result of :func:`fit_trajectory`.  When ``found``: ``selected`` is the family in use
-    (possibly NONE), ``a`` ``(4, 4)`` and ``b`` ``(4, 2)`` its kinematics."""
+    (possibly NONE), ``a`` ``(4, 4)`` and ``b`` ``(4, 2)`` its kinematics (with NONE selected,
+    the likeliest plausible family's: a field below the threshold still explains the window
+    better than none's kinematics, which absorb it)."""
 
     found: bool
     selected: TrajectoryFit | None
@@ -757,8 +759,15 @@ def fit_trajectory(
         return _failed("the no-field fit failed (ill-posed window)", t0, index, m, len(segments))
     scored = _score(fits, segments, kinematics, dt_s, n_obs, floor, opts)
     selected = select_family(scored, opts)
-    sel_problem = _Problem(segments, selected.kind, kinematics, dt_s)
-    gain_t = sel_problem.gain_t_statistics(np.asarray(selected.eta))
+    # The kinematics: the selected field's; with no field selected, those of the likeliest
+    # plausible family (statistic above none's 0).  A field too uncertain to be used is still
+    # the better account of the window, and "none"'s kinematics absorb it (T pays every step).
+    source = selected
+    if selected.kind is K.NONE:
+        source = max((f for f in scored if f.kind is K.NONE or f.plausible),
+                     key=lambda f: f.statistic)  # fmt: skip
+    sel_problem = _Problem(segments, source.kind, kinematics, dt_s)
+    gain_t = sel_problem.gain_t_statistics(np.asarray(source.eta))
     if not np.all(gain_t >= opts.min_gain_t):
         return _failed(
             f"actuator gain not identified (t = {np.round(gain_t, 1).tolist()}, need "
@@ -768,7 +777,7 @@ def fit_trajectory(
             m,
             len(segments),
         )
-    a_mat, b_mat = _kinematics_matrices(selected.friction, selected.gain, dt_s)
+    a_mat, b_mat = _kinematics_matrices(source.friction, source.gain, dt_s)
     if not (np.all(np.isfinite(a_mat)) and np.all(np.isfinite(b_mat))):
         return _failed("non-finite kinematics", t0, index, m, len(segments))
     n_par = 4 * len(segments) + (2 if kinematics is Kinematics.ISOTROPIC else 4)
