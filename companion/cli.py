@@ -219,6 +219,7 @@ def _run(args: argparse.Namespace) -> int:
 
     navigator = MissionNavigator(
         set_goal=pilot.set_goal,
+        set_leg=pilot.set_leg,
         target_system=settings.target_system,
         target_component=settings.target_component,
         say=lambda level, text: runner.say(level, text),

@@ -90,8 +90,13 @@ class MissionNavigator:
         say: Callable[[str, str], None] = lambda level, text: None,
         default_radius_m: float = 1.0,
         resend_s: float = 0.5,
+        set_leg: Callable[[tuple[float, float], tuple[float, float]], None] | None = None,
     ) -> None:
         self._set_goal = set_goal
+        #: ``set_leg(start, end)``: fly the leg to an item along its line (the Pilot's path
+        #: following, companion.nav.guidance); without it every item is a goal
+        self._set_leg = set_leg
+        self._position_ne_m: tuple[float, float] | None = None  # the last estimate seen
         self._say = say
         self.default_radius_m = default_radius_m
         self.resend_s = resend_s
@@ -172,6 +177,9 @@ class MissionNavigator:
             self.complete = True
             self._say("info", "the vehicle completed the mission: back to GUIDED, holding there")
             out.append(self._request_mode(MODE_GUIDED, now_s))
+            last = self.waypoints.get(self.goal_seq) if self.goal_seq is not None else None
+            if last is not None and self._set_leg is not None:  # hold there: a goal, not a leg
+                self._set_goal((last.north_m, last.east_m))
         if moved:
             self._arrived_t_s = None
         self._update_goal()
@@ -179,6 +187,7 @@ class MissionNavigator:
 
     def on_estimate(self, position_ne_m: np.ndarray, t_s: float) -> list[Message]:
         """After a Pilot step: the state estimate ``(2,)`` at vehicle time ``t_s``."""
+        self._position_ne_m = (float(position_ne_m[0]), float(position_ne_m[1]))
         if not self.flying or self.handed_over:
             return []
         if self._requested is not None:  # waiting for the vehicle to take the next item
@@ -293,8 +302,12 @@ class MissionNavigator:
         if seq == self.goal_seq or seq not in self.waypoints:
             return
         wp = self.waypoints[seq]
+        start = self._leg_start(seq)
         try:
-            self._set_goal((wp.north_m, wp.east_m))
+            if self._set_leg is not None and start is not None:
+                self._set_leg(start, (wp.north_m, wp.east_m))
+            else:
+                self._set_goal((wp.north_m, wp.east_m))
         except GoalOutsideArea as exc:
             self._refuse(seq, str(exc))
             return
@@ -303,6 +316,17 @@ class MissionNavigator:
         self._say(
             "info", f"mission item {seq}: goal north {wp.north_m:.2f} m, east {wp.east_m:.2f} m"
         )
+
+    def _leg_start(self, seq: int) -> tuple[float, float] | None:
+        """Where the leg to item ``seq`` starts: the previous item when we have just flown to
+        it (as ArduSub's AUTO does: ``libraries/AC_WPNav/AC_WPNav.cpp`` set_wp_destination,
+        "use previous destination as origin"), else where the vehicle is now (a mission
+        started or jumped to ``seq``; AC_WPNav re-initialises from the stopping point then);
+        None before any estimate."""
+        prev = self.waypoints.get(seq - 1)
+        if prev is not None and self.goal_seq == seq - 1:
+            return (prev.north_m, prev.east_m)
+        return self._position_ne_m
 
     def _refuse(self, seq: int, why: str) -> None:
         if seq not in self._refused:

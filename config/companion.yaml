@@ -48,3 +48,7 @@ navigation:                 # where the vehicle may go and where it goes (local 
     north: [-10, 10]
     east: [-10, 10]
   goal: [0, 0]              # go to and hold (north, east); --goal N,E overrides; inside the area
+  legs:                     # mission legs (companion.nav.guidance); a goal alone keeps the paper's cost
+    follow: true            # follow the line from the previous waypoint (false: each item as a goal)
+    speed_m_s: 1.0          # leg speed: ArduSub's WPNAV_SPEED default (ArduSub/Parameters.h)
+    lookahead_m: 0.0        # the carrot starts this far ahead of the vehicle's projection

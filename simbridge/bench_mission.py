@@ -25,6 +25,7 @@ the same Pilot, profiles and physics as ``simbridge episode``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from dataclasses import dataclass
@@ -50,15 +51,18 @@ class MissionResult:
     time_s: float | None
     cross_track_rms_m: float
     mean_speed_m_s: float
+    #: the cross-track RMS of each leg flown (steps on that leg), m
+    cross_track_by_leg_m: tuple[float, ...] = ()
+    #: the time on each leg (from the previous item reached to this one), s
+    time_by_leg_s: tuple[float, ...] = ()
 
 
 def cross_track_m(position_ne_m: np.ndarray, start_ne_m: np.ndarray, end_ne_m: np.ndarray) -> float:
-    """Distance ``m`` from ``position (2,)`` to the segment ``start (2,)``-``end (2,)``."""
-    p, a, b = (np.asarray(v, dtype=float) for v in (position_ne_m, start_ne_m, end_ne_m))
-    ab = b - a
-    length2 = float(ab @ ab)
-    t = 0.0 if length2 == 0.0 else min(max(float((p - a) @ ab) / length2, 0.0), 1.0)
-    return float(np.hypot(*(p - (a + t * ab))))
+    """Distance ``m`` from ``position (2,)`` to the segment ``start (2,)``-``end (2,)`` (the
+    companion's own guidance function: the figure is the error its path following reduces)."""
+    from companion.nav.guidance import cross_track_m as distance
+
+    return distance(position_ne_m, start_ne_m, end_ne_m)
 
 
 def mission_run(
@@ -70,33 +74,44 @@ def mission_run(
     autopilot: str = "ardusub",
     observation: str = "partial",
     max_steps: int = 3000,
+    plant: str = "paper",
+    legs: str = "follow",
+    leg_speed_m_s: float | None = None,
+    lookahead_m: float | None = None,
+    config_path: str | None = None,
 ) -> MissionResult:
-    """One mission; see the module docstring."""
-    from simbridge.bench_hold import pilot_stepper
+    """One mission; see the module docstring.  ``legs`` ``follow`` flies each leg with the
+    companion's path following (``navigation.legs``, :mod:`companion.nav.guidance`), ``goal``
+    each item as a goal (the paper's cost); ``leg_speed_m_s`` / ``lookahead_m`` override the
+    config's ``navigation.legs`` values."""
+    from simbridge.bench_hold import pilot_stepper, scenario_name
     from simbridge.sim.ardusub.modes import ModeNumber
     from simbridge.sim.episode import EpisodeStepper, Until, guided_profile
     from simbridge.sim.scenario import episode_streams, load_scenario, observation_noise
 
-    spec = load_scenario(field)
+    spec = load_scenario(scenario_name(field, plant))
     streams = episode_streams(seed)
     scenario = spec.resolve(streams, noise_std=observation_noise(spec, observation))
     stepper = EpisodeStepper(
-        scenario, noise_rng=streams.noise, wire_float32=False, until=Until.NEVER
-    )
+        scenario, noise_rng=streams.noise, wire_float32=False, until=Until.NEVER,
+        plant_rng=streams.plant, sensor_rng=streams.sensors,
+    )  # fmt: skip
     dt = scenario.dt_s
     wps = [np.array(w[:2]) for w in mission]
     item, arrived_s, close = 0, None, None
     leg_start = stepper.truth.state[:2].copy()
     if model == "ardusub-auto":
         profile = guided_profile("ardusub", scenario, stepper.truth)
-        profile.enter_mode(ModeNumber.AUTO, stepper.truth.state, 0.0)
+        # the vehicle's own estimate (the truth on the paper plant, the fused sensors on
+        # bluerov2 with partial observation): what ArduSub's navigator sees
+        profile.enter_mode(ModeNumber.AUTO, stepper.truth.nav_state(), 0.0)
         profile.start_leg(leg_start, wps[0])
 
         def step() -> None:
             stepper.advance_autopilot(profile)
 
         def inside() -> bool:
-            return profile.leg_reached(stepper.truth.state[:2])
+            return profile.leg_reached(stepper.truth.nav_state()[:2])
 
         def next_item(i: int) -> None:
             profile.start_leg(wps[i - 1], wps[i])
@@ -104,9 +119,18 @@ def mission_run(
         from companion.nav.config import ModelKind, load_pilot_config
         from companion.nav.pilot import Pilot
 
-        config = load_pilot_config(None, model=ModelKind(model))
+        config = load_pilot_config(config_path, model=ModelKind(model))
+        over = {"follow": legs == "follow"}
+        if leg_speed_m_s is not None:
+            over["speed_m_s"] = leg_speed_m_s
+        if lookahead_m is not None:
+            over["lookahead_m"] = lookahead_m
+        nav = config.navigation
+        config = config.replace(
+            navigation=dataclasses.replace(nav, legs=dataclasses.replace(nav.legs, **over))
+        )
         pilot = Pilot(config, rng=streams.exploration)
-        pilot.set_goal(tuple(wps[0]))
+        pilot.set_leg(leg_start, wps[0])  # what the mission navigator does at each item
         close = pilot.close
         advance = pilot_stepper(stepper, pilot, scenario, config, autopilot)
 
@@ -118,14 +142,16 @@ def mission_run(
             return float(np.hypot(*(est - wps[item]))) <= mission[item][2]
 
         def next_item(i: int) -> None:
-            pilot.set_goal(tuple(wps[i]))
+            pilot.set_leg(wps[i - 1], wps[i])
 
     errors: list[float] = []
+    legs_of_steps: list[int] = []
     try:
         while stepper.n < max_steps and item < len(wps):
             step()
             t = stepper.n * dt
             errors.append(cross_track_m(stepper.truth.state[:2], leg_start, wps[item]))
+            legs_of_steps.append(item)
             if not inside():
                 if model != "ardusub-auto":
                     arrived_s = None
@@ -153,12 +179,47 @@ def mission_run(
         duration if done else None,
         float(np.sqrt(np.mean(np.square(errors)))) if errors else 0.0,
         path / duration if duration > 0 else 0.0,
+        tuple(
+            float(np.sqrt(np.mean(np.square(np.asarray(errors)[np.asarray(legs_of_steps) == i]))))
+            for i in sorted(set(legs_of_steps))
+        ),
+        tuple(
+            float(np.sum(np.asarray(legs_of_steps) == i) * dt) for i in sorted(set(legs_of_steps))
+        ),
     )
 
 
 def _median(values: list[float | None]) -> float | None:
     vals = [v for v in values if v is not None]
     return float(np.median(vals)) if vals else None
+
+
+#: the fields whose current varies in space (the must-show's "spatially varying currents")
+VARYING = ("swirl", "hcurrent", "vcurrent")
+
+
+def cross_track_ratio(
+    auto: list[MissionResult], companion: list[MissionResult]
+) -> dict[str, Any]:
+    """The companion's cross-track RMS over the vehicle's AUTO's, paired by seed (and field):
+    the ratio of the means, with the 95 % paired bootstrap interval of
+    :func:`simbridge.experiments.intervals.bootstrap_gain` (one resample of the seeds applied
+    to both sides; the gain there is ``100 (1 - ratio)``)."""
+    from simbridge.experiments.intervals import bootstrap_gain
+
+    def rows(results: list[MissionResult]) -> list[dict[str, Any]]:
+        return [
+            {"index": FIELDS.index(r.field) * 1_000_000 + r.seed, "reached": True,
+             "xt": r.cross_track_rms_m}
+            for r in results
+        ]  # fmt: skip
+
+    g = bootstrap_gain(rows(auto), rows(companion), "xt", population="all")
+    return {
+        "pairs": len({(r.field, r.seed) for r in auto} & {(r.field, r.seed) for r in companion}),
+        "ratio": 1.0 - g.gain / 100.0,
+        "ratio_ci": [1.0 - g.hi / 100.0, 1.0 - g.lo / 100.0],
+    }
 
 
 def run_bench_mission(
@@ -168,15 +229,28 @@ def run_bench_mission(
     models: tuple[str, ...] = MODELS,
     autopilot: str = "ardusub",
     observation: str = "partial",
+    plant: str = "paper",
+    first_seed: int = 0,
+    legs: str = "follow",
+    leg_speed_m_s: float | None = None,
+    lookahead_m: float | None = None,
+    config_path: str | None = None,
 ) -> dict[str, Any]:
     t0 = time.perf_counter()
     rows = []
+    seed_list = list(range(first_seed, first_seed + seeds))
+    by_cell: dict[tuple[str, str], list[MissionResult]] = {}
     for field in fields:
         for model in models:
             runs = [
-                mission_run(field, model, s, autopilot=autopilot, observation=observation)
-                for s in range(seeds)
-            ]
+                mission_run(
+                    field, model, s, autopilot=autopilot, observation=observation, plant=plant,
+                    legs=legs, leg_speed_m_s=leg_speed_m_s, lookahead_m=lookahead_m,
+                    config_path=config_path,
+                )
+                for s in seed_list
+            ]  # fmt: skip
+            by_cell[(field, model)] = runs
             rows.append(
                 {
                     "field": field,
@@ -187,14 +261,38 @@ def run_bench_mission(
                     "time_s": _median([r.time_s for r in runs]),
                     "cross_track_rms_m": _median([r.cross_track_rms_m for r in runs]),
                     "mean_speed_m_s": _median([r.mean_speed_m_s for r in runs]),
+                    "cross_track_rms_mean_m": float(
+                        np.mean([r.cross_track_rms_m for r in runs])
+                    ),
+                    "mean_speed_mean_m_s": float(np.mean([r.mean_speed_m_s for r in runs])),
                 }
             )
+    comparisons = []
+    for model in models:
+        if model == "ardusub-auto" or "ardusub-auto" not in models:
+            continue
+        groups = [(f, (f,)) for f in fields]
+        varying = tuple(f for f in fields if f in VARYING)
+        if len(varying) > 1:
+            groups.append(("varying: " + "+".join(varying), varying))
+        for name, group in groups:
+            auto = [r for f in group for r in by_cell[(f, "ardusub-auto")]]
+            ours = [r for f in group for r in by_cell[(f, model)]]
+            comparisons.append({"fields": name, "model": model, **cross_track_ratio(auto, ours)})
     return {
+        "plant": plant,
         "seeds": seeds,
+        "first_seed": first_seed,
+        "legs": legs,
+        "leg_speed_m_s": leg_speed_m_s,
+        "lookahead_m": lookahead_m,
+        "config": config_path,
         "observation": observation,
         "mission": [list(w) for w in DEFAULT_MISSION],
         "wall_s": time.perf_counter() - t0,
         "rows": rows,
+        "comparisons": comparisons,
+        "runs": [dataclasses.asdict(r) for cell in by_cell.values() for r in cell],
     }
 
 
@@ -203,9 +301,12 @@ def _fmt(value: float | None, spec: str) -> str:
 
 
 def format_table(result: dict[str, Any]) -> str:
+    first = result.get("first_seed", 0)
+    seeds = f"seeds {first}..{first + result['seeds'] - 1}"
     lines = [
-        f"missions: medians over {result['seeds']} seeds ({result['observation']} observation),"
-        " home + 3 waypoints (config/missions/three-waypoints.txt)",
+        f"missions ({result.get('plant', 'paper')} plant, companion legs: "
+        f"{result.get('legs', 'goal')}): medians over {seeds} ({result['observation']} "
+        "observation), home + 3 waypoints (config/missions/three-waypoints.txt)",
         "",
         "| field | model | autopilot | completed | time s | cross-track RMS m | mean speed m/s |",
         "|---|---|---|---|---|---|---|",
@@ -216,6 +317,21 @@ def format_table(result: dict[str, Any]) -> str:
             f"{_fmt(r['time_s'], '.1f')} | {_fmt(r['cross_track_rms_m'], '.3f')} | "
             f"{_fmt(r['mean_speed_m_s'], '.2f')} |"
         )
+    if result.get("comparisons"):
+        lines += [
+            "",
+            "cross-track RMS, companion / ardusub-auto: ratio of the means over the seeds, 95 %"
+            " paired bootstrap interval",
+            "",
+            "| fields | model | pairs | ratio | 95 % interval |",
+            "|---|---|---|---|---|",
+        ]
+        for c in result["comparisons"]:
+            lo, hi = c["ratio_ci"]
+            lines.append(
+                f"| {c['fields']} | {c['model']} | {c['pairs']} | {_fmt(c['ratio'], '.2f')} | "
+                f"[{_fmt(lo, '.2f')}, {_fmt(hi, '.2f')}] |"
+            )
     lines += ["", f"wall {result['wall_s']:.0f} s"]
     return "\n".join(lines)
 
@@ -227,6 +343,12 @@ def _bench_mission(args: argparse.Namespace) -> int:
         models=tuple(args.models),
         autopilot=args.autopilot,
         observation=args.observation,
+        plant=args.plant,
+        first_seed=args.first_seed,
+        legs=args.legs,
+        leg_speed_m_s=args.leg_speed,
+        lookahead_m=args.lookahead,
+        config_path=args.config,
     )
     print(json.dumps(result) if args.json else format_table(result))
     return 0
@@ -238,7 +360,29 @@ def register(sub: Any, handlers: dict) -> None:
         help="a waypoint mission: the companion against ArduSub's own AUTO (completion, time, "
         "cross-track error, speed)",
     )
-    p.add_argument("--seeds", type=int, default=3, help="runs per cell, seeds 0..N-1 (default 3)")
+    p.add_argument("--seeds", type=int, default=3, help="runs per cell (default 3)")
+    p.add_argument(
+        "--first-seed", type=int, default=0,
+        help="the seeds are first-seed .. first-seed + seeds - 1 (default 0); keep the seeds "
+        "a setting was tuned on apart from the ones reported",
+    )  # fmt: skip
+    p.add_argument(
+        "--plant", choices=["paper", "bluerov2"], default="paper",
+        help="paper: config/scenarios/<field>.yaml; bluerov2: config/scenarios/bluerov2-<field>"
+        ".yaml (water-velocity currents, turbulence, the vehicle's fused sensors)",
+    )  # fmt: skip
+    p.add_argument(
+        "--legs", choices=["follow", "goal"], default="follow",
+        help="the companion flies each leg along its line (follow: navigation.legs, the "
+        "default) or each item as a goal (the paper's cost)",
+    )  # fmt: skip
+    p.add_argument("--leg-speed", type=float, default=None,
+                   help="m/s, overrides navigation.legs.speed_m_s (default 1.0: WPNAV_SPEED)")
+    p.add_argument("--lookahead", type=float, default=None,
+                   help="m, overrides navigation.legs.lookahead_m (default 0)")
+    p.add_argument("--config", default=None,
+                   help="the companion's config file (default: the built-in defaults, those of "
+                   "config/companion.yaml)")
     p.add_argument("--fields", nargs="+", default=list(FIELDS), choices=FIELDS)
     p.add_argument(
         "--models", nargs="+", default=list(MODELS),

@@ -46,3 +46,28 @@ def test_bench_hold_prints_both_rows(capsys):
         ("ardusub-poshold", "ardusub"),
     ]
     assert all(r["reached"] == 1 and r["rms_m"] is not None for r in rows)
+
+
+def test_bench_mission_on_bluerov2_prints_both_models_and_the_paired_ratio(capsys):
+    code = main(
+        ["bench-mission", "--plant", "bluerov2", "--fields", "hcurrent", "--seeds", "2",
+         "--first-seed", "900", "--models", "TFDE+D", "ardusub-auto", "--json"]
+    )  # fmt: skip
+    assert code == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["plant"] == "bluerov2" and result["first_seed"] == 900
+    assert [r["model"] for r in result["rows"]] == ["TFDE+D", "ardusub-auto"]
+    assert all(r["completed"] == 2 for r in result["rows"])
+    (cmp,) = result["comparisons"]
+    assert cmp["pairs"] == 2 and np.isfinite(cmp["ratio"])
+    lo, hi = cmp["ratio_ci"]
+    assert lo <= cmp["ratio"] <= hi
+    runs = {(r["model"], r["seed"]): r for r in result["runs"]}
+    assert len(runs[("TFDE+D", 900)]["cross_track_by_leg_m"]) == 3
+
+
+def test_path_following_holds_the_line_better_than_each_item_as_a_goal():
+    follow = mission_run("hcurrent", "TFDE+D", 901, plant="bluerov2", legs="follow")
+    goal = mission_run("hcurrent", "TFDE+D", 901, plant="bluerov2", legs="goal")
+    assert follow.completed and goal.completed
+    assert follow.cross_track_rms_m < 0.5 * goal.cross_track_rms_m

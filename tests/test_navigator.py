@@ -120,3 +120,27 @@ def test_a_new_upload_is_downloaded_again_and_stops_the_flight():
     assert nav.flying
     out = nav.on_message(MissionCurrent(0, 3, NOT_STARTED, 0), 1.0)  # 3 items now
     assert out == [MissionRequestList(1, 1, 0)] and not nav.flying
+
+
+def test_with_set_leg_each_item_is_a_leg_from_the_previous_one_and_the_end_a_goal():
+    legs, goals = [], []
+    nav = MissionNavigator(set_goal=goals.append, set_leg=lambda a, b: legs.append((a, b)))
+    nav.on_message(GpsGlobalOrigin(0, 0), 0.0)
+    nav.on_message(Heartbeat(12, 3, 0, GUIDED), 0.0)
+    nav.on_message(MissionCurrent(0, 2, NOT_STARTED, 0), 0.0)
+    nav.on_message(MissionCount(1, 191, len(ITEMS)), 0.0)
+    for item in ITEMS:
+        nav.on_message(item, 0.0)
+    nav.on_estimate(np.array([1.0, -2.0]), 0.5)  # where the vehicle is when the mission starts
+    nav.on_message(MissionCurrent(1, 2, NOT_STARTED, 0), 1.0)
+    assert legs == [((1.0, -2.0), pytest.approx((5.0, 5.0), abs=0.02))] and goals == []
+    nav.on_estimate(np.array([5.0, 5.0]), 2.0)
+    nav.on_estimate(np.array([5.0, 5.0]), 3.0)  # held 1 s: item 2 is asked for
+    nav.on_message(MissionCurrent(2, 2, NOT_STARTED, 0), 3.1)
+    (start, end) = legs[-1]
+    assert start == pytest.approx((5.0, 5.0), abs=0.02)  # from the previous item, as AC_WPNav
+    assert end == pytest.approx((-5.0, 6.0), abs=0.02)
+    assert nav.on_estimate(np.array([-5.0, 6.0]), 4.0) == [_set_mode(AUTO)]
+    nav.on_message(Heartbeat(12, 3, 0, AUTO), 4.1)
+    nav.on_message(MissionCurrent(2, 2, COMPLETE, 1), 6.0)
+    assert goals == [pytest.approx((-5.0, 6.0), abs=0.02)]  # station keeping: a goal again

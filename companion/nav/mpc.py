@@ -350,6 +350,7 @@ class MpcController:
         self._prev_plan: np.ndarray | None = None
         self._last_state0: np.ndarray | None = None
         self._last_offset: np.ndarray | None = None
+        self._last_reference: np.ndarray | None = None  # (N, 4) of the last solve, if any
         self._ub = np.array(st.input_bound)
         self._lb = -self._ub
         # The state box (4,) per component: positions from the area, velocities symmetric.
@@ -463,6 +464,7 @@ class MpcController:
         self._prev_plan = None
         self._last_state0 = None
         self._last_offset = None
+        self._last_reference = None
 
     # ------------------------------------------------------------------ solve
     def solve(
@@ -471,10 +473,16 @@ class MpcController:
         *,
         offset: np.ndarray | None = None,
         max_iter: int | None = None,
+        reference: np.ndarray | None = None,
     ) -> MpcResult:
         """Plan from ``state0`` ``(4,)`` with the optional affine term ``offset`` ``(N, 4)``.
 
         ``offset[k]`` is added to the prediction of step ``k -> k+1`` (``k = 0..N-1``).
+        ``reference`` ``(N, 4)``, when given, is the reference state of stage ``k + 1`` for this
+        solve only (a mission leg's, :func:`companion.nav.guidance.leg_reference`) in place of
+        the goal's ``(goal, 0, 0)`` at every stage: only the cost vector changes (``c_s = -2 Q
+        s_ref,k``), never the factorised matrices.  Without it the goal's cost vector is used,
+        exactly as before.
         ``max_iter`` overrides ``settings.max_iter`` for this call only (e.g. a caller running
         late can shrink the budget).  Never raises for non-finite inputs (fallback instead);
         raises ``ShapeError`` for wrong shapes and :class:`MpcNotReady` before :meth:`set_model`.
@@ -490,7 +498,7 @@ class MpcController:
         n = self.settings.horizon
         s0 = _array("state0", state0, (N_STATE,))
         off = np.zeros((n, N_STATE)) if offset is None else _array("offset", offset, (n, N_STATE))
-        self._last_state0 = self._last_offset = None
+        self._last_state0 = self._last_offset = self._last_reference = None
         if not np.isfinite(s0).all():
             return self._fallback(
                 FallbackReason.NONFINITE_STATE, NOT_RUN, 0, 0.0, None, None, t_start
@@ -499,7 +507,9 @@ class MpcController:
             return self._fallback(
                 FallbackReason.NONFINITE_OFFSET, NOT_RUN, 0, 0.0, None, None, t_start
             )
+        ref = None if reference is None else _checked("reference", reference, (n, N_STATE))
         self._last_state0, self._last_offset = s0.copy(), off.copy()
+        self._last_reference = ref
         b_vec = self._b_vec
         b_vec[:] = off.ravel()
         b_vec[:N_STATE] += self._a @ s0
@@ -510,9 +520,14 @@ class MpcController:
         if solver.settings.max_iter != iter_limit:
             solver.settings.max_iter = int(iter_limit)
         t0 = time.perf_counter()
-        if self._solver_c is self._c:
+        if ref is not None:  # a per-stage reference: its own cost vector, this solve only
+            c = self._c.copy()
+            c.reshape(n, _STAGE)[:, _S] = -2.0 * np.array(self.settings.q_diag) * ref
+            solver.update(b=b_vec, c=c)
+            self._solver_c = c
+        elif self._solver_c is self._c:
             solver.update(b=b_vec)
-        else:  # the goal changed since this solver last saw the cost vector
+        else:  # the goal changed (or a reference was used) since the solver last saw c
             solver.update(b=b_vec, c=self._c)
             self._solver_c = self._c
         status = solver.solve()
@@ -630,8 +645,10 @@ class MpcController:
         *,
         offset: np.ndarray | None = None,
         hard_state_box: bool = False,
+        reference: np.ndarray | None = None,
     ) -> DenseQP:
-        """The condensed QP for ``state0`` / ``offset`` (default: those of the last solve).
+        """The condensed QP for ``state0`` / ``offset`` / ``reference`` (default: those of the
+        last solve; the goal's reference when that solve had none).
 
         With ``hard_state_box=True`` the slacks are dropped: that is eq. 15 of the paper (over
         ``u`` only; it may be infeasible).
@@ -644,6 +661,8 @@ class MpcController:
             if self._last_state0 is None or self._last_offset is None:
                 raise MpcNotReady("no state: pass state0 or call solve() first")
             s0, off = self._last_state0, self._last_offset
+            if reference is None:
+                reference = self._last_reference
         else:
             s0 = _checked("state0", state0, (N_STATE,))
             off = (np.zeros((n, N_STATE)) if offset is None
@@ -652,7 +671,9 @@ class MpcController:
         qb = np.tile(st.q_diag, n)
         rb = np.tile(st.r_diag, n)
         free = cond.sx @ s0 + cond.sc @ off.ravel()  # predicted states with u = 0
-        err = free - np.tile(self._goal, n)  # their error from the goal
+        target = (np.tile(self._goal, n) if reference is None
+                  else _checked("reference", reference, (n, N_STATE)).ravel())  # fmt: skip
+        err = free - target  # their error from the reference
         n_u = n * N_INPUT
         n_sig = 0 if hard_state_box else n * N_STATE
         h_uu = 2.0 * (cond.su.T @ (qb[:, None] * cond.su)) + np.diag(2.0 * rb)

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.errors import ConfigError, GoalOutsideArea
+from companion.nav.guidance import LegConfig
 
 __all__ = [
     "AreaConfig",
@@ -93,10 +94,14 @@ class AreaConfig:
 
 @dataclass(frozen=True)
 class NavigationConfig:
-    """``navigation:`` in the companion's config: the operating area and the initial goal."""
+    """``navigation:`` in the companion's config: the operating area, the initial goal and how
+    mission legs are flown."""
 
     area: AreaConfig = field(default_factory=AreaConfig)
     goal: tuple[float, float] = (0.0, 0.0)
+    #: how mission legs are flown (path following, companion.nav.guidance); a goal alone is
+    #: always the paper's cost
+    legs: LegConfig = field(default_factory=LegConfig)
 
     def __post_init__(self) -> None:
         try:

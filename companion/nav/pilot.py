@@ -179,6 +179,7 @@ class Pilot:
         self._held: np.ndarray | None = None  # the open-loop draw in use (hold_steps > 1)
         self._dither: np.ndarray | None = None  # the dither in use (dither_hold_steps > 1)
         self._orbit_phase: float | None = None  # rad, drawn at the orbit's first step
+        self.leg = None  # a mission leg being followed (set_leg), else None
 
     # ------------------------------------------------------------------ public
 
@@ -207,8 +208,27 @@ class Pilot:
 
     def set_goal(self, goal_ne_m: tuple[float, float] | np.ndarray) -> None:
         """Go to ``goal_ne_m`` from the next step on: only the MPC's cost vector changes.
-        A goal outside ``navigation.area`` raises ``GoalOutsideArea`` naming it."""
+        A goal outside ``navigation.area`` raises ``GoalOutsideArea`` naming it.  Ends a leg
+        (:meth:`set_leg`): a goal alone is the paper's problem."""
         self.mpc.set_goal(np.asarray(goal_ne_m, dtype=float))
+        self.leg = None
+
+    def set_leg(
+        self,
+        start_ne_m: tuple[float, float] | np.ndarray,
+        end_ne_m: tuple[float, float] | np.ndarray,
+        speed_m_s: float | None = None,
+    ) -> None:
+        """Fly the mission leg ``start -> end`` (north, east m) at ``speed_m_s`` (default
+        ``navigation.legs.speed_m_s``): the goal is ``end``, and with ``navigation.legs.follow``
+        the MPC follows the line (:class:`companion.nav.guidance.Leg`)."""
+        from companion.nav.guidance import Leg
+
+        legs = self.config.navigation.legs
+        self.set_goal(end_ne_m)
+        if legs.follow:
+            speed = legs.speed_m_s if speed_m_s is None else speed_m_s
+            self.leg = Leg.make(start_ne_m, end_ne_m, speed, legs.lookahead_m)
 
     def step(self, observation: np.ndarray) -> tuple[np.ndarray, StepRecord]:
         """One control step for observation ``(4,)``; returns command ``(2,)`` and the record."""
@@ -289,7 +309,8 @@ class Pilot:
             phase = Phase.MPC
             offset = self._prediction_offset(estimate)
             goal = self.mpc.goal_ne_m
-            if n < ec.steps + ec.orbit_steps:
+            orbiting = n < ec.steps + ec.orbit_steps and self._orbits()
+            if orbiting:
                 if ec.orbit_lead_deg is not None:
                     point = lead_point(goal, ec.orbit_radius_m, ec.orbit_lead_deg, estimate[:2])
                 else:
@@ -304,8 +325,11 @@ class Pilot:
                     )
                 area = self.mpc.area
                 self.mpc.set_goal(np.clip(point, area.lower_ne_m, area.upper_ne_m))
+            reference = None
+            if self.leg is not None and not orbiting:  # a mission leg: its line (guidance)
+                reference = self.leg.reference(estimate[:2], self.dt_s, cfg.mpc.horizon)
             try:
-                mpc_result = self.mpc.solve(estimate, offset=offset)
+                mpc_result = self.mpc.solve(estimate, offset=offset, reference=reference)
             finally:
                 self.mpc.set_goal(goal)
             command = np.array(mpc_result.u0, dtype=float)
@@ -362,6 +386,12 @@ class Pilot:
         return command, record
 
     # ------------------------------------------------------------------ internals
+
+    def _orbits(self) -> bool:
+        """Does the exploration orbit run?  Round a goal, yes; on a mission leg only with
+        ``navigation.legs.orbit`` (else the legs' own turns are the excitation, and the
+        vehicle stays on the line the mission gives)."""
+        return self.leg is None or self.config.navigation.legs.orbit
 
     def _set_model(
         self, a: np.ndarray, b: np.ndarray, *, prepared: PreparedModel | None = None
