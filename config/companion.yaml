@@ -52,3 +52,5 @@ navigation:                 # where the vehicle may go and where it goes (local 
     follow: true            # follow the line from the previous waypoint (false: each item as a goal)
     speed_m_s: 1.0          # leg speed: ArduSub's WPNAV_SPEED default (ArduSub/Parameters.h)
     lookahead_m: 0.0        # the carrot starts this far ahead of the vehicle's projection
+    convergence_s: 1.0      # the reference approaches the line with this time constant (0: at once)
+    orbit: false            # no exploration orbit on a leg: the mission's turns excite the field

@@ -79,6 +79,7 @@ def mission_run(
     leg_speed_m_s: float | None = None,
     lookahead_m: float | None = None,
     config_path: str | None = None,
+    convergence_s: float | None = None,
 ) -> MissionResult:
     """One mission; see the module docstring.  ``legs`` ``follow`` flies each leg with the
     companion's path following (``navigation.legs``, :mod:`companion.nav.guidance`), ``goal``
@@ -125,6 +126,8 @@ def mission_run(
             over["speed_m_s"] = leg_speed_m_s
         if lookahead_m is not None:
             over["lookahead_m"] = lookahead_m
+        if convergence_s is not None:
+            over["convergence_s"] = convergence_s
         nav = config.navigation
         config = config.replace(
             navigation=dataclasses.replace(nav, legs=dataclasses.replace(nav.legs, **over))
@@ -235,6 +238,7 @@ def run_bench_mission(
     leg_speed_m_s: float | None = None,
     lookahead_m: float | None = None,
     config_path: str | None = None,
+    convergence_s: float | None = None,
 ) -> dict[str, Any]:
     t0 = time.perf_counter()
     rows = []
@@ -246,7 +250,7 @@ def run_bench_mission(
                 mission_run(
                     field, model, s, autopilot=autopilot, observation=observation, plant=plant,
                     legs=legs, leg_speed_m_s=leg_speed_m_s, lookahead_m=lookahead_m,
-                    config_path=config_path,
+                    config_path=config_path, convergence_s=convergence_s,
                 )
                 for s in seed_list
             ]  # fmt: skip
@@ -286,6 +290,7 @@ def run_bench_mission(
         "legs": legs,
         "leg_speed_m_s": leg_speed_m_s,
         "lookahead_m": lookahead_m,
+        "convergence_s": convergence_s,
         "config": config_path,
         "observation": observation,
         "mission": [list(w) for w in DEFAULT_MISSION],
@@ -349,6 +354,7 @@ def _bench_mission(args: argparse.Namespace) -> int:
         leg_speed_m_s=args.leg_speed,
         lookahead_m=args.lookahead,
         config_path=args.config,
+        convergence_s=args.convergence,
     )
     print(json.dumps(result) if args.json else format_table(result))
     return 0
@@ -380,6 +386,8 @@ def register(sub: Any, handlers: dict) -> None:
                    help="m/s, overrides navigation.legs.speed_m_s (default 1.0: WPNAV_SPEED)")
     p.add_argument("--lookahead", type=float, default=None,
                    help="m, overrides navigation.legs.lookahead_m (default 0)")
+    p.add_argument("--convergence", type=float, default=None,
+                   help="s, overrides navigation.legs.convergence_s")
     p.add_argument("--config", default=None,
                    help="the companion's config file (default: the built-in defaults, those of "
                    "config/companion.yaml)")

@@ -57,18 +57,24 @@ class LegConfig:
     ``follow``: follow the line from the previous waypoint (True), or go to each waypoint as a
     goal, the paper's cost (False).  ``speed_m_s``: the leg speed when the mission gives none
     (ArduSub's WPNAV_SPEED by default).  ``lookahead_m``: how far ahead of the vehicle's
-    projection on the leg the carrot starts (0: at the projection)."""
+    projection on the leg the carrot starts (0: at the projection).  ``convergence_s``: the
+    time constant of the reference's approach to the line (:func:`leg_reference`; 0: on the
+    line at every stage).  ``orbit``: run the exploration orbit (round the first item) on a
+    leg too; by default a leg is flown from its first MPC step, the mission's turns being the
+    excitation."""
 
     follow: bool = True
     speed_m_s: float = WPNAV_SPEED_M_S
     lookahead_m: float = 0.0
+    #: tuned on bench-mission seeds 100-102 (docs/missions.md), never on the reported seeds
+    convergence_s: float = 1.0
     orbit: bool = False
 
     def __post_init__(self) -> None:
         for name in ("follow", "orbit"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name}: expected true or false, got {getattr(self, name)!r}")
-        for name, low in (("speed_m_s", 0.0), ("lookahead_m", None)):
+        for name, low in (("speed_m_s", 0.0), ("lookahead_m", None), ("convergence_s", None)):
             value = getattr(self, name)
             try:
                 num = float(value)
@@ -123,11 +129,16 @@ def leg_reference(
     dt_s: float,
     horizon: int,
     lookahead_m: float = 0.0,
+    convergence_s: float = 0.0,
 ) -> np.ndarray:
     """The MPC's reference ``(horizon, 4)`` (north m, east m, vn m/s, ve m/s) for stages
     ``k = 1..horizon`` on the leg ``start (2,) -> end (2,)`` seen from ``position (2,)``: the
-    carrot of the module docstring.  A zero-length leg gives ``(end, 0, 0)`` at every stage,
-    the paper's goal reference."""
+    carrot of the module docstring.  With ``convergence_s > 0`` the reference does not sit on
+    the line at once: its cross-track offset starts at the vehicle's, ``e_0``, and decays as
+    ``e_0 exp(-k dt_s / convergence_s)`` (and its velocity has the matching cross-track part),
+    the role the lookahead distance plays in line-of-sight guidance (approach the line at a
+    rate proportional to the error); 0 asks for the line at every stage.  A zero-length leg
+    gives ``(end, 0, 0)`` at every stage, the paper's goal reference."""
     if not (math.isfinite(speed_m_s) and speed_m_s > 0):
         raise ConfigError(f"leg_reference: speed_m_s must be positive, got {speed_m_s!r}")
     if not (math.isfinite(dt_s) and dt_s > 0):
@@ -136,6 +147,8 @@ def leg_reference(
         raise ConfigError(f"leg_reference: horizon must be a positive integer, got {horizon!r}")
     if not (math.isfinite(lookahead_m) and lookahead_m >= 0):
         raise ConfigError(f"leg_reference: lookahead_m must be >= 0, got {lookahead_m!r}")
+    if not (math.isfinite(convergence_s) and convergence_s >= 0):
+        raise ConfigError(f"leg_reference: convergence_s must be >= 0, got {convergence_s!r}")
     a, t, length = _leg(start_ne_m, end_ne_m)
     s0 = along_track_m(position_ne_m, start_ne_m, end_ne_m)
     k = np.arange(0, int(horizon) + 1, dtype=float)
@@ -143,6 +156,12 @@ def leg_reference(
     ref = np.empty((int(horizon), N_STATE))
     ref[:, :2] = a + s[1:, None] * t
     ref[:, 2:] = (np.diff(s) / dt_s)[:, None] * t
+    if convergence_s > 0 and length > 0:
+        normal = np.array([-t[1], t[0]])  # (2,) to the left of the leg
+        e0 = float((_vec2("position_ne_m", position_ne_m) - a) @ normal)  # signed, m
+        e = e0 * np.exp(-k * dt_s / convergence_s)  # (horizon + 1,) m
+        ref[:, :2] += e[1:, None] * normal
+        ref[:, 2:] += (np.diff(e) / dt_s)[:, None] * normal
     return ref
 
 
@@ -155,16 +174,24 @@ class Leg:
     end_ne_m: tuple[float, float]
     speed_m_s: float
     lookahead_m: float = 0.0
+    convergence_s: float = 0.0
 
     @classmethod
     def make(
-        cls, start_ne_m: object, end_ne_m: object, speed_m_s: float, lookahead_m: float = 0.0
+        cls,
+        start_ne_m: object,
+        end_ne_m: object,
+        speed_m_s: float,
+        lookahead_m: float = 0.0,
+        convergence_s: float = 0.0,
     ) -> Leg:
         a, b = _vec2("start_ne_m", start_ne_m), _vec2("end_ne_m", end_ne_m)
-        LegConfig(speed_m_s=speed_m_s, lookahead_m=lookahead_m)  # the same checks
+        checked = LegConfig(
+            speed_m_s=speed_m_s, lookahead_m=lookahead_m, convergence_s=convergence_s
+        )  # the same checks
         return cls(
             (float(a[0]), float(a[1])), (float(b[0]), float(b[1])),
-            float(speed_m_s), float(lookahead_m),
+            checked.speed_m_s, checked.lookahead_m, checked.convergence_s,
         )  # fmt: skip
 
     def reference(self, position_ne_m: np.ndarray, dt_s: float, horizon: int) -> np.ndarray:
@@ -172,4 +199,5 @@ class Leg:
         return leg_reference(
             position_ne_m, np.array(self.start_ne_m), np.array(self.end_ne_m),
             speed_m_s=self.speed_m_s, dt_s=dt_s, horizon=horizon, lookahead_m=self.lookahead_m,
+            convergence_s=self.convergence_s,
         )  # fmt: skip

@@ -228,7 +228,7 @@ class Pilot:
         self.set_goal(end_ne_m)
         if legs.follow:
             speed = legs.speed_m_s if speed_m_s is None else speed_m_s
-            self.leg = Leg.make(start_ne_m, end_ne_m, speed, legs.lookahead_m)
+            self.leg = Leg.make(start_ne_m, end_ne_m, speed, legs.lookahead_m, legs.convergence_s)
 
     def step(self, observation: np.ndarray) -> tuple[np.ndarray, StepRecord]:
         """One control step for observation ``(4,)``; returns command ``(2,)`` and the record."""

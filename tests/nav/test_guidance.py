@@ -64,6 +64,23 @@ def test_leg_reference_lookahead_and_oblique_leg():
     np.testing.assert_allclose(ref_nev[:, 2:], np.tile([0.6, 0.8], (3, 1)))
 
 
+def test_leg_reference_with_convergence_approaches_the_line_exponentially():
+    # 1 m north of a leg due east (the leg's left is north... here the normal is (-t_e, t_n))
+    ref_nev = leg_reference(
+        np.array([1.0, 3.0]), A, B, speed_m_s=0.5, dt_s=0.1, horizon=20, convergence_s=1.0
+    )
+    k = np.arange(1, 21)
+    offset_m = ref_nev[:, 0]  # the cross-track part is north for this leg
+    np.testing.assert_allclose(offset_m, np.exp(-0.1 * k / 1.0))
+    np.testing.assert_allclose(np.diff(np.r_[1.0, offset_m]) / 0.1, ref_nev[:, 2], atol=1e-12)
+    np.testing.assert_allclose(ref_nev[:, 1], 3.0 + 0.05 * k)  # along-track as without it
+    np.testing.assert_allclose(ref_nev[:, 3], 0.5)
+    on_line = leg_reference(
+        np.array([0.0, 3.0]), A, B, speed_m_s=0.5, dt_s=0.1, horizon=20, convergence_s=1.0
+    )
+    np.testing.assert_allclose(on_line[:, 0], 0.0, atol=1e-15)  # on the line: nothing changes
+
+
 def test_zero_length_leg_is_the_goal_reference():
     ref_nev = leg_reference(np.array([1.0, 1.0]), B, B, speed_m_s=1.0, dt_s=0.1, horizon=4)
     np.testing.assert_allclose(ref_nev, np.tile([0.0, 10.0, 0.0, 0.0], (4, 1)))
@@ -78,6 +95,7 @@ def test_zero_length_leg_is_the_goal_reference():
         ({"horizon": 0}, "horizon"),
         ({"horizon": 2.5}, "horizon"),
         ({"lookahead_m": -1.0}, "lookahead_m"),
+        ({"convergence_s": -1.0}, "convergence_s"),
     ],
 )
 def test_leg_reference_rejects_bad_arguments_by_name(kwargs, needle):
@@ -100,6 +118,8 @@ def test_bad_points_are_shape_errors_naming_them():
         ({"speed_m_s": -1.0}, "speed_m_s"),
         ({"speed_m_s": "fast"}, "speed_m_s"),
         ({"lookahead_m": -0.5}, "lookahead_m"),
+        ({"convergence_s": float("inf")}, "convergence_s"),
+        ({"orbit": 1}, "orbit"),
     ],
 )
 def test_leg_config_rejects_bad_values_by_name(kwargs, needle):
