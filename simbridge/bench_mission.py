@@ -5,11 +5,14 @@ model and each seed, the vehicle flies the mission's waypoints in order (default
 three waypoints of ``config/missions/three-waypoints.txt``, north/east in metres, each with its
 acceptance radius and hold time):
 
-* a companion model (default TFDE+D): the Pilot's goal is the current item; inside the item's
-  acceptance radius for its hold time the item is reached and the goal moves on (what the
-  companion's mission navigator does over MAVLink, ``companion/navigator.py``; the last item is
-  held by the Pilot here, where over MAVLink ArduSub's AUTO holds it to complete the mission).
-  Its inputs go through ArduSub's GUIDED as velocity setpoints (``--autopilot ardusub``, the
+* a companion model (default TFDE+D): the Pilot flies the leg to the current item
+  (``Pilot.set_leg`` from the previous item, or from the start: with ``--legs follow``, the
+  default, along the leg's line at ``navigation.legs.speed_m_s``, :mod:`companion.nav.guidance`;
+  with ``--legs goal`` the item is a goal, the paper's cost); inside the item's acceptance
+  radius for its hold time the item is reached and the leg moves on (what the companion's
+  mission navigator does over MAVLink, ``companion/navigator.py``; the last item is held by
+  the Pilot here, where over MAVLink ArduSub's AUTO holds it to complete the mission).  Its
+  inputs go through ArduSub's GUIDED as velocity setpoints (``--autopilot ardusub``, the
   default) or to the paper's vehicle (``ideal``);
 * ``ardusub-auto``: the vehicle's own AUTO (:class:`simbridge.sim.profiles.ArduSubProfile`):
   each leg by its waypoint navigator, reached when the navigator's target has finished the leg
@@ -18,8 +21,16 @@ acceptance radius and hold time):
 Figures per run: completed (all items within ``max_steps``), the time to complete, the
 cross-track error (the distance from the straight leg being flown, from the start or the
 previous waypoint to the current one) as an RMS over every step of the mission, and the mean
-speed (path length over time).  Each row is the median over the seeds.  In-process, no MAVLink,
-the same Pilot, profiles and physics as ``simbridge episode``.
+speed (path length over time).  Each row is the median over the seeds (and the means, which
+the ratio uses).  ``comparisons``: the companion's cross-track RMS over ardusub-auto's, the
+ratio of the means over the seeds, with a 95 % paired bootstrap interval (seeds resampled
+jointly, :mod:`simbridge.experiments.intervals`), per field and pooled over the spatially
+varying currents (swirl, H. and V. current).  ``--plant bluerov2`` flies the BlueROV2 scenarios
+(``config/scenarios/bluerov2-<field>.yaml``: water-velocity currents with turbulence; partial
+observation = the vehicle's fused DVL and position fix, what ArduSub's own controllers see
+too).  ``--first-seed`` moves the seeds, so that the seeds a setting was tuned on are never the
+ones reported (docs/missions.md lists both).  In-process, no MAVLink, the same Pilot, profiles
+and physics as ``simbridge episode``.
 """
 
 from __future__ import annotations
