@@ -42,6 +42,7 @@ from companion.nav.config import (
     StateEstimatorKind,
 )
 from companion.nav.disturbance import DisturbanceEstimate, FamilyFit
+from companion.nav.guidance import Leg
 from companion.nav.identification import LeastSquaresResult, SampleWindow
 from companion.nav.kalman import KalmanFilter
 from companion.nav.kernels import KernelGate
@@ -179,7 +180,7 @@ class Pilot:
         self._held: np.ndarray | None = None  # the open-loop draw in use (hold_steps > 1)
         self._dither: np.ndarray | None = None  # the dither in use (dither_hold_steps > 1)
         self._orbit_phase: float | None = None  # rad, drawn at the orbit's first step
-        self.leg = None  # a mission leg being followed (set_leg), else None
+        self.leg: Leg | None = None  # a mission leg being followed (set_leg), else None
 
     # ------------------------------------------------------------------ public
 
@@ -222,8 +223,6 @@ class Pilot:
         """Fly the mission leg ``start -> end`` (north, east m) at ``speed_m_s`` (default
         ``navigation.legs.speed_m_s``): the goal is ``end``, and with ``navigation.legs.follow``
         the MPC follows the line (:class:`companion.nav.guidance.Leg`)."""
-        from companion.nav.guidance import Leg
-
         legs = self.config.navigation.legs
         self.set_goal(end_ne_m)
         if legs.follow:
