@@ -46,6 +46,7 @@ from companion.nav.config import (
     StateEstimatorKind,
 )
 from companion.nav.disturbance import DisturbanceEstimate, FamilyFit
+from companion.nav.guidance import Leg
 from companion.nav.identification import LeastSquaresResult, SampleWindow
 from companion.nav.kalman import KalmanFilter
 from companion.nav.kernels import KernelGate
@@ -203,6 +204,7 @@ class Pilot:
         #: every new goal the identification is not confident at: ExplorationConfig)
         self._orbit_start = config.exploration.steps
         self.new_goal_orbits = 0  # orbits started at a new goal
+        self.leg: Leg | None = None  # a mission leg being followed (set_leg), else None
 
     # ------------------------------------------------------------------ public
 
@@ -233,12 +235,35 @@ class Pilot:
         """Go to ``goal_ne_m`` from the next step on: the MPC's cost vector changes, and, once
         past the first exploration, the Pilot orbits the new goal for ``orbit_steps`` if
         ``exploration.at_new_goal`` says so (:meth:`identification_confident`).  A goal
-        outside ``navigation.area`` raises ``GoalOutsideArea`` naming it."""
-        goal = np.asarray(goal_ne_m, dtype=float)
+        outside ``navigation.area`` raises ``GoalOutsideArea`` naming it.  Ends a leg
+        (:meth:`set_leg`): a goal alone is the paper's problem."""
+        self._go_to(np.asarray(goal_ne_m, dtype=float), None)
+
+    def set_leg(
+        self,
+        start_ne_m: tuple[float, float] | np.ndarray,
+        end_ne_m: tuple[float, float] | np.ndarray,
+        speed_m_s: float | None = None,
+    ) -> None:
+        """Fly the mission leg ``start -> end`` (north, east m) at ``speed_m_s`` (default
+        ``navigation.legs.speed_m_s``): the goal is ``end``, and with ``navigation.legs.follow``
+        the MPC follows the line (:class:`companion.nav.guidance.Leg`).  A new leg is a new
+        goal for the exploration too, but it orbits only with ``navigation.legs.orbit``."""
+        legs = self.config.navigation.legs
+        leg = None
+        if legs.follow:
+            speed = legs.speed_m_s if speed_m_s is None else speed_m_s
+            leg = Leg.make(start_ne_m, end_ne_m, speed, legs.lookahead_m, legs.convergence_s)
+        self._go_to(np.asarray(end_ne_m, dtype=float), leg)
+
+    def _go_to(self, goal: np.ndarray, leg: Leg | None) -> None:
+        """The goal (and leg) from the next step on; a new goal past the first exploration is
+        orbited when ``exploration.at_new_goal`` asks and an orbit may run (:meth:`_orbits`)."""
         new = not np.array_equal(goal, self.mpc.goal_ne_m)
         self.mpc.set_goal(goal)
+        self.leg = leg
         ec = self.config.exploration
-        if not new or ec.orbit_steps == 0 or self.n <= ec.steps:
+        if not new or ec.orbit_steps == 0 or self.n <= ec.steps or not self._orbits():
             return  # the first orbit has not started yet: it goes round this goal
         if not self.config.model.estimates_transition:
             return  # nothing is identified: nothing to explore for
@@ -341,7 +366,10 @@ class Pilot:
             phase = Phase.MPC
             offset = self._prediction_offset(estimate)
             goal = self.mpc.goal_ne_m
-            if self._orbit_start <= n < self._orbit_start + ec.orbit_steps:
+            orbiting = (
+                self._orbit_start <= n < self._orbit_start + ec.orbit_steps and self._orbits()
+            )
+            if orbiting:
                 if ec.orbit_lead_deg is not None:
                     point = lead_point(goal, ec.orbit_radius_m, ec.orbit_lead_deg, estimate[:2])
                 else:
@@ -356,8 +384,11 @@ class Pilot:
                     )
                 area = self.mpc.area
                 self.mpc.set_goal(np.clip(point, area.lower_ne_m, area.upper_ne_m))
+            reference = None
+            if self.leg is not None and not orbiting:  # a mission leg: its line (guidance)
+                reference = self.leg.reference(estimate[:2], self.dt_s, cfg.mpc.horizon)
             try:
-                mpc_result = self.mpc.solve(estimate, offset=offset)
+                mpc_result = self.mpc.solve(estimate, offset=offset, reference=reference)
             finally:
                 self.mpc.set_goal(goal)
             command = np.array(mpc_result.u0, dtype=float)
@@ -414,6 +445,12 @@ class Pilot:
         return command, record
 
     # ------------------------------------------------------------------ internals
+
+    def _orbits(self) -> bool:
+        """Does the exploration orbit run?  Round a goal, yes; on a mission leg only with
+        ``navigation.legs.orbit`` (else the legs' own turns are the excitation, and the
+        vehicle stays on the line the mission gives)."""
+        return self.leg is None or self.config.navigation.legs.orbit
 
     def _set_model(
         self, a: np.ndarray, b: np.ndarray, *, prepared: PreparedModel | None = None
