@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -191,6 +192,7 @@ def run_bench_hold(
 ) -> dict[str, Any]:
     t0 = time.perf_counter()
     rows = []
+    all_runs: dict[tuple[str, str, str], list[HoldResult]] = {}
     for field in fields:
         for obs in observations:
             for model in models:
@@ -202,6 +204,7 @@ def run_bench_hold(
                     )
                     for seed in range(seeds)
                 ]  # fmt: skip
+                all_runs[(field, obs, model)] = runs
                 rows.append(
                     {
                         "field": field,
@@ -224,7 +227,59 @@ def run_bench_hold(
         "window_s": window_s,
         "wall_s": time.perf_counter() - t0,
         "rows": rows,
+        "comparisons": hold_comparisons(all_runs),
     }
+
+
+#: the fields whose current varies in space
+VARYING = ("swirl", "hcurrent", "vcurrent")
+
+
+def rms_ratio(baseline: list[HoldResult], candidate: list[HoldResult]) -> dict[str, Any]:
+    """The candidate's RMS hold error over the baseline's, paired by (field, seed): the ratio
+    of the means, with the 95 % paired bootstrap interval of
+    :func:`simbridge.experiments.intervals.bootstrap_gain` (the gain there is
+    ``100 (1 - ratio)``; a run that did not reach counts as not reached on its side)."""
+    from simbridge.experiments.intervals import bootstrap_gain
+
+    def rows(results: list[HoldResult]) -> list[dict[str, Any]]:
+        return [
+            {"index": FIELDS.index(r.field) * 1_000_000 + r.seed,
+             "reached": r.reached and r.rms_m is not None,
+             "rms": math.nan if r.rms_m is None else r.rms_m}
+            for r in results
+        ]  # fmt: skip
+
+    g = bootstrap_gain(rows(baseline), rows(candidate), "rms", population="all")
+    pairs = {(r.field, r.seed) for r in baseline} & {(r.field, r.seed) for r in candidate}
+    return {
+        "pairs": len(pairs),
+        "ratio": 1.0 - g.gain / 100.0,
+        "ratio_ci": [1.0 - g.hi / 100.0, 1.0 - g.lo / 100.0],
+    }
+
+
+def hold_comparisons(runs: dict[tuple[str, str, str], list[HoldResult]]) -> list[dict[str, Any]]:
+    """Every companion model against ``ardusub-poshold`` (when both ran), per field and
+    observation, and pooled over the spatially varying fields (:data:`VARYING`)."""
+    out = []
+    base = VEHICLE_MODELS[0]
+    keys = sorted({(f, o) for f, o, m in runs if m == base})
+    models = sorted({m for _f, _o, m in runs if m != base})
+    for obs in sorted({o for _f, o in keys}):
+        for model in models:
+            groups = [(f, [f]) for f, o in keys if o == obs]
+            varying = [f for f in VARYING if (f, obs) in keys]
+            if len(varying) > 1:
+                groups.append(("+".join(varying), varying))
+            for name, fields in groups:
+                if not all((f, obs, model) in runs for f in fields):
+                    continue
+                baseline = [r for f in fields for r in runs[(f, obs, base)]]
+                candidate = [r for f in fields for r in runs[(f, obs, model)]]
+                out.append({"fields": name, "observation": obs, "model": model,
+                            **rms_ratio(baseline, candidate)})  # fmt: skip
+    return out
 
 
 def _mm(value: float | None) -> str:
@@ -248,6 +303,21 @@ def format_table(result: dict[str, Any]) -> str:
             f"{_mm(r['rms_m'])} | {_mm(r['max_m'])} | {_mm(r['offset_m'])} | "
             f"{_mm(r['worst_max_m'])} |"
         )
+    if result.get("comparisons"):
+        lines += [
+            "",
+            "RMS hold error, companion / ardusub-poshold: ratio of the means over the seeds, "
+            "95 % paired bootstrap interval",
+            "",
+            "| fields | observation | model | pairs | ratio | 95 % interval |",
+            "|---|---|---|---|---|---|",
+        ]
+        for c in result["comparisons"]:
+            lo, hi = c["ratio_ci"]
+            lines.append(
+                f"| {c['fields']} | {c['observation']} | {c['model']} | {c['pairs']} | "
+                f"{c['ratio']:.2f} | [{lo:.2f}, {hi:.2f}] |"
+            )
     lines.append("")
     lines.append(f"wall {result['wall_s']:.0f} s")
     return "\n".join(lines)

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from simbridge.bench_hold import hold_run
+from simbridge.bench_hold import HoldResult, hold_comparisons, hold_run
 from simbridge.bench_mission import cross_track_m, mission_run
 from simbridge.cli import main
 
@@ -71,3 +71,26 @@ def test_path_following_holds_the_line_better_than_each_item_as_a_goal():
     goal = mission_run("hcurrent", "TFDE+D", 901, plant="bluerov2", legs="goal")
     assert follow.completed and goal.completed
     assert follow.cross_track_rms_m < 0.5 * goal.cross_track_rms_m
+
+
+def _hold(field: str, model: str, seed: int, rms: float | None) -> HoldResult:
+    return HoldResult(field, model, "partial", seed, rms is not None, 10 if rms else None,
+                      rms, rms, rms)  # fmt: skip
+
+
+def test_hold_comparisons_pair_by_field_and_seed_and_pool_the_varying_fields():
+    runs = {}
+    for field, (ours, theirs) in {"swirl": (0.1, 0.4), "hcurrent": (0.2, 0.4),
+                                  "constant": (0.3, 0.3)}.items():  # fmt: skip
+        runs[(field, "partial", "TFDE+D")] = [_hold(field, "TFDE+D", s, ours) for s in range(4)]
+        runs[(field, "partial", "ardusub-poshold")] = [
+            _hold(field, "ardusub-poshold", s, theirs) for s in range(4)
+        ]
+    out = {c["fields"]: c for c in hold_comparisons(runs)}
+    assert set(out) == {"swirl", "hcurrent", "constant", "swirl+hcurrent"}
+    assert out["swirl"]["ratio"] == pytest.approx(0.25)
+    assert out["constant"]["ratio"] == pytest.approx(1.0)
+    assert out["swirl+hcurrent"]["ratio"] == pytest.approx(0.3 / 0.8)
+    assert out["swirl+hcurrent"]["pairs"] == 8
+    lo, hi = out["swirl+hcurrent"]["ratio_ci"]
+    assert lo <= out["swirl+hcurrent"]["ratio"] <= hi
