@@ -142,6 +142,11 @@ class TrajectoryOptions:
     #: LR (2 Δ log-likelihood) an extra kinematic parameter (a diagonal's second friction and
     #: gain, a lag) must buy to be used: the order-selection criterion.
     structure_penalty: float = 12.0
+    #: With no field selected, the kinematics are those of the likeliest plausible family
+    #: when its statistic is at least this (else "none"'s): a field below the threshold can
+    #: still explain the window better than "none", whose kinematics absorb it.  0: always
+    #: the likeliest ("none" counts 0); the selected family's only: a value above any statistic.
+    kinematics_lr: float = 0.0
     noise_model: NoiseModel = NoiseModel.AR2
     #: LR a three-parameter family needs beyond the constant field to replace it.
     simpler_margin: float = 4.0
@@ -190,7 +195,13 @@ class TrajectoryOptions:
                 f"families: expected distinct names among "
                 f"{[f.value for f in FDE_FAMILIES]}, got {[f.value for f in fams]}"
             )
-        for name in ("threshold", "simpler_margin", "min_gain_t", "structure_penalty"):
+        for name in (
+            "threshold",
+            "simpler_margin",
+            "min_gain_t",
+            "structure_penalty",
+            "kinematics_lr",
+        ):
             if not (getattr(self, name) >= 0 and math.isfinite(getattr(self, name))):
                 raise ConfigError(f"{name}: expected a number >= 0, got {getattr(self, name)}")
         for name in (
@@ -760,12 +771,15 @@ def fit_trajectory(
     scored = _score(fits, segments, kinematics, dt_s, n_obs, floor, opts)
     selected = select_family(scored, opts)
     # The kinematics: the selected field's; with no field selected, those of the likeliest
-    # plausible family (statistic above none's 0).  A field too uncertain to be used is still
-    # the better account of the window, and "none"'s kinematics absorb it (T pays every step).
+    # plausible field when its statistic reaches ``kinematics_lr``.  A field too uncertain to
+    # be used can still be the better account of the window, and "none"'s kinematics absorb it
+    # (T pays every step).
     source = selected
     if selected.kind is K.NONE:
-        source = max((f for f in scored if f.kind is K.NONE or f.plausible),
-                     key=lambda f: f.statistic)  # fmt: skip
+        likeliest = max((f for f in scored if f.kind is K.NONE or f.plausible),
+                        key=lambda f: f.statistic)  # fmt: skip
+        if likeliest.statistic >= opts.kinematics_lr:
+            source = likeliest
     sel_problem = _Problem(segments, source.kind, kinematics, dt_s)
     gain_t = sel_problem.gain_t_statistics(np.asarray(source.eta))
     if not np.all(gain_t >= opts.min_gain_t):
