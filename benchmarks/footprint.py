@@ -3,9 +3,11 @@
     python benchmarks/footprint.py                    # 60 s, TFDE (the defaults), logging on
     python benchmarks/footprint.py --duration 600 --json
 
-Starts ``simbridge run`` (real time, 10 Hz, the embedded default scenario, ``--until never``)
-and, once the vehicle streams, ``companion --udp`` as real processes on loopback, the way the
-README's two-terminal SITL loop runs them.  The script is a third MAVLink endpoint (a second
+Starts ``simbridge run`` (real time, 10 Hz, the embedded default scenario, ``--until never``,
+``--autopilot ideal`` by default: the ideal vehicle echoes every accepted setpoint, ArduSub's
+does not, and the companion's work per step is the same) and, once the vehicle streams,
+``companion --udp`` as real processes on loopback, the way the README's two-terminal SITL loop
+runs them.  The script is a third MAVLink endpoint (a second
 ``--out`` of the vehicle): it sees the vehicle's echo of each accepted setpoint
 (POSITION_TARGET_LOCAL_NED), so it times the companion from its ``exec`` to the first setpoint
 the vehicle accepted.  Every ``--sample-s`` it reads from /proc, for the companion, its log
@@ -103,7 +105,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     ]  # fmt: skip
     vcmd = [
         sys.executable, "-m", "simbridge.cli", "run", "--scenario", args.scenario,
-        "--seed", str(args.seed), "--until", "never",
+        "--seed", str(args.seed), "--until", "never", "--autopilot", args.autopilot,
         "--out", f"udpout:127.0.0.1:{port}", "--out", f"udpout:127.0.0.1:{watch_port}",
         *vlog, "--summary-json", str(vjson),
     ]  # fmt: skip
@@ -241,6 +243,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sample-s", type=float, default=1.0, help="seconds between samples")
     p.add_argument("--scenario", default="default")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--autopilot",
+        choices=("ideal", "ardusub"),
+        default="ideal",
+        help="the vehicle (default ideal: it echoes the setpoints this script times; with "
+        "ardusub no first setpoint is seen)",
+    )
     p.add_argument("--config", default=None, help="companion YAML")
     p.add_argument("--no-log", action="store_true", help="companion without its MCAP log")
     p.add_argument("--vehicle-log", action="store_true", help="the vehicle's truth log too")

@@ -51,6 +51,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-dir", default="logs", help="where the MCAP log goes (default logs/)")
     p.add_argument("--no-log", action="store_true", help="do not write an MCAP log")
     p.add_argument(
+        "--log-writer",
+        choices=["thread", "process"],
+        default="thread",
+        help="where the MCAP log is encoded and written: a thread of the companion (default; "
+        "about 35 MB and a pickle per step less than a child process) or a child process "
+        "(its JSON building then holds another interpreter's GIL)",
+    )
+    p.add_argument(
         "--signing-key",
         metavar="FILE",
         default=None,
@@ -141,14 +149,21 @@ LOCKSTEP_LOG_WAIT_S = 10.0
 
 
 def _recorder(
-    path: Path | None, *, metadata: dict[str, str], attachments: dict[str, bytes], lockstep: bool
+    path: Path | None,
+    *,
+    metadata: dict[str, str],
+    attachments: dict[str, bytes],
+    lockstep: bool,
+    writer: str = "thread",
 ) -> Any:
     if path is None:
         return None
     from companion.log.recorder import McapRecorder
 
     wait = LOCKSTEP_LOG_WAIT_S if lockstep else 0.0
-    return McapRecorder(path, metadata=metadata, attachments=attachments, full_wait_s=wait)
+    return McapRecorder(
+        path, metadata=metadata, attachments=attachments, full_wait_s=wait, writer=writer
+    )
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -213,7 +228,11 @@ def _run(args: argparse.Namespace) -> int:
     }
     attachments = {"companion.yaml": Path(args.config).read_bytes()} if args.config else {}
     recorder = _recorder(
-        log_path, metadata=metadata, attachments=attachments, lockstep=args.lockstep
+        log_path,
+        metadata=metadata,
+        attachments=attachments,
+        lockstep=args.lockstep,
+        writer=args.log_writer,
     )
     from companion.navigator import MissionNavigator
 

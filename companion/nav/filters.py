@@ -662,6 +662,34 @@ def is_warm() -> bool:
     return _warm
 
 
+def droppable_mappings(smaps: str, name: str) -> list[tuple[int, int, int]]:
+    """``(start, end, resident kB)`` of the mappings of the file ``name`` in ``smaps`` (the
+    text of /proc/PID/smaps) that ``madvise(MADV_DONTNEED)`` may drop without losing data: not
+    writable and with no anonymous page (no copy-on-write copy, such as relocated data: those
+    exist nowhere else).  A page of the file that the page cache holds dirty (the library was
+    written minutes ago: a fresh install, before the kernel's writeback) is the file's own
+    content and counts in ``Private_Dirty``, not in ``Anonymous``; dropping it is safe."""
+    out: list[tuple[int, int, int]] = []
+    current: tuple[int, int, int] | None = None  # start, end, resident kB
+    for line in smaps.splitlines():
+        parts = line.split()
+        if not parts:
+            continue
+        if "-" in parts[0] and not parts[0].endswith(":"):
+            current = None
+            path = parts[5] if len(parts) > 5 else ""
+            if name in path and "w" not in parts[1]:
+                start, end = (int(x, 16) for x in parts[0].split("-"))
+                current = (start, end, 0)
+        elif current is not None and parts[0] == "Rss:":
+            current = (current[0], current[1], int(parts[1]))
+        elif current is not None and parts[0] == "Anonymous:":
+            if int(parts[1]) == 0:
+                out.append(current)
+            current = None
+    return out
+
+
 def release_compiler_pages() -> float:
     """Drop this process's resident pages of LLVM's code once the kernels are loaded; returns
     the MB released (0 where it cannot: not Linux, no llvmlite mapping).
@@ -670,10 +698,11 @@ def release_compiler_pages() -> float:
     ``libllvmlite.so`` is some 69 MB resident after a load (of the companion's 178 MB), touched
     by the JIT's initialisation and the linking of the cached code, then never again unless
     numba compiles a new signature.  ``madvise(MADV_DONTNEED)`` on its mappings that are not
-    writable and hold no dirty page (its code and read-only data, as /proc/self/smaps reports
-    them) gives those pages back; should LLVM run again they fault back in from the file,
-    with the same contents, so nothing can break, it is only slower the first time.  The
-    relocated read-only data (dirty) and the writable data are left alone."""
+    writable and hold no anonymous page (its code and read-only data: see
+    :func:`droppable_mappings`) gives those pages back; should LLVM run again they fault back
+    in from the file, with the same contents, so nothing can break, it is only slower the first
+    time.  The relocated read-only data (copied on write) and the writable data are left
+    alone."""
     try:
         import ctypes
 
@@ -681,30 +710,12 @@ def release_compiler_pages() -> float:
         madvise = libc.madvise
         madvise.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
         with open("/proc/self/smaps", encoding="ascii", errors="replace") as f:
-            lines = f.read().splitlines()
+            smaps = f.read()
     except (OSError, AttributeError):
         return 0.0
     madv_dontneed = 4
     released_kb = 0
-    current: tuple[int, int, int] | None = None  # start, end, resident kB
-    candidates: list[tuple[int, int, int]] = []
-    for line in lines:
-        parts = line.split()
-        if not parts:
-            continue
-        if "-" in parts[0] and not parts[0].endswith(":"):
-            current = None
-            path = parts[5] if len(parts) > 5 else ""
-            if "libllvmlite" in path and "w" not in parts[1]:
-                start, end = (int(x, 16) for x in parts[0].split("-"))
-                current = (start, end, 0)
-        elif current is not None and parts[0] == "Rss:":
-            current = (current[0], current[1], int(parts[1]))
-        elif current is not None and parts[0] == "Private_Dirty:":
-            if int(parts[1]) == 0:
-                candidates.append(current)
-            current = None
-    for start, end, rss_kb in candidates:
+    for start, end, rss_kb in droppable_mappings(smaps, "libllvmlite"):
         if madvise(start, end - start, madv_dontneed) == 0:
             released_kb += rss_kb
     trim = getattr(libc, "malloc_trim", None)  # glibc: the loader's freed heap back, ~1.5 MB

@@ -325,7 +325,6 @@ class PreparedModel:
     b: np.ndarray  # (4, 2)
     solver: Any  # piqp.SparseSolver, set up
     b_vec: np.ndarray  # the equality right-hand side the solver was set up with
-    condensed: _Condensed
     owner: int  # id() of the controller that made it (the QP's sizes and weights are its own)
     c: np.ndarray | None = None  # the cost vector the solver was set up with (the goal's)
 
@@ -421,10 +420,11 @@ class MpcController:
 
     def prepare_model(self, a: np.ndarray, b: np.ndarray) -> PreparedModel:
         """Everything :meth:`set_model` builds, without touching this controller: the QP's
-        equality matrix, a fresh PIQP solver set up on it, the condensed form.  It reads only
-        what the constructor fixed, so an identification worker thread can prepare the next
-        model while the control thread solves with the current one; :meth:`install` then swaps
-        it in at the cost of a few assignments."""
+        equality matrix and a fresh PIQP solver set up on it (the condensed form is built by
+        :meth:`export_qp` when asked for: the loop never needs it).  It reads only what the
+        constructor fixed, so an identification worker thread can prepare the next model while
+        the control thread solves with the current one; :meth:`install` then swaps it in at the
+        cost of a few assignments."""
         a = _checked("a", a, (N_STATE, N_STATE))
         b = _checked("b", b, (N_STATE, N_INPUT))
         aeq = self._dynamics_matrix(a, b)
@@ -446,7 +446,7 @@ class MpcController:
             self._x_l, self._x_u,
         )  # fmt: skip
         solver.solve()  # the first solve of a fresh solver allocates: pay it here, off the step
-        return PreparedModel(a, b, solver, b_vec, _condense(a, b, st.horizon), id(self), c)
+        return PreparedModel(a, b, solver, b_vec, id(self), c)
 
     def install(self, prepared: PreparedModel) -> None:
         """Use a model made by this controller's :meth:`prepare_model`."""
@@ -456,7 +456,7 @@ class MpcController:
         self._b_vec = prepared.b_vec
         self._solver = prepared.solver
         self._solver_c = prepared.c
-        self._condensed = prepared.condensed
+        self._condensed = None  # export_qp builds it for this model when asked
 
     def reset(self) -> None:
         """Forget the previous plan (start of an episode); the model is kept."""
@@ -636,9 +636,11 @@ class MpcController:
         With ``hard_state_box=True`` the slacks are dropped: that is eq. 15 of the paper (over
         ``u`` only; it may be infeasible).
         """
-        if self._condensed is None:
+        if self._a is None or self._b is None:
             raise MpcNotReady("no model: call set_model(a, b) first")
         st = self.settings
+        if self._condensed is None:  # only the baselines and benchmarks need it: not per model
+            self._condensed = _condense(self._a, self._b, st.horizon)
         n = st.horizon
         if state0 is None:
             if self._last_state0 is None or self._last_offset is None:
@@ -754,6 +756,7 @@ def _condense(a: np.ndarray, b: np.ndarray, n: int) -> _Condensed:
     powers = [np.eye(N_STATE)]
     for _ in range(n):
         powers.append(a @ powers[-1])
+    powers_b = [p @ b for p in powers[:n]]  # A^i B depends on k - j only
     su = np.zeros((n * N_STATE, n * N_INPUT))
     sx = np.zeros((n * N_STATE, N_STATE))
     sc = np.zeros((n * N_STATE, n * N_STATE))
@@ -761,7 +764,7 @@ def _condense(a: np.ndarray, b: np.ndarray, n: int) -> _Condensed:
         rk = slice(k * N_STATE, (k + 1) * N_STATE)
         sx[rk] = powers[k + 1]
         for j in range(k + 1):
-            su[rk, j * N_INPUT : (j + 1) * N_INPUT] = powers[k - j] @ b
+            su[rk, j * N_INPUT : (j + 1) * N_INPUT] = powers_b[k - j]
             sc[rk, j * N_STATE : (j + 1) * N_STATE] = powers[k - j]
     return _Condensed(su=su, sx=sx, sc=sc)
 

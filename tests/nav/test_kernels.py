@@ -142,3 +142,43 @@ def test_a_pilot_without_identification_needs_no_kernels():
     pilot = Pilot(PilotConfig(model=ModelKind.K), rng=np.random.default_rng(0), kernels=gate)
     assert pilot.kernels is None
     _drive(pilot, 5)
+
+
+_SMAPS = """\
+7f0000000000-7f0000001000 r--p 00000000 fe:00 1 /venv/llvmlite/binding/libllvmlite.so
+Size:                  4 kB
+Rss:                   0 kB
+Private_Dirty:         0 kB
+Anonymous:             0 kB
+7f0000001000-7f0000009000 r-xp 00001000 fe:00 1 /venv/llvmlite/binding/libllvmlite.so
+Size:                 32 kB
+Rss:                  28 kB
+Private_Clean:         8 kB
+Private_Dirty:        20 kB
+Anonymous:             0 kB
+7f0000009000-7f000000b000 r--p 00009000 fe:00 1 /venv/llvmlite/binding/libllvmlite.so
+Size:                  8 kB
+Rss:                   8 kB
+Private_Dirty:         8 kB
+Anonymous:             8 kB
+7f000000b000-7f000000c000 rw-p 0000b000 fe:00 1 /venv/llvmlite/binding/libllvmlite.so
+Size:                  4 kB
+Rss:                   4 kB
+Anonymous:             0 kB
+7f000000c000-7f000000d000 r-xp 00000000 fe:00 2 /usr/lib/libc.so.6
+Size:                  4 kB
+Rss:                   4 kB
+Anonymous:             0 kB
+"""
+
+
+def test_llvm_pages_are_dropped_when_no_copy_on_write_page_would_be_lost():
+    got = filters.droppable_mappings(_SMAPS, "libllvmlite")
+    # the code (its file pages dirty in the page cache after a fresh install: Private_Dirty,
+    # not Anonymous) and the untouched header go; the relocated data (anonymous copies), the
+    # writable data and other libraries stay
+    assert got == [
+        (0x7F0000000000, 0x7F0000001000, 0),
+        (0x7F0000001000, 0x7F0000009000, 28),
+    ]
+
