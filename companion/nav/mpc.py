@@ -367,6 +367,7 @@ class MpcController:
         self._x_l, self._x_u = x_l.ravel(), x_u.ravel()
         self._b_vec = np.zeros(self._n_eq)
         self._solver_c: np.ndarray | None = None  # the cost vector the solver has
+        self._aeq_pattern = self._dynamics_pattern()  # the model only fills its values
 
     # ------------------------------------------------------------------ goal
     @property
@@ -716,11 +717,28 @@ class MpcController:
         return g, np.full(r, -np.inf), h_u
 
     def _dynamics_matrix(self, a: np.ndarray, b: np.ndarray) -> sp.csc_matrix:
-        """``s_{k+1} - A s_k - B u_k = b_k`` (k = 0 has no ``s_0`` column: it is in ``b_0``)."""
+        """``s_{k+1} - A s_k - B u_k = b_k`` (k = 0 has no ``s_0`` column: it is in ``b_0``).
+
+        The pattern is the same for every model (explicit zeros kept), so it is built once
+        (:meth:`_dynamics_pattern`) and each model only fills the values, in the pattern's
+        order: the same matrix as a COO -> CSC conversion of the blocks, without its cost
+        (0.9 ms a model here, in the identification worker, holding the GIL)."""
         import scipy.sparse as sp  # here: the config loader and the vehicle need no QP
 
+        indices, indptr, order = self._aeq_pattern
         n = self.settings.horizon
-        rows, cols, vals = [], [], []
+        ones, mb, ma = np.ones(N_STATE), -b.ravel(), -a.ravel()
+        vals = np.concatenate([ones, mb, *([ones, mb, ma] * (n - 1))])
+        return sp.csc_matrix((vals[order], indices, indptr), shape=(self._n_eq, self._n_var))
+
+    def _dynamics_pattern(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The CSC ``indices`` and ``indptr`` of the dynamics rows and, for each stored entry,
+        its position in the block order of :meth:`_dynamics_matrix`'s values: per stage k the
+        identity on ``s_{k+1}``, ``-B`` on ``u_k`` and (k > 0) ``-A`` on ``s_k``."""
+        import scipy.sparse as sp
+
+        n = self.settings.horizon
+        rows, cols = [], []
         ii, jj = np.meshgrid(np.arange(N_STATE), np.arange(N_STATE), indexing="ij")
         iu, ju = np.meshgrid(np.arange(N_STATE), np.arange(N_INPUT), indexing="ij")
         for k in range(n):
@@ -728,21 +746,20 @@ class MpcController:
             base = k * _STAGE
             rows.append(r0 + np.arange(N_STATE))
             cols.append(base + _S.start + np.arange(N_STATE))
-            vals.append(np.ones(N_STATE))
             rows.append((r0 + iu).ravel())
             cols.append((base + _U.start + ju).ravel())
-            vals.append(-b.ravel())
             if k > 0:
                 prev = (k - 1) * _STAGE + _S.start
                 rows.append((r0 + ii).ravel())
                 cols.append((prev + jj).ravel())
-                vals.append(-a.ravel())
-        m = sp.coo_matrix(
-            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-            shape=(self._n_eq, self._n_var),
-        )
-        # coo -> csc keeps explicit zeros: the pattern is the same for every model.
-        return m.tocsc()
+        r, c = np.concatenate(rows), np.concatenate(cols)
+        # every entry is its own position + 1 (no entry is 0, none is summed: no duplicates)
+        marker = sp.coo_matrix(
+            (np.arange(1.0, r.size + 1.0), (r, c)), shape=(self._n_eq, self._n_var)
+        ).tocsc()
+        marker.sort_indices()
+        order = marker.data.astype(np.int64) - 1
+        return marker.indices.copy(), marker.indptr.copy(), order
 
 
 def _box_excess(states: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

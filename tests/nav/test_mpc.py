@@ -352,3 +352,41 @@ def test_closed_loop_reaches_origin():
             break
     assert reached_at is not None, f"not within 1 m of the origin after 200 steps: {s}"
     assert reached_at < 100
+
+
+def test_the_dynamics_rows_filled_into_their_fixed_pattern_equal_the_block_construction():
+    """The equality matrix of every model is the stored pattern filled with that model's values:
+    the same CSC matrix, entry for entry, as building the blocks and converting them."""
+    import scipy.sparse as sp
+
+    from companion.nav.mpc import _S, _STAGE, _U
+
+    ctl = MpcController(MpcSettings(horizon=7))
+    rng = np.random.default_rng(5)
+    n, n_eq, n_var = 7, 7 * 4, 7 * _STAGE
+    for a, b in [
+        (rng.normal(size=(4, 4)), rng.normal(size=(4, 2))),
+        (np.zeros((4, 4)), np.zeros((4, 2))),  # zeros stay stored: the pattern never changes
+    ]:
+        rows, cols, vals = [], [], []
+        for k in range(n):
+            for i in range(4):
+                rows.append(4 * k + i)
+                cols.append(k * _STAGE + _S.start + i)
+                vals.append(1.0)
+                for j in range(2):
+                    rows.append(4 * k + i)
+                    cols.append(k * _STAGE + _U.start + j)
+                    vals.append(-b[i, j])
+                if k > 0:
+                    for j in range(4):
+                        rows.append(4 * k + i)
+                        cols.append((k - 1) * _STAGE + _S.start + j)
+                        vals.append(-a[i, j])
+        want = sp.coo_matrix((vals, (rows, cols)), shape=(n_eq, n_var)).tocsc()
+        want.sort_indices()
+        got = ctl._dynamics_matrix(a, b)
+        assert got.shape == want.shape and got.has_sorted_indices
+        assert np.array_equal(got.indptr, want.indptr)
+        assert np.array_equal(got.indices, want.indices)
+        assert np.array_equal(got.data, want.data)
