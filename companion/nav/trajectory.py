@@ -622,8 +622,9 @@ def fit_trajectory(
     iterations = 0
     a_none: np.ndarray | None = None
     rss_none = math.inf
+    problems: dict[K, _Problem] = {}
     for kind in families:
-        problem = _Problem(segments, kind, opts.kinematics, dt_s)
+        problem = problems[kind] = _Problem(segments, kind, opts.kinematics, dt_s)
         lo, hi = problem.bounds(opts)
         prev_fit = previous.fit(kind) if previous is not None and previous.found else None
         warm = None
@@ -674,7 +675,7 @@ def fit_trajectory(
         for f in fits
     ]
     selected = select_family(scored, opts)
-    sel_problem = _Problem(segments, selected.kind, opts.kinematics, dt_s)
+    sel_problem = problems[selected.kind]  # the one its fit was made with
     gain_t = sel_problem.gain_t_statistics(np.asarray(selected.eta))
     if not np.all(gain_t >= opts.min_gain_t):
         return _failed(
