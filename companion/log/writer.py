@@ -218,6 +218,8 @@ class McapJsonLog:
         self._engine: Engine | None = None
         self._child: subprocess.Popen[bytes] | None = None
         self._status_thread: threading.Thread | None = None
+        self._wake = threading.Event()  # the writer thread's: a half-full queue, or close()
+        self._wake_at = max(1, queue_size // 2)
         if writer == "thread":
             try:
                 self._engine = Engine(cfg)
@@ -251,6 +253,8 @@ class McapJsonLog:
                     self._queue.put(item, timeout=self.full_wait_s)
                 else:
                     self._queue.put_nowait(item)
+                if self._engine is not None and self._queue.qsize() >= self._wake_at:
+                    self._wake.set()  # the writer thread drains before its flush period ends
                 return True
             except queue.Full:
                 pass
@@ -331,7 +335,9 @@ class McapJsonLog:
         deadline = time.monotonic() + timeout_s
         if self._thread.is_alive():
             try:  # blocks only until the writer makes room
+                self._wake.set()
                 self._queue.put(_STOP, timeout=timeout_s)
+                self._wake.set()
             except queue.Full:
                 logger.error("%s: writer is stuck; file left unfinished", self.path)
                 return
@@ -416,17 +422,26 @@ class McapJsonLog:
     # ------------------------------------------------------------------ writer thread mode
 
     def _run_thread(self) -> None:
+        """Wake once a flush period (or when the queue is half full, or at close), handle
+        everything queued back to back, then flush: one wake-up a second instead of one a
+        record, and the converter runs with its code and data in the caches (about half the
+        CPU a record, measured at 10 Hz: docs/performance.md).  What a crash can lose is
+        unchanged: the items of the chunk not yet flushed, about the last second."""
         engine = self._engine
         assert engine is not None
         try:
-            while True:
-                try:
-                    item = self._queue.get(timeout=engine.time_to_flush())
-                except queue.Empty:
-                    item = None
-                if item is _STOP:
-                    break
-                if item is not None:
+            stop = False
+            while not stop:
+                self._wake.wait(engine.time_to_flush())
+                self._wake.clear()
+                while True:
+                    try:
+                        item = self._queue.get_nowait()
+                    except queue.Empty:
+                        break
+                    if item is _STOP:
+                        stop = True
+                        break
                     if self._failed is None:
                         self._handed += 1
                         engine.handle(self._pack(item), self._dropped)
