@@ -12,7 +12,8 @@ runs them.  The script is a third MAVLink endpoint (a second
 (POSITION_TARGET_LOCAL_NED), so it times the companion from its ``exec`` to the first setpoint
 the vehicle accepted.  Every ``--sample-s`` it reads from /proc, for the companion, its log
 writer (the child process), the vehicle and the vehicle's truth-log writer: the resident
-memory (``VmRSS``) and the CPU time (``utime + stime``, all threads).
+memory (``VmRSS``) and the CPU time (``utime + stime``, all threads), and the CPU time of each
+of the companion's threads (main, the log writer, the identification worker).
 
 Printed (``--json``: one object): time to the first setpoint; per process the median and the
 maximum RSS over the samples after ``--warmup-s`` (from the first setpoint), and the CPU share
@@ -67,6 +68,25 @@ def proc_sample(pid: int | None) -> tuple[float, float] | None:
     except (FileNotFoundError, ProcessLookupError, StopIteration, PermissionError):
         return None
     return rss_kb / 1024.0, cpu
+
+
+def thread_cpu(pid: int | None) -> dict[int, float]:
+    """CPU seconds (``utime + stime``) of each thread of ``pid``, by thread id."""
+    out: dict[int, float] = {}
+    if pid is None:
+        return out
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except (FileNotFoundError, ProcessLookupError, PermissionError):
+        return out
+    for task in tasks:
+        try:
+            with open(f"/proc/{pid}/task/{task}/stat", encoding="ascii") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except (FileNotFoundError, ProcessLookupError, PermissionError):
+            continue
+        out[int(task)] = (int(fields[11]) + int(fields[12])) / _TICK
+    return out
 
 
 def _writer(pid: int) -> int | None:
@@ -138,7 +158,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 if now >= next_sample:
                     pids["companion_writer"] = _writer(comp.pid)
                     pids["vehicle_writer"] = _writer(veh.pid)
-                    samples.append({"t": now} | {k: proc_sample(pids.get(k)) for k in PROCESSES})
+                    samples.append(
+                        {"t": now, "threads": thread_cpu(comp.pid)}
+                        | {k: proc_sample(pids.get(k)) for k in PROCESSES}
+                    )
                     next_sample = now + args.sample_s
                 if end is not None and now >= end:
                     break
@@ -159,7 +182,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 except subprocess.TimeoutExpired:
                     p.kill()
             watch.close()
-    assert t_first is not None
+    assert t_first is not None and comp is not None
     steady = [s for s in samples if s["t"] >= t_first + args.warmup_s]
     out: dict[str, Any] = {
         "duration_s": args.duration,
@@ -181,6 +204,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         t_of = [s["t"] for s in steady if s[k] is not None]
         out["rss_mb"][k] = {"median": statistics.median(rss), "max": max(rss)}
         out["cpu_percent"][k] = 100.0 * (got[-1][1] - got[0][1]) / (t_of[-1] - t_of[0])
+
+    # each companion thread's share over the window (thread ids: the main thread's is the
+    # companion's pid; `py-spy dump --pid PID` names the others)
+    out["companion_threads_cpu_percent"] = {}
+    if len(steady) >= 2:
+        first, last = steady[0], steady[-1]
+        span = last["t"] - first["t"]
+        for tid, cpu_s in sorted(last["threads"].items()):  # a thread started since: from 0
+            if span > 0:
+                name = "main" if tid == comp.pid else str(tid)
+                share = 100.0 * (cpu_s - first["threads"].get(tid, 0.0)) / span
+                out["companion_threads_cpu_percent"][name] = share
 
     def _sum(a: str, b: str, d: dict[str, Any], key: str | None) -> float | None:
         x, y = d.get(a), d.get(b)
@@ -229,6 +264,13 @@ def format_result(r: dict[str, Any]) -> str:
         f"  companion + writer: RSS median {t['rss_mb_median']:6.1f} MB, max "
         f"{t['rss_mb_max']:6.1f} MB, CPU {t['cpu_percent']:5.2f} %"
     )
+    threads = r.get("companion_threads_cpu_percent") or {}
+    if threads:
+        lines.append(
+            "  companion threads : "
+            + ", ".join(f"{k} {v:.2f} %" for k, v in threads.items())
+            + " (CPU of one core; thread ids: 'py-spy dump --pid' names them)"
+        )
     if "companion" in r:
         lines.append(f"  companion summary : {json.dumps(r['companion'])}")
     return "\n".join(lines)

@@ -9,6 +9,9 @@ Prints:
 * PIQP and the GIL: how fast a Python thread counts while the main thread is idle and while it
   solves back to back (PIQP's binding does not release the GIL in ``solve``, so the thread
   executor's worker stops for every solve);
+* the identification worker's ``MpcController.prepare_model`` (the next model's QP: equality
+  matrix, PIQP setup and first solve), thread CPU time p50 over ``--prepares`` calls: all of it
+  holds the GIL;
 * the MAVLink side of a step: encoding the vehicle's four messages of a step
   (LOCAL_POSITION_NED, ODOMETRY, SIM_STATE, the setpoint echo) and parsing that datagram in the
   companion's link, against LOCAL_POSITION_NED alone (``MemoryTransport``, no sockets).
@@ -154,10 +157,24 @@ def codec(repeat: int) -> dict[str, float]:
     return out
 
 
+def prepare_cpu(n: int) -> float:
+    """``prepare_model`` on the paper's model, thread CPU time p50 in µs."""
+    ctrl = _controller()
+    a, b = paper_matrices(0.1, 0.5)
+    ctrl.prepare_model(a, b)
+    times = []
+    for _ in range(n):
+        t0 = time.thread_time()
+        ctrl.prepare_model(a, b)
+        times.append(time.thread_time() - t0)
+    return 1e6 * float(np.median(times))
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--solves", type=int, default=400, help="random states per PIQP build")
     p.add_argument("--repeat", type=int, default=2000, help="calls per codec timing")
+    p.add_argument("--prepares", type=int, default=50, help="prepare_model calls timed")
     args = p.parse_args()
     print(f"PIQP {piqp.__version__}: the MPC's QP on {args.solves} random states of the box")
     for name, p50, iters in solve_by_build(args.solves):
@@ -165,6 +182,7 @@ def main() -> int:
     idle, busy, solves = gil_share()
     print(f"a counting thread: {idle:.3g}/s with the main thread idle, {busy:.3g}/s while it "
           f"solves back to back ({solves} solves): {100 * busy / idle:.0f} %")
+    print(f"prepare_model (the worker's next QP), CPU p50 {prepare_cpu(args.prepares):.0f} us")
     print("MAVLink, in-process (MemoryTransport):")
     for name, us in codec(args.repeat).items():
         print(f"  {name:40s} {us:6.0f} us")
