@@ -808,3 +808,52 @@ def test_a_lockstep_log_waits_for_room_instead_of_dropping(tmp_path, episode):
 def test_a_bad_full_wait_is_refused(tmp_path, bad):
     with pytest.raises(RecorderError, match="full_wait_s"):
         McapRecorder(tmp_path / "x.mcap", metadata={}, attachments={}, full_wait_s=bad)
+
+
+def test_the_writer_thread_drains_a_half_full_queue_before_its_flush_period(tmp_path, episode):
+    """The writer thread wakes once a flush period, or when half its queue is taken: a burst
+    larger than the queue is not dropped while the flush period has a long way to go."""
+    path = tmp_path / "burst.mcap"
+    rec = McapRecorder(
+        path, metadata={}, attachments={}, writer="thread", queue_size=32, flush_interval_s=60.0,
+        full_wait_s=30.0,
+    )
+    n = 200  # six queues' worth: only the half-full wake-ups can make room for them
+    t0 = time.monotonic()
+    for k in range(n):
+        r = episode.records[k % len(episode.records)]
+        rec.record_step(replace(r, step=k), log_time_ns=EPOCH_NS + k * DT_NS)
+    assert time.monotonic() - t0 < 30.0  # never waited for the 60 s flush period
+    rec.close()
+    assert rec.stats["records"] == n and rec.stats["dropped"] == 0
+    assert summarize(read_log(path))["steps"] == n
+
+
+def test_closing_a_thread_writer_does_not_wait_for_its_flush_period(tmp_path, episode):
+    path = tmp_path / "close.mcap"
+    rec = McapRecorder(path, metadata={}, attachments={}, writer="thread", flush_interval_s=60.0)
+    for r in episode.records[:10]:
+        rec.record_step(r, log_time_ns=EPOCH_NS + r.step * DT_NS)
+    t0 = time.monotonic()
+    rec.close()
+    assert time.monotonic() - t0 < 30.0
+    assert summarize(read_log(path))["steps"] == 10
+
+
+@pytest.mark.parametrize("writer", ["thread", "process"])
+def test_the_companion_writes_its_log_with_the_writer_asked_for(tmp_path, episode, writer):
+    from companion.cli import _recorder
+
+    path = tmp_path / f"{writer}.mcap"
+    rec = _recorder(path, metadata={}, attachments={}, lockstep=False, writer=writer)
+    assert (rec.writer_pid is None) is (writer == "thread")
+    for r in episode.records[:5]:
+        rec.record_step(r, log_time_ns=EPOCH_NS + r.step * DT_NS)
+    rec.close()
+    assert summarize(read_log(path))["steps"] == 5
+
+
+def test_the_companion_cli_writes_its_log_with_a_thread_by_default():
+    from companion.cli import build_parser
+
+    assert build_parser().parse_args(["--udp", "127.0.0.1:14550"]).log_writer == "thread"
