@@ -325,7 +325,6 @@ class PreparedModel:
     b: np.ndarray  # (4, 2)
     solver: Any  # piqp.SparseSolver, set up
     b_vec: np.ndarray  # the equality right-hand side the solver was set up with
-    condensed: _Condensed
     owner: int  # id() of the controller that made it (the QP's sizes and weights are its own)
     c: np.ndarray | None = None  # the cost vector the solver was set up with (the goal's)
 
@@ -369,6 +368,7 @@ class MpcController:
         self._x_l, self._x_u = x_l.ravel(), x_u.ravel()
         self._b_vec = np.zeros(self._n_eq)
         self._solver_c: np.ndarray | None = None  # the cost vector the solver has
+        self._aeq_pattern = self._dynamics_pattern()  # the model only fills its values
 
     # ------------------------------------------------------------------ goal
     @property
@@ -422,10 +422,11 @@ class MpcController:
 
     def prepare_model(self, a: np.ndarray, b: np.ndarray) -> PreparedModel:
         """Everything :meth:`set_model` builds, without touching this controller: the QP's
-        equality matrix, a fresh PIQP solver set up on it, the condensed form.  It reads only
-        what the constructor fixed, so an identification worker thread can prepare the next
-        model while the control thread solves with the current one; :meth:`install` then swaps
-        it in at the cost of a few assignments."""
+        equality matrix and a fresh PIQP solver set up on it (the condensed form is built by
+        :meth:`export_qp` when asked for: the loop never needs it).  It reads only what the
+        constructor fixed, so an identification worker thread can prepare the next model while
+        the control thread solves with the current one; :meth:`install` then swaps it in at the
+        cost of a few assignments."""
         a = _checked("a", a, (N_STATE, N_STATE))
         b = _checked("b", b, (N_STATE, N_INPUT))
         aeq = self._dynamics_matrix(a, b)
@@ -447,7 +448,7 @@ class MpcController:
             self._x_l, self._x_u,
         )  # fmt: skip
         solver.solve()  # the first solve of a fresh solver allocates: pay it here, off the step
-        return PreparedModel(a, b, solver, b_vec, _condense(a, b, st.horizon), id(self), c)
+        return PreparedModel(a, b, solver, b_vec, id(self), c)
 
     def install(self, prepared: PreparedModel) -> None:
         """Use a model made by this controller's :meth:`prepare_model`."""
@@ -457,7 +458,7 @@ class MpcController:
         self._b_vec = prepared.b_vec
         self._solver = prepared.solver
         self._solver_c = prepared.c
-        self._condensed = prepared.condensed
+        self._condensed = None  # export_qp builds it for this model when asked
 
     def reset(self) -> None:
         """Forget the previous plan (start of an episode); the model is kept."""
@@ -653,9 +654,11 @@ class MpcController:
         With ``hard_state_box=True`` the slacks are dropped: that is eq. 15 of the paper (over
         ``u`` only; it may be infeasible).
         """
-        if self._condensed is None:
+        if self._a is None or self._b is None:
             raise MpcNotReady("no model: call set_model(a, b) first")
         st = self.settings
+        if self._condensed is None:  # only the baselines and benchmarks need it: not per model
+            self._condensed = _condense(self._a, self._b, st.horizon)
         n = st.horizon
         if state0 is None:
             if self._last_state0 is None or self._last_offset is None:
@@ -735,11 +738,28 @@ class MpcController:
         return g, np.full(r, -np.inf), h_u
 
     def _dynamics_matrix(self, a: np.ndarray, b: np.ndarray) -> sp.csc_matrix:
-        """``s_{k+1} - A s_k - B u_k = b_k`` (k = 0 has no ``s_0`` column: it is in ``b_0``)."""
+        """``s_{k+1} - A s_k - B u_k = b_k`` (k = 0 has no ``s_0`` column: it is in ``b_0``).
+
+        The pattern is the same for every model (explicit zeros kept), so it is built once
+        (:meth:`_dynamics_pattern`) and each model only fills the values, in the pattern's
+        order: the same matrix as a COO -> CSC conversion of the blocks, without its cost
+        (0.9 ms a model here, in the identification worker, holding the GIL)."""
         import scipy.sparse as sp  # here: the config loader and the vehicle need no QP
 
+        indices, indptr, order = self._aeq_pattern
         n = self.settings.horizon
-        rows, cols, vals = [], [], []
+        ones, mb, ma = np.ones(N_STATE), -b.ravel(), -a.ravel()
+        vals = np.concatenate([ones, mb, *([ones, mb, ma] * (n - 1))])
+        return sp.csc_matrix((vals[order], indices, indptr), shape=(self._n_eq, self._n_var))
+
+    def _dynamics_pattern(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The CSC ``indices`` and ``indptr`` of the dynamics rows and, for each stored entry,
+        its position in the block order of :meth:`_dynamics_matrix`'s values: per stage k the
+        identity on ``s_{k+1}``, ``-B`` on ``u_k`` and (k > 0) ``-A`` on ``s_k``."""
+        import scipy.sparse as sp
+
+        n = self.settings.horizon
+        rows, cols = [], []
         ii, jj = np.meshgrid(np.arange(N_STATE), np.arange(N_STATE), indexing="ij")
         iu, ju = np.meshgrid(np.arange(N_STATE), np.arange(N_INPUT), indexing="ij")
         for k in range(n):
@@ -747,21 +767,20 @@ class MpcController:
             base = k * _STAGE
             rows.append(r0 + np.arange(N_STATE))
             cols.append(base + _S.start + np.arange(N_STATE))
-            vals.append(np.ones(N_STATE))
             rows.append((r0 + iu).ravel())
             cols.append((base + _U.start + ju).ravel())
-            vals.append(-b.ravel())
             if k > 0:
                 prev = (k - 1) * _STAGE + _S.start
                 rows.append((r0 + ii).ravel())
                 cols.append((prev + jj).ravel())
-                vals.append(-a.ravel())
-        m = sp.coo_matrix(
-            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-            shape=(self._n_eq, self._n_var),
-        )
-        # coo -> csc keeps explicit zeros: the pattern is the same for every model.
-        return m.tocsc()
+        r, c = np.concatenate(rows), np.concatenate(cols)
+        # every entry is its own position + 1 (no entry is 0, none is summed: no duplicates)
+        marker = sp.coo_matrix(
+            (np.arange(1.0, r.size + 1.0), (r, c)), shape=(self._n_eq, self._n_var)
+        ).tocsc()
+        marker.sort_indices()
+        order = marker.data.astype(np.int64) - 1
+        return marker.indices.copy(), marker.indptr.copy(), order
 
 
 def _box_excess(states: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -775,6 +794,7 @@ def _condense(a: np.ndarray, b: np.ndarray, n: int) -> _Condensed:
     powers = [np.eye(N_STATE)]
     for _ in range(n):
         powers.append(a @ powers[-1])
+    powers_b = [p @ b for p in powers[:n]]  # A^i B depends on k - j only
     su = np.zeros((n * N_STATE, n * N_INPUT))
     sx = np.zeros((n * N_STATE, N_STATE))
     sc = np.zeros((n * N_STATE, n * N_STATE))
@@ -782,7 +802,7 @@ def _condense(a: np.ndarray, b: np.ndarray, n: int) -> _Condensed:
         rk = slice(k * N_STATE, (k + 1) * N_STATE)
         sx[rk] = powers[k + 1]
         for j in range(k + 1):
-            su[rk, j * N_INPUT : (j + 1) * N_INPUT] = powers[k - j] @ b
+            su[rk, j * N_INPUT : (j + 1) * N_INPUT] = powers_b[k - j]
             sc[rk, j * N_STATE : (j + 1) * N_STATE] = powers[k - j]
     return _Condensed(su=su, sx=sx, sc=sc)
 
