@@ -230,6 +230,9 @@ def _run(args: argparse.Namespace) -> int:
         settings=settings,
         recorder=recorder,
         navigator=navigator,
+        # lockstep: listen and do the handshake while the kernels load or compile, arm once
+        # they are ready (the vehicle is disarmed meanwhile: no failsafe of its can fire)
+        arm_gate=kernels if args.lockstep else None,
     )
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: runner.request_stop())
@@ -238,11 +241,6 @@ def _run(args: argparse.Namespace) -> int:
         f"listening on {where} (model {config.model.value}, "
         f"{settings.setpoint_mode.value} setpoints, signing {metadata['signing']})",
     )
-    if kernels is not None and args.lockstep:
-        # A lockstep vehicle stands still between setpoints, and its 1 s setpoint failsafe
-        # would fire in the middle of a compile, or of a load on a busy machine: wait before
-        # the handshake (a warm cache's load mostly overlaps the start-up above).
-        kernels.wait()
     code = 0
     try:
         runner.run()
@@ -293,7 +291,7 @@ def _kernel_gate(config: Any, args: argparse.Namespace) -> Any:
     if args.executor == "process":  # its child loads (or compiles) them before we go on
         return KernelGate(cold=False, needed=False)
     then = (
-        "lockstep: the handshake waits for them"
+        "lockstep: listening and doing the handshake meanwhile, arming waits for them"
         if args.lockstep
         else "listening and flying meanwhile, identification starts when they are ready"
     )

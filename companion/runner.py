@@ -8,7 +8,10 @@ States (:class:`RunnerState`)::
 
 * HANDSHAKE: SET_MESSAGE_INTERVAL(LOCAL_POSITION_NED, dt), REQUEST_MESSAGE(SYSTEM_TIME),
   DO_SET_MODE(GUIDED), ARM, each resent every ``ack_timeout_s`` (``retries`` tries) until its
-  COMMAND_ACK says ACCEPTED; on timeout we say which step failed and start over.
+  COMMAND_ACK says ACCEPTED; on timeout we say which step failed and start over.  With an
+  ``arm_gate`` (``companion --lockstep``: the identification's kernels) the ARM step is not
+  sent before ``arm_gate.ready()``: the rest of the handshake goes on while they load or
+  compile, and a disarmed vehicle has no failsafe to fire meanwhile (see :class:`ArmGate`).
 * ACTIVE: every LOCAL_POSITION_NED with a new ``time_boot_ms`` is one ``Pilot.step``; the
   setpoint echoes that ``time_boot_ms`` (the lockstep frame counter).  A repeated observation
   (the vehicle resending while it waits) gets the cached setpoint again, never a second step.
@@ -64,6 +67,7 @@ from companion.mavlink.messages import (
 from companion.nav.navigation import velocity_setpoint
 
 __all__ = [
+    "ArmGate",
     "SetpointMode",
     "LinkSettings",
     "Runner",
@@ -145,6 +149,22 @@ class PilotLike(Protocol):
     def step(self, observation: np.ndarray) -> tuple[np.ndarray, Any]: ...
 
     def restart(self) -> None: ...
+
+
+class ArmGate(Protocol):
+    """What arming waits for (:class:`companion.nav.kernels.KernelGate` in lockstep).
+
+    Why arming and not control: a lockstep vehicle stands still until it gets the setpoint of
+    its state, and an armed one in GUIDED may have a failsafe that runs meanwhile (simbridge's
+    ideal vehicle: no setpoint for 1 s on the wall clock, ``simbridge.vehicle.autopilot``).
+    Disarmed, nothing runs: ArduSub's FS_GCS does nothing while the motors are disarmed
+    (``ArduSub/failsafe.cpp`` ``failsafe_gcs_check``), and the episode starts at arming.  No
+    keep-alive is needed, so none is sent.  ``hold(what)`` is called once when the runner
+    starts to wait (the gate says so, and counts the wait)."""
+
+    def ready(self) -> bool: ...
+
+    def hold(self, what: str) -> None: ...
 
 
 class RunnerState(enum.Enum):
@@ -246,6 +266,7 @@ class _HandshakeStep:
     command: CommandLong
     tries: int = 0
     sent_s: float = -math.inf
+    gated: bool = False  # not sent before the runner's arm_gate is ready
 
 
 def _stderr(level: str, text: str) -> None:
@@ -274,6 +295,7 @@ class Runner:
         clock: Callable[[], float] = time.monotonic,
         say: Callable[[str, str], None] = _stderr,
         navigator: Any = None,
+        arm_gate: ArmGate | None = None,
     ) -> None:
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise ConfigError(f"dt_s: expected a positive number of seconds, got {dt_s}")
@@ -283,6 +305,8 @@ class Runner:
         self.settings = settings or LinkSettings()
         self.recorder = recorder
         self.navigator = navigator  # a MissionNavigator, or None
+        self.arm_gate = arm_gate
+        self._arm_held = False  # arm_gate.hold() was called
         self.recorder_stats: dict[str, Any] | None = None
         self.clock = clock
         self._say = say
@@ -376,8 +400,10 @@ class Runner:
         """Armed by us (ACTIVE), armed per its last heartbeat, or our arm command is out."""
         if self.vehicle is None or self.state is RunnerState.WAITING:
             return False
+        first = self._steps[0] if self._steps else None
         arming = self.state is RunnerState.HANDSHAKE and (
-            not self._steps or self._steps[0].command.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM
+            first is None
+            or (first.command.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM and first.tries > 0)
         )
         return self.state is RunnerState.ACTIVE or self.vehicle.armed or arming
 
@@ -639,7 +665,9 @@ class Runner:
                 "GUIDED mode",
                 cmd(MAV.MAV_CMD_DO_SET_MODE, MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_GUIDED),
             ),
-            _HandshakeStep("arming", cmd(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)),
+            _HandshakeStep(
+                "arming", cmd(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1), gated=self.arm_gate is not None
+            ),
         ]
         if self.vehicle is not None and self.vehicle.custom_mode == MODE_AUTO:
             del self._steps[2:]  # it flies its own mission: streams only, no GUIDED, no arming
@@ -648,7 +676,11 @@ class Runner:
         self._send_step(self.clock())
 
     def _send_step(self, now: float) -> None:
+        """Send the first step (again), unless it waits for the arm gate (then the timers
+        send it once the gate is ready)."""
         step = self._steps[0]
+        if step.gated and not self._arm_gate_open():
+            return
         c = step.command
         self.link.send(
             CommandLong(
@@ -657,6 +689,15 @@ class Runner:
         )
         step.tries += 1
         step.sent_s = now
+
+    def _arm_gate_open(self) -> bool:
+        gate = self.arm_gate
+        if gate is None or gate.ready():
+            return True
+        if not self._arm_held:
+            self._arm_held = True
+            gate.hold("handshake done up to arming")
+        return False
 
     def _activate(self) -> None:
         if self.steps > 0:
@@ -708,7 +749,9 @@ class Runner:
             return
         if self.state is RunnerState.HANDSHAKE and self._steps:
             step = self._steps[0]
-            if now - step.sent_s >= s.ack_timeout_s:
+            if step.tries == 0:  # held for the arm gate: sent once it is ready
+                self._send_step(now)
+            elif now - step.sent_s >= s.ack_timeout_s:
                 if step.tries >= s.retries:
                     self._handshake_failed(step, now)
                 else:

@@ -6,7 +6,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -59,39 +58,60 @@ def test_the_flag_only_invocation_still_parses():
 
 
 @pytest.mark.e2e
-def test_a_cold_companion_says_it_compiles_listens_meanwhile_and_warm_up_then_loads(tmp_path):
-    """A real companion on an empty cache (real time): the compile line first, "listening"
-    before the kernels are ready, then the ready line; ``companion warm-up`` afterwards finds
-    them in the cache.  (One cold compile: some 30 s on the 2-core machine.)"""
+def test_a_cold_lockstep_companion_does_the_handshake_while_compiling_and_arms_after(tmp_path):
+    """A real lockstep companion on an empty cache, against simbridge's ideal vehicle (whose 1 s
+    setpoint failsafe runs on the wall clock once it is armed in GUIDED): the compile line
+    first; "listening" and the handshake up to arming (GUIDED set) while the kernels compile;
+    the hold said; arming and control once they are ready; the episode reached with no
+    failsafe.  ``companion warm-up`` afterwards finds them in the cache.  (The suite's one cold
+    compile: some 30 s on the 2-core machine.  Real time's updates deferred meanwhile:
+    tests/nav/test_kernels.py.)"""
     from simbridge.vehicle.cli import free_udp_port
 
     cache = tmp_path / "numba-cache"
-    log = tmp_path / "companion.log"
-    where = f"127.0.0.1:{free_udp_port()}"
-    with open(log, "wb") as out:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "companion.cli", "--udp", where, "--no-log",
+    clog, vlog = tmp_path / "companion.log", tmp_path / "vehicle.log"
+    port = free_udp_port()
+    env = _env(cache)
+    with open(clog, "wb") as cout, open(vlog, "wb") as vout:
+        comp = subprocess.Popen(
+            [sys.executable, "-m", "companion.cli", "--udp", f"127.0.0.1:{port}", "--no-log",
+             "--lockstep", "--setpoint", "accel", "--seed", "0",
              "--summary-json", str(tmp_path / "c.json")],
-            stdout=out, stderr=subprocess.STDOUT, env=_env(cache), cwd=tmp_path,
+            stdout=cout, stderr=subprocess.STDOUT, env=env, cwd=tmp_path,
+        )  # fmt: skip
+        veh = subprocess.Popen(
+            [sys.executable, "-m", "simbridge.cli", "run", "--lockstep", "--autopilot", "ideal",
+             "--seed", "0", "--out", f"udpout:127.0.0.1:{port}", "--no-log",
+             "--summary-json", str(tmp_path / "v.json")],
+            stdout=vout, stderr=subprocess.STDOUT, env=env, cwd=tmp_path,
         )  # fmt: skip
     try:
-        deadline = time.monotonic() + 300
-        while time.monotonic() < deadline and "kernels compiled" not in log.read_text():
-            assert proc.poll() is None, log.read_text()
-            time.sleep(0.2)
+        assert veh.wait(300) == 0, vlog.read_text() + clog.read_text()
     finally:
-        proc.terminate()
-        proc.wait(30)
-    lines = log.read_text().splitlines()
-    compiling = [i for i, line in enumerate(lines) if "companion: compiling" in line]
-    listening = [i for i, line in enumerate(lines) if "companion: listening" in line]
-    ready = [i for i, line in enumerate(lines) if "kernels compiled and loaded" in line]
-    assert len(compiling) == 1 and listening and ready, lines
-    assert "once" in lines[compiling[0]] and "about" in lines[compiling[0]]
-    assert listening[0] < ready[0]  # it listened while the kernels compiled
+        for proc in (veh, comp):
+            if proc.poll() is None:
+                proc.terminate()
+            proc.wait(30)
+    lines = clog.read_text().splitlines()
+
+    def first(text: str) -> int:
+        found = [i for i, line in enumerate(lines) if text in line]
+        assert found, (text, lines)
+        return found[0]
+
+    compiling = [line for line in lines if "companion: compiling" in line]
+    assert len(compiling) == 1 and "once" in compiling[0] and "about" in compiling[0], lines
+    ready = first("kernels compiled and loaded")
+    assert first("companion: listening") < ready  # it listened while the kernels compiled
+    assert first("vehicle says: mode GUIDED") < ready  # and did the handshake up to arming
+    assert first("lockstep: handshake done up to arming") < ready  # and said it waits
+    assert ready < first("handshake done: GUIDED and armed, control starts")
+    v = json.loads((tmp_path / "v.json").read_text())
+    assert v["reached"] and v["failsafes"] == 0, v["failsafe_counts"]
     summary = json.loads((tmp_path / "c.json").read_text())
-    assert summary["kernels"]["cold_cache"] is True and summary["kernels"]["error"] is None
-    assert summary["updates_deferred_compiling"] == 0  # no vehicle: no steps at all
+    k = summary["kernels"]
+    assert k["cold_cache"] is True and k["error"] is None and k["waited_s"] > 0.0
+    assert summary["updates_deferred_compiling"] == 0 and summary["steps"] == v["steps"]
     done = subprocess.run(
         [sys.executable, "-m", "companion.cli", "warm-up", "--json"],
         capture_output=True, text=True, env=_env(cache), cwd=tmp_path, check=False,

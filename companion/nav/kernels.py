@@ -18,8 +18,11 @@ still starts).
 
 The Pilot asks :meth:`KernelGate.ready` before it starts an update: in real time a not-ready
 gate defers the update (counted, ``updates_deferred_compiling``); with a waiting executor
-(lockstep) it waits, via :meth:`KernelGate.wait`.  The companion's CLI prints what is compiled,
-about how long it takes and that it happens once; ``companion warm-up`` fills the cache ahead.
+(lockstep) it waits, via :meth:`KernelGate.wait`.  ``companion --lockstep`` does not get that
+far before they are ready: its runner holds the handshake's arming step on the gate
+(:meth:`KernelGate.hold`, the runner's ``arm_gate``) and goes on polling meanwhile.  The
+companion's CLI prints what is compiled, about how long it takes and that it happens once;
+``companion warm-up`` fills the cache ahead.
 """
 
 from __future__ import annotations
@@ -122,6 +125,8 @@ class KernelGate:
         self.ready_after_s: float | None = None
         self.error: str | None = None
         self.waited_s = 0.0
+        self._hold_t0: float | None = None  # when a non-blocking caller started to wait
+        self._lock = threading.Lock()
         if not needed:
             self.cold = False
             self.ready_after_s = 0.0
@@ -157,16 +162,28 @@ class KernelGate:
             return True
         if self._thread is None:
             self.start()
-        if self.say is not None and self.is_cold():  # a warm load is short: no line
-            self.say(
-                "info",
-                "lockstep: waiting for the identification's kernels to compile "
-                f"({time.perf_counter() - self._t0:.1f} s so far)",
-            )
+        self._say_waiting("waiting for the identification's kernels to compile")
         t0 = time.perf_counter()
         ok = self._ready.wait(timeout_s)
         self.waited_s += time.perf_counter() - t0
         return ok
+
+    def hold(self, what: str) -> None:
+        """A caller starts to wait without blocking (``companion --lockstep``'s runner holds
+        its arming step and goes on polling): says so on a cold cache, as :meth:`wait` does,
+        with ``what`` (what is done meanwhile), and counts the time from now until the kernels
+        are ready in ``waited_s``.  Once per gate; nothing when they are ready already."""
+        with self._lock:
+            if self._ready.is_set() or self._hold_t0 is not None:
+                return
+            self._hold_t0 = time.perf_counter()
+        if self._thread is None:
+            self.start()
+        self._say_waiting(f"{what}; waiting for the identification's kernels to compile")
+
+    def _say_waiting(self, text: str) -> None:
+        if self.say is not None and self.is_cold():  # a warm load is short: no line
+            self.say("info", f"lockstep: {text} ({time.perf_counter() - self._t0:.1f} s so far)")
 
     def status(self) -> dict[str, Any]:
         """For the companion's ``--summary-json`` (``kernels``)."""
@@ -214,8 +231,12 @@ class KernelGate:
         finally:
             self.cold = bool(self.cold)
             self._checked.set()
-            self.ready_after_s = time.perf_counter() - self._t0
-            self._ready.set()
+            with self._lock:
+                now = time.perf_counter()
+                self.ready_after_s = now - self._t0
+                if self._hold_t0 is not None:
+                    self.waited_s += now - self._hold_t0
+                self._ready.set()
         if self.cold and self.error is None and self.say is not None:
             self.say(
                 "info",

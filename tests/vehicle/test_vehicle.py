@@ -115,7 +115,7 @@ class Loop:
         if runner:
             self.runner = self.new_runner(self.pilot)
 
-    def new_runner(self, pilot):
+    def new_runner(self, pilot, **runner_kwargs):
         transport = MemoryTransport("companion")
         _connect(self.va, transport)
         link = MavlinkLink(
@@ -128,6 +128,7 @@ class Loop:
             settings=self.link_settings,
             clock=self.clock,
             say=lambda lvl, text: self.events.append(text),
+            **runner_kwargs,
         )
         return self.runner
 
@@ -412,6 +413,39 @@ def test_failsafes_then_a_new_companion_resumes_control():
     loop.new_runner(StubPilot())
     assert loop.run(3.0, until=lambda: v.setpoints_applied >= applied + 10)
     assert v.armed and not v.failsafe and v._system_status() == MAV.MAV_STATE_ACTIVE
+
+
+def test_lockstep_handshake_goes_on_while_the_kernels_compile_and_arming_waits_for_them():
+    """companion --lockstep: the runner holds only the arming step on its arm gate (a real
+    KernelGate whose load is held by the test: a 'compile' of any length), polls meanwhile
+    (heartbeats out, the vehicle's messages in) and arms once the gate opens.  The vehicle is
+    simbridge's ideal one, whose 1 s setpoint failsafe (wall clock, from armed + GUIDED) would
+    fire during a wait after arming: disarmed, it does not."""
+    import threading
+
+    from companion.nav.kernels import KernelGate
+
+    said: list[str] = []
+    loaded = threading.Event()
+    gate = KernelGate(
+        cold=True, compile_fn=lambda: None, load_fn=loaded.wait, release_fn=lambda: 0.0,
+        say=lambda level, text: said.append(text),
+    ).start()  # fmt: skip
+    loop = Loop(runner=False)
+    r = loop.new_runner(loop.pilot, arm_gate=gate)
+    v = loop.vehicle
+    assert not loop.run(5.0, until=lambda: v.armed or r.steps > 0)  # 5 s > the failsafe's 1 s
+    assert r.state is RunnerState.HANDSHAKE and v.mode == MODE_GUIDED and not v.armed
+    assert r._steps[0].name == "arming" and r._steps[0].tries == 0  # held, never sent
+    assert v.failsafe_counts == {"setpoint": 0, "heartbeat": 0} and not v.started
+    assert v._last_companion_hb_s > loop.clock.t - 1.5  # the runner kept polling
+    assert [t for t in said if t.startswith("lockstep: handshake done up to arming")]
+    assert not any("control starts" in e for e in loop.events)
+    loaded.set()
+    assert gate.wait(10.0)
+    assert loop.run(2.0, until=lambda: r.steps >= 5)
+    assert v.armed and sum(v.failsafe_counts.values()) == 0
+    assert r.handshake_failures == 0 and gate.status()["waited_s"] > 0.0
 
 
 def test_runner_velocity_mode_sends_estimate_plus_accel_times_lead():
