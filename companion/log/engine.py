@@ -425,10 +425,6 @@ def child_main() -> None:
     Exits with status 1 when the writing failed (already reported on stdout), else 0."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)  # the parent decides when the log ends
-    try:  # the control loop comes first; a writer that falls behind fills its queue (drops
-        os.nice(10)  # are counted and logged), it never delays a step
-    except OSError:
-        pass
     logging.basicConfig(level=logging.WARNING, format="mcap writer: %(levelname)s %(message)s")
     reader = FrameReader(sys.stdin.fileno())
     status = sys.stdout
@@ -445,6 +441,14 @@ def child_main() -> None:
         sys.exit(1)
     report = _Status(status)
     report.send("ready")
+    # Lower priority only now: the control loop comes first (a writer that falls behind fills
+    # its queue; drops are counted and logged, it never delays a step), but its parent waits
+    # for this "ready", and at nice 10 the start-up got a tenth of a core beside the other
+    # processes of a demo on a busy machine (2-3 s instead of 0.3 s).
+    try:
+        os.nice(10)
+    except OSError:
+        pass
     dropped = 0
     try:
         while True:

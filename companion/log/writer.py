@@ -10,11 +10,12 @@ a :class:`companion.log.engine.Engine`:
 
 * ``writer="process"`` (default): a feeder thread pickles each item (after :meth:`_pack`) onto
   the stdin of a writer child process (:func:`companion.log.engine.child_main`) that converts
-  to JSON, owns the ``mcap.Writer`` and its zstd chunk compression, at nice 10: the JSON
-  building runs on another core and never holds this process's GIL (a writer *thread* shares it
-  with the loop; ``benchmarks/recorder_timing.py`` compares both).  The child ignores
-  SIGINT/SIGTERM (the parent decides when to stop) and finishes the file on ``close()`` or when
-  its stdin reaches EOF because the parent died: even a SIGKILLed producer leaves a finished file.
+  to JSON, owns the ``mcap.Writer`` and its zstd chunk compression, at nice 10 once it has
+  started: the JSON building runs on another core and never holds this process's GIL (a writer
+  *thread* shares it with the loop; ``benchmarks/recorder_timing.py`` compares both).  The
+  child ignores SIGINT/SIGTERM (the parent decides when to stop) and finishes the file on
+  ``close()`` or when its stdin reaches EOF because the parent died: even a SIGKILLed producer
+  leaves a finished file.
 * ``writer="thread"``: the same engine in a thread of this process (no child; for tests and for
   platforms without ``subprocess``).
 

@@ -11,15 +11,13 @@ import enum
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from companion.nav.config import ModelKind, PilotConfig
 from companion.nav.model import PARAM_NAMES, DisturbanceKind, paper_matrices
 from companion.nav.navigation import velocity_setpoint
-from companion.nav.pilot import Phase, Pilot, StepRecord
-from companion.nav.updates import UpdateExecutor
 from simbridge.errors import SimbridgeError
 from simbridge.sim.ardusub.modes import ModeNumber
 from simbridge.sim.physics import TruthVehicle, stage_cost
@@ -27,6 +25,10 @@ from simbridge.sim.plants.truth import BlueROV2Truth, make_truth
 from simbridge.sim.profiles import ArduSubProfile, AutopilotKind, Setpoint, SetpointKind
 from simbridge.sim.scenario import Scenario, episode_streams
 from simbridge.sim.truth import BURN_IN_SOURCES, NO_TRUTH, TruthAccess, make_pilot
+
+if TYPE_CHECKING:  # the vehicle (EpisodeStepper) runs no Pilot: its imports are the episode's
+    from companion.nav.pilot import Pilot, StepRecord
+    from companion.nav.updates import UpdateExecutor
 
 __all__ = [
     "EpisodeResult",
@@ -378,6 +380,8 @@ def run_episode(
     Pilot's u_n becomes the velocity setpoint the companion sends (``v̂_n + u_n·lead``,
     :func:`companion.nav.navigation.velocity_setpoint`), as over MAVLink.
     """
+    from companion.nav.pilot import Phase  # here: the vehicle imports this module, no Pilot
+
     if burn_in_source not in BURN_IN_SOURCES:
         raise SimbridgeError(
             f"burn_in_source: expected one of {', '.join(BURN_IN_SOURCES)}, got {burn_in_source!r}"

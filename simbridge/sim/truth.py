@@ -16,16 +16,18 @@ asks for it and :func:`simbridge.sim.episode.run_episode` hands the truth to the
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from companion.nav.config import PilotConfig
 from companion.nav.disturbance import FamilyFit
 from companion.nav.model import DisturbanceKind, paper_matrices
-from companion.nav.pilot import Pilot
 from simbridge.errors import SimbridgeError
 from simbridge.sim.scenario import Scenario
+
+if TYPE_CHECKING:
+    from companion.nav.pilot import Pilot
 
 __all__ = ["TruthAccess", "NO_TRUTH", "BURN_IN_SOURCES", "make_pilot", "true_field_fit"]
 
@@ -67,6 +69,8 @@ def make_pilot(
     executor: Any = None,
 ) -> Pilot:
     """A :class:`Pilot` for ``config``, given the parts of the truth that ``truth`` asks for."""
+    from companion.nav.pilot import Pilot  # here: the MAVLink vehicle imports this module
+
     pilot = Pilot(config, rng=rng, executor=executor)
     if truth.field_in_prediction:
         if config.model.estimates_transition or config.model.disturbance_estimator is not None:

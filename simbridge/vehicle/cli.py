@@ -316,10 +316,18 @@ def _stop(proc: subprocess.Popen[bytes], timeout_s: float = 5.0) -> None:
             proc.wait()
 
 
-def _tee(stream: Any, out: Any, echo: Callable[[str], None]) -> None:
-    for line in stream:
-        out.write(line)
-        echo(line.decode(errors="replace").rstrip("\n"))
+def _tee(stream: Any, out: Any, echo: Callable[[str], None], eof: threading.Event) -> None:
+    try:
+        for line in stream:
+            out.write(line)
+            echo(line.decode(errors="replace").rstrip("\n"))
+    finally:
+        eof.set()
+
+
+#: What the vehicle prints when its episode ends (``Vehicle._end``): run_pair then stops the
+#: companion, while the vehicle lingers and answers its disarm, and then the vehicle.
+EPISODE_OVER = "] episode over: "
 
 
 def run_pair(
@@ -337,9 +345,15 @@ def run_pair(
     echo: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Start the companion then the vehicle on a free loopback port, wait for the episode,
-    stop the companion; returns both summaries and the output files.  The scenario's
-    ``target`` is the companion's ``--goal``.  ``echo`` (optional) is handed each line of the
-    companion's output as it comes (the demo shows the compile line of a cold cache)."""
+    stop both; returns both summaries and the output files.  The scenario's ``target`` is the
+    companion's ``--goal``.  ``echo`` (optional) is handed each line of the companion's output
+    as it comes (the demo shows the compile line of a cold cache).
+
+    The end: once the vehicle says its episode is over (or exits), the companion is stopped
+    (SIGTERM: it disarms the vehicle unless it saw it disarm, writes its log and summary)
+    while the vehicle still lingers (``--linger``, 0.3 s) and answers; then the vehicle, whose
+    linger has no one left to answer.  Waiting for the vehicle's own exit first cost the
+    linger and its log's close on top of the companion's exit."""
     from simbridge.sim.scenario import load_scenario
 
     target = load_scenario(scenario).target_ne_m
@@ -385,25 +399,33 @@ def run_pair(
         *(extra_vehicle or []),
     ]
     env = _child_env()
+    over = threading.Event()  # the vehicle said "episode over", or its output ended
+
+    def watch(line: str) -> None:
+        if EPISODE_OVER in line:
+            over.set()
+
+    tees: list[threading.Thread] = []
     with open(workdir / "companion.log", "wb") as cout, open(workdir / "vehicle.log", "wb") as vout:
         pipe = subprocess.PIPE if echo is not None else cout
         comp = subprocess.Popen(ccmd, stdout=pipe, stderr=subprocess.STDOUT, env=env)
-        tee = None
         if echo is not None:
-            tee = threading.Thread(target=_tee, args=(comp.stdout, cout, echo), daemon=True)
-            tee.start()
+            args = (comp.stdout, cout, echo, threading.Event())
+            tees.append(threading.Thread(target=_tee, args=args, daemon=True))
+            tees[-1].start()
         veh = None
         try:
-            veh = subprocess.Popen(vcmd, stdout=vout, stderr=subprocess.STDOUT, env=env)
-            try:
-                veh.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                _stop(veh)
+            veh = subprocess.Popen(vcmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
+            tees.append(
+                threading.Thread(target=_tee, args=(veh.stdout, vout, watch, over), daemon=True)
+            )
+            tees[-1].start()
+            over.wait(timeout_s)
         finally:
+            _stop(comp)
             if veh is not None:
                 _stop(veh)
-            _stop(comp)
-            if tee is not None:
+            for tee in tees:
                 tee.join(5.0)
     out: dict[str, Any] = {
         "port": port,
