@@ -427,6 +427,9 @@ def run_pair(
                 _stop(veh)
             for tee in tees:
                 tee.join(5.0)
+            for proc in (comp, veh):
+                if proc is not None and proc.stdout is not None:
+                    proc.stdout.close()
     out: dict[str, Any] = {
         "port": port,
         "vehicle_log": str(workdir / "vehicle.log"),
