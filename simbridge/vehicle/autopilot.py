@@ -267,13 +267,16 @@ class Vehicle:
         return self.summary()
 
     def close(self) -> None:
+        self._close_truth_log()
+        self.link.close()
+
+    def _close_truth_log(self) -> None:
         if self.recorder is not None:
             try:
                 self.recorder.close()
             except Exception as exc:  # noqa: BLE001 - the summary must still be written
                 self._say("error", f"closing the truth log failed: {exc}")
             self.recorder = None
-        self.link.close()
 
     def poll(self, timeout_s: float = 0.0) -> None:
         for item in self.link.recv(timeout_s):
@@ -286,6 +289,11 @@ class Vehicle:
             self._flush()  # o_n first: the companion steps while we run the timers
         self._timers(self.clock())
         self._flush()
+        if self._ended_s is not None:
+            # The episode is over and its end is sent: the truth log is complete (the terminal
+            # state, the "episode over" event), so it is finished now, during the linger,
+            # not after it (``simbridge demo`` waits for this process's exit).
+            self._close_truth_log()
 
     def summary(self) -> dict[str, Any]:
         st = self.stepper

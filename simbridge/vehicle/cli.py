@@ -343,11 +343,13 @@ def run_pair(
     extra_vehicle: list[str] | None = None,
     extra_companion: list[str] | None = None,
     echo: Callable[[str], None] | None = None,
+    echo_vehicle: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Start the companion then the vehicle on a free loopback port, wait for the episode,
     stop both; returns both summaries and the output files.  The scenario's ``target`` is the
     companion's ``--goal``.  ``echo`` (optional) is handed each line of the companion's output
-    as it comes (the demo shows the compile line of a cold cache).
+    as it comes (the demo shows the compile line of a cold cache), ``echo_vehicle`` the
+    vehicle's (``benchmarks/demo_time.py`` timestamps both).
 
     The end: once the vehicle says its episode is over (or exits), the companion is stopped
     (SIGTERM: it disarms the vehicle unless it saw it disarm, writes its log and summary)
@@ -402,6 +404,8 @@ def run_pair(
     over = threading.Event()  # the vehicle said "episode over", or its output ended
 
     def watch(line: str) -> None:
+        if echo_vehicle is not None:
+            echo_vehicle(line)
         if EPISODE_OVER in line:
             over.set()
 
