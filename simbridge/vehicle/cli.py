@@ -513,8 +513,11 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _demo_echo(line: str) -> None:
-    """The companion's lines about compiling its kernels (a cold cache), as they come."""
-    if line.startswith(("companion: compiling", "companion: kernels compiled")):
+    """The companion's lines about compiling its kernels (a cold cache) and about waiting for
+    them before arming, as they come."""
+    if line.startswith(
+        ("companion: compiling", "companion: kernels compiled", "companion: lockstep:")
+    ):
         print(line, file=sys.stderr, flush=True)
 
 
