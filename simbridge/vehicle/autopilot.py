@@ -42,6 +42,7 @@ into the others' state.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from array import array
 from collections.abc import Callable
@@ -212,6 +213,7 @@ class Vehicle:
         self._started_s: float | None = None
         self._ended_s: float | None = None
         self._linger_until_s: float | None = None
+        self._log_closer: threading.Thread | None = None  # the truth log's close, after the end
         self._control_since_s = now  # entered armed + GUIDED (failsafe timers start here)
         self._armed_since_s = now
         self._last_setpoint_s = -math.inf
@@ -267,16 +269,18 @@ class Vehicle:
         return self.summary()
 
     def close(self) -> None:
-        self._close_truth_log()
+        if self._log_closer is not None:
+            self._log_closer.join()
+        recorder, self.recorder = self.recorder, None
+        self._close_log(recorder)
         self.link.close()
 
-    def _close_truth_log(self) -> None:
-        if self.recorder is not None:
+    def _close_log(self, recorder: Any) -> None:
+        if recorder is not None:
             try:
-                self.recorder.close()
+                recorder.close()
             except Exception as exc:  # noqa: BLE001 - the summary must still be written
                 self._say("error", f"closing the truth log failed: {exc}")
-            self.recorder = None
 
     def poll(self, timeout_s: float = 0.0) -> None:
         for item in self.link.recv(timeout_s):
@@ -289,11 +293,16 @@ class Vehicle:
             self._flush()  # o_n first: the companion steps while we run the timers
         self._timers(self.clock())
         self._flush()
-        if self._ended_s is not None:
+        if self._ended_s is not None and self.recorder is not None:
             # The episode is over and its end is sent: the truth log is complete (the terminal
             # state, the "episode over" event), so it is finished now, during the linger,
-            # not after it (``simbridge demo`` waits for this process's exit).
-            self._close_truth_log()
+            # not after it (``simbridge demo`` waits for this process's exit); in a thread,
+            # so that the linger goes on answering (a companion's disarm gets its ACK).
+            recorder, self.recorder = self.recorder, None
+            self._log_closer = threading.Thread(
+                target=self._close_log, args=(recorder,), name="truth-log-close", daemon=True
+            )
+            self._log_closer.start()
 
     def summary(self) -> dict[str, Any]:
         st = self.stepper
