@@ -444,11 +444,9 @@ def child_main() -> None:
     # Lower priority only now: the control loop comes first (a writer that falls behind fills
     # its queue; drops are counted and logged, it never delays a step), but its parent waits
     # for this "ready", and at nice 10 the start-up got a tenth of a core beside the other
-    # processes of a demo on a busy machine (2-3 s instead of 0.3 s).  Not at all in
-    # lockstep (cfg "nice" 0): the loop waits for a full queue there anyway.
+    # processes of a demo on a busy machine.
     try:
-        if cfg.get("nice", 10):
-            os.nice(int(cfg.get("nice", 10)))
+        os.nice(10)
     except OSError:
         pass
     dropped = 0

@@ -11,8 +11,7 @@ a :class:`companion.log.engine.Engine`:
 * ``writer="process"`` (default): a feeder thread pickles each item (after :meth:`_pack`) onto
   the stdin of a writer child process (:func:`companion.log.engine.child_main`) that converts
   to JSON, owns the ``mcap.Writer`` and its zstd chunk compression, at nice 10 once it has
-  started (not with ``full_wait_s``, lockstep's: there the loop waits for it anyway): the
-  JSON building runs on another core and never holds this process's GIL (a writer
+  started: the JSON building runs on another core and never holds this process's GIL (a writer
   *thread* shares it with the loop; ``benchmarks/recorder_timing.py`` compares both).  The
   child ignores SIGINT/SIGTERM (the parent decides when to stop) and finishes the file on
   ``close()`` or when its stdin reaches EOF because the parent died: even a SIGKILLed producer
@@ -203,10 +202,6 @@ class McapJsonLog:
             "flush_interval_s": float(flush_interval_s),
             "chunk_size": int(chunk_size),
             "compression": compression,
-            # the child's priority once started: below the loop's in real time; not lowered
-            # when the producer waits for it anyway (lockstep), where at nice 10 on a busy
-            # machine its backlog held up the end of a run (the parent's close waits for it)
-            "nice": 0 if self.full_wait_s > 0 else 10,
         }
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=queue_size)
         self._records = 0  # step items accepted onto the queue

@@ -151,9 +151,6 @@ def _truth_recorder(
         attachments=attachments,
         disturbance=scenario.disturbance,
         reach_radius_m=scenario.reach_radius_m,
-        # lockstep: a full queue holds the vehicle (which waits for the companion anyway)
-        # rather than drop a step, and the writer is not niced, as the companion's log
-        full_wait_s=10.0 if args.lockstep else 0.0,
     )
     return recorder, path
 

@@ -94,7 +94,6 @@ class TruthRecorder(McapJsonLog):
         queue_size: int = DEFAULT_QUEUE_SIZE,
         flush_interval_s: float = 1.0,
         compression: str = "zstd",
-        full_wait_s: float = 0.0,
     ) -> None:
         field = None
         if disturbance is not None:
@@ -111,7 +110,6 @@ class TruthRecorder(McapJsonLog):
             queue_size=queue_size,
             flush_interval_s=flush_interval_s,
             compression=compression,
-            full_wait_s=full_wait_s,
         )
 
     def record(
@@ -124,8 +122,7 @@ class TruthRecorder(McapJsonLog):
         command: np.ndarray,
         noise: np.ndarray,
     ) -> None:
-        """Queue the truth of step ``step``; a full queue drops and counts it (at once, or
-        after ``full_wait_s``: ``simbridge run --lockstep`` waits up to 10 s for room)."""
+        """Queue the truth of step ``step`` (never blocks; a full queue drops and counts it)."""
         item = (
             "truth",
             int(step),
