@@ -41,6 +41,9 @@ EPOCH_NS = 1_750_000_000_000_000_000
 DT_NS = 100_000_000
 SEED = 3
 ROOT = Path(__file__).resolve().parents[2]
+#: a record or a close taking this long has hung (not a speed target)
+_HANG_S = 0.5
+_CLOSE_HANG_S = 15.0
 
 FILL_DISK = '''
 import os
@@ -186,9 +189,12 @@ def test_a_full_disk_mid_run_is_reported_once_and_every_record_is_accounted_for(
         rec.close()  # idempotent, still quiet
     stats = rec.stats
 
-    # the control loop: never blocked, never raised at; close is prompt and quiet
-    assert max(sub.durations_s) < 0.05, max(sub.durations_s)
-    assert close_s < 2.0
+    # the control loop: never blocked, never raised at; close returns and is quiet.  The
+    # bounds detect a hang (a blocking write, a close that waits for a dead child), not a
+    # speed: they are far above the loaded machine's scheduling delays (close took 2.9 s with
+    # the load average at 10).  Speed is benchmarks/recorder_timing.py's.
+    assert max(sub.durations_s) < _HANG_S, max(sub.durations_s)
+    assert close_s < _CLOSE_HANG_S, close_s
     # reported once, naming the file and the errno, in the log and in .stats / .error
     errors = errors_logged(caplog)
     assert len(errors) == 1, errors
@@ -245,7 +251,7 @@ def test_a_killed_writer_is_noticed_reported_once_and_its_file_is_recoverable(
         rec.close()
         close_s = time.monotonic() - t0
     stats = rec.stats
-    assert max(sub.durations_s) < 0.05 and close_s < 2.0
+    assert max(sub.durations_s) < _HANG_S and close_s < _CLOSE_HANG_S  # hangs, not speed
     errors = errors_logged(caplog)
     assert len(errors) == 1, errors
     assert f"(pid {pid}) was killed by SIGKILL" in errors[0] and str(path) in errors[0]
