@@ -360,19 +360,44 @@ def simulate(
 # --------------------------------------------------------------------------------------------
 
 
+class _Window:
+    """What every family's problem of one window (and one input lag) shares, computed once:
+    the segments' lengths and row offsets, the observations in row order ``y``, the observed
+    positions ``(T, 2)`` the field is evaluated at (all segments concatenated, T = Σ L_j;
+    ``live`` is False on each segment's last sample, which drives nothing) and the commands
+    ``(2, T)`` (zero on those last samples)."""
+
+    def __init__(self, segments: list[tuple[np.ndarray, np.ndarray]]) -> None:
+        self.segments = segments
+        self.lengths = [obs.shape[0] for obs, _ in segments]
+        self.offsets = np.cumsum([0, *(4 * n for n in self.lengths)])
+        self.y = np.concatenate([obs[:, [0, 1, 2, 3]].T.ravel() for obs, _ in segments])
+        self.lengths_i64 = np.asarray(self.lengths, dtype=np.int64)
+        self.offsets_i64 = np.asarray(self.offsets, dtype=np.int64)
+        self.pos = np.vstack([obs[:, :2] for obs, _ in segments])
+        self.live = np.ones(self.pos.shape[0], dtype=bool)
+        self.live[np.cumsum(self.lengths) - 1] = False
+        self.u_all = np.vstack([np.vstack([u, np.zeros((1, N_INPUT))]) for _, u in segments]).T
+
+    def __len__(self) -> int:
+        return len(self.segments)
+
+
 class _Problem:
     """Output error of one window for one family: columns, projection, residual and Kaufman
     Jacobian as functions of η.  Rows: per segment, [x positions, y positions, x velocities,
-    y velocities], each of length L_j."""
+    y velocities], each of length L_j.  ``segments``: the window's chained segments, or their
+    :class:`_Window` when several problems share it."""
 
     def __init__(
         self,
-        segments: list[tuple[np.ndarray, np.ndarray]],
+        segments: list[tuple[np.ndarray, np.ndarray]] | _Window,
         kind: DisturbanceKind,
         kinematics: Kinematics,
         dt_s: float,
     ) -> None:
-        self.segments = segments
+        win = segments if isinstance(segments, _Window) else _Window(segments)
+        self.segments = win.segments
         self.kind = kind
         if kinematics is Kinematics.AUTO:
             raise ShapeError("a fit is of one structure: isotropic or diagonal, not auto")
@@ -380,11 +405,11 @@ class _Problem:
         self.dt = dt_s
         self.n_a = 1 if self.iso else 2
         self.n_theta = _N_THETA[kind]
-        self.lengths = [obs.shape[0] for obs, _ in segments]
-        self.offsets = np.cumsum([0, *(4 * n for n in self.lengths)])
+        self.lengths = win.lengths
+        self.offsets = win.offsets
         self.n_rows = int(self.offsets[-1])
-        self.y = np.concatenate([obs[:, [0, 1, 2, 3]].T.ravel() for obs, _ in segments])
-        self.n_seg = len(segments)
+        self.y = win.y
+        self.n_seg = len(win.segments)
         n_b = 1 if self.iso else 2
         n_field = {K.NONE: 0, K.CONSTANT: 2}.get(kind, 1)
         self.n_lin = 4 * self.n_seg + n_b + n_field
@@ -395,12 +420,11 @@ class _Problem:
         # (all segments concatenated, T = Σ L_j rows; ``_live`` is False on each segment's last
         # sample, which drives nothing), and the inputs ``(n_b + n_field, 2, T)`` of the gains
         # and of a constant field; a varying field's shape fills its column per η.
-        self._lengths = np.asarray(self.lengths, dtype=np.int64)
-        self._offsets = np.asarray(self.offsets, dtype=np.int64)
-        self._pos = np.vstack([obs[:, :2] for obs, _ in segments])
-        self._live = np.ones(self._pos.shape[0], dtype=bool)
-        self._live[np.cumsum(self.lengths) - 1] = False
-        u_all = np.vstack([np.vstack([u, np.zeros((1, N_INPUT))]) for _, u in segments]).T
+        self._lengths = win.lengths_i64
+        self._offsets = win.offsets_i64
+        self._pos = win.pos
+        self._live = win.live
+        u_all = win.u_all
         w = np.zeros((n_b + n_field, 2, self._pos.shape[0]))
         if self.iso:
             w[0] = u_all
@@ -725,7 +749,7 @@ def fit_trajectory(
     base = structures[0]
     if previous is not None and previous.found and previous.structure in structures:
         base = previous.structure
-    lagged = {lag: [(obs, lagged_controls(u, dt_s, lag)) for obs, u in segments]
+    lagged = {lag: _Window([(obs, lagged_controls(u, dt_s, lag)) for obs, u in segments])
               for lag in {st[1] for st in structures}}  # fmt: skip
     # The base structure (the previous update's) gets the whole search (warm starts, the θ
     # grid); every other candidate structure starts from the base's fit of the same family.
@@ -852,7 +876,7 @@ def lagged_controls(controls: np.ndarray, dt_s: float, lag_s: float) -> np.ndarr
 
 
 def _fit_families(
-    segments: list[tuple[np.ndarray, np.ndarray]],
+    segments: _Window,
     kinematics: Kinematics,
     families: list[DisturbanceKind],
     opts: TrajectoryOptions,
@@ -953,7 +977,7 @@ def _choose_structure(
 
 def _score(
     fits: list[TrajectoryFit],
-    segments: list[tuple[np.ndarray, np.ndarray]],
+    segments: _Window,
     kinematics: Kinematics,
     dt_s: float,
     n_obs: int,
@@ -969,7 +993,7 @@ def _score(
             replace(f, statistic=n_obs * math.log(max(rss_none, floor) / max(f.rss, floor)))
             for f in fits
         ]
-    lengths = [obs.shape[0] for obs, _ in segments]
+    lengths = segments.lengths
     loglik = {}
     for f in fits:
         problem = _Problem(segments, f.kind, kinematics, dt_s)
