@@ -147,6 +147,9 @@ class TrajectoryOptions:
     #: still explain the window better than "none", whose kinematics absorb it.  0: always
     #: the likeliest ("none" counts 0); the selected family's only: a value above any statistic.
     kinematics_lr: float = 0.0
+    #: Re-choose the structure on every k-th update only (between them, the previous one's:
+    #: about k times less of the structure search's cost; 1, the default, every update).
+    structure_every: int = 1
     noise_model: NoiseModel = NoiseModel.AR2
     #: LR a three-parameter family needs beyond the constant field to replace it.
     simpler_margin: float = 4.0
@@ -210,6 +213,7 @@ class TrajectoryOptions:
             "max_iter_cold",
             "max_iter_warm",
             "full_every",
+            "structure_every",
             "grid_starts",
         ):
             if getattr(self, name) < 1:
@@ -749,6 +753,8 @@ def fit_trajectory(
     base = structures[0]
     if previous is not None and previous.found and previous.structure in structures:
         base = previous.structure
+        if index % opts.structure_every != 0:
+            structures = [base]  # the structure is re-chosen on every structure_every-th update
     lagged = {lag: _Window([(obs, lagged_controls(u, dt_s, lag)) for obs, u in segments])
               for lag in {st[1] for st in structures}}  # fmt: skip
     # The base structure (the previous update's) gets the whole search (warm starts, the θ

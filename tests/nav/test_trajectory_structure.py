@@ -193,3 +193,15 @@ def test_the_structure_options_are_validated():
     with pytest.raises(ValueError, match="ar3"):
         TrajectoryOptions(noise_model="ar3")
     assert TrajectoryOptions(noise_model="white").noise_model is NoiseModel.WHITE
+
+
+def test_structure_every_keeps_the_previous_structure_between_its_updates():
+    s, u, s_next = _window(lag_s=0.3, seed=4)
+    opts = TrajectoryOptions(structure_every=3)
+    first = fit_trajectory(s[:-20], u[:-20], s_next[:-20], DT, options=opts)
+    assert first.meta["structures"] == len(candidate_structures(opts))
+    second = fit_trajectory(s, u, s_next, DT, options=opts, previous=first)
+    assert second.update_index == 1 and second.meta["structures"] == 1
+    assert second.structure == first.structure
+    with pytest.raises(ConfigError, match="structure_every"):
+        TrajectoryOptions(structure_every=0)
