@@ -10,11 +10,17 @@ into them.  So we fit the whole window at once.
 Model, per axis i ∈ {x, y} and per chained segment of the window (its own initial state)::
 
     p_{n+1} = p_n + Δ v_n                          (the one thing we know: position integrates)
-    v_{n+1} = a_i v_n + b_i u_{n,i} + Δ f_i(o_n)    (friction a_i, actuator gain b_i)
-    o_n     = s_n + e_n,   e_n ~ N(0, σ² I4)        (no process noise)
+    v_{n+1} = a_i v_n + b_i w_{n,i} + Δ f_i(o_n)    (friction a_i, actuator gain b_i)
+    w_n     = φ w_{n-1} + (1 - φ) u_n               (an input lag, φ = exp(-Δ/τ); τ = 0: w = u)
+    o_n     = s_n + e_n                             (e white in the fit, AR(2) in the selection)
 
 Kinematic structure: ``isotropic`` (a_x = a_y, b_x = b_y: the paper's eq. 34 shape, 2 unknowns)
-or ``diagonal`` (4 unknowns).  The velocity blocks are not coupled: with a free 2x2 coupling the
+or ``diagonal`` (4 unknowns), each with an input lag τ from ``lag_s``; ``auto`` (the default)
+chooses the structure per update by the best family's likelihood less ``structure_penalty``
+per added parameter, and the selection scores each family's residual as an AR(2) process per
+block (:func:`ar_log_likelihood`), so process noise, lags and drag the model lacks do not pass
+for a field (docs/identification.md, "When the world is not the model").  The velocity blocks
+are not coupled: with a free 2x2 coupling the
 closed loop lets the couplings and the feedback absorb most of a field (the likelihood ratio of
 a true swirl against "no field" drops several-fold, docs/identification.md), and the full
 24-entry A, B of eq. 19 absorbs the linear part of a current.  A small x-y coupling in the truth
