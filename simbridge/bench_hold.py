@@ -231,16 +231,15 @@ def run_bench_hold(
     }
 
 
-#: the fields whose current varies in space
+#: the fields whose current varies in space (the must-show's "spatially varying currents")
 VARYING = ("swirl", "hcurrent", "vcurrent")
 
 
 def rms_ratio(baseline: list[HoldResult], candidate: list[HoldResult]) -> dict[str, Any]:
-    """The candidate's RMS hold error over the baseline's, paired by (field, seed): the ratio
-    of the means, with the 95 % paired bootstrap interval of
-    :func:`simbridge.experiments.intervals.bootstrap_gain` (the gain there is
-    ``100 (1 - ratio)``; a run that did not reach counts as not reached on its side)."""
-    from simbridge.experiments.intervals import bootstrap_gain
+    """The candidate's RMS hold error over the baseline's, paired by (field, seed):
+    :func:`simbridge.experiments.intervals.ratio_of_means` (a run that did not reach counts as
+    not reached on its side)."""
+    from simbridge.experiments.intervals import ratio_of_means
 
     def rows(results: list[HoldResult]) -> list[dict[str, Any]]:
         return [
@@ -250,13 +249,7 @@ def rms_ratio(baseline: list[HoldResult], candidate: list[HoldResult]) -> dict[s
             for r in results
         ]  # fmt: skip
 
-    g = bootstrap_gain(rows(baseline), rows(candidate), "rms", population="all")
-    pairs = {(r.field, r.seed) for r in baseline} & {(r.field, r.seed) for r in candidate}
-    return {
-        "pairs": len(pairs),
-        "ratio": 1.0 - g.gain / 100.0,
-        "ratio_ci": [1.0 - g.hi / 100.0, 1.0 - g.lo / 100.0],
-    }
+    return ratio_of_means(rows(baseline), rows(candidate), "rms")
 
 
 def hold_comparisons(runs: dict[tuple[str, str, str], list[HoldResult]]) -> list[dict[str, Any]]:

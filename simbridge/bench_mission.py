@@ -44,9 +44,10 @@ from typing import Any
 
 import numpy as np
 
+from simbridge.bench_hold import FIELDS, VARYING
+
 __all__ = ["MissionResult", "mission_run", "cross_track_m", "register", "DEFAULT_MISSION"]
 
-FIELDS = ("none", "swirl", "hcurrent", "vcurrent", "constant")
 MODELS = ("TFDE+D", "ardusub-auto")
 #: (north m, east m, acceptance radius m, hold s): config/missions/three-waypoints.txt
 DEFAULT_MISSION = ((5.0, 5.0, 1.0, 1.0), (-5.0, 6.0, 0.8, 1.0), (-4.0, -6.0, 1.0, 2.0))
@@ -208,18 +209,12 @@ def _median(values: list[float | None]) -> float | None:
     return float(np.median(vals)) if vals else None
 
 
-#: the fields whose current varies in space (the must-show's "spatially varying currents")
-VARYING = ("swirl", "hcurrent", "vcurrent")
-
-
 def cross_track_ratio(
     auto: list[MissionResult], companion: list[MissionResult]
 ) -> dict[str, Any]:
     """The companion's cross-track RMS over the vehicle's AUTO's, paired by seed (and field):
-    the ratio of the means, with the 95 % paired bootstrap interval of
-    :func:`simbridge.experiments.intervals.bootstrap_gain` (one resample of the seeds applied
-    to both sides; the gain there is ``100 (1 - ratio)``)."""
-    from simbridge.experiments.intervals import bootstrap_gain
+    :func:`simbridge.experiments.intervals.ratio_of_means`."""
+    from simbridge.experiments.intervals import ratio_of_means
 
     def rows(results: list[MissionResult]) -> list[dict[str, Any]]:
         return [
@@ -228,12 +223,7 @@ def cross_track_ratio(
             for r in results
         ]  # fmt: skip
 
-    g = bootstrap_gain(rows(auto), rows(companion), "xt", population="all")
-    return {
-        "pairs": len({(r.field, r.seed) for r in auto} & {(r.field, r.seed) for r in companion}),
-        "ratio": 1.0 - g.gain / 100.0,
-        "ratio_ci": [1.0 - g.hi / 100.0, 1.0 - g.lo / 100.0],
-    }
+    return ratio_of_means(rows(auto), rows(companion), "xt")
 
 
 def run_bench_mission(

@@ -388,9 +388,18 @@ class _Window:
         self.live = np.ones(self.pos.shape[0], dtype=bool)
         self.live[np.cumsum(self.lengths) - 1] = False
         self.u_all = np.vstack([np.vstack([u, np.zeros((1, N_INPUT))]) for _, u in segments]).T
+        self._problems: dict[tuple[DisturbanceKind, Kinematics, float], _Problem] = {}
 
     def __len__(self) -> int:
         return len(self.segments)
+
+    def problem(self, kind: DisturbanceKind, kinematics: Kinematics, dt_s: float) -> _Problem:
+        """The family's problem on this window, built once (a problem holds no state of a
+        fit: its fit, scoring and gain check share it)."""
+        key = (kind, kinematics, dt_s)
+        if key not in self._problems:
+            self._problems[key] = _Problem(self, kind, kinematics, dt_s)
+        return self._problems[key]
 
 
 class _Problem:
@@ -816,7 +825,7 @@ def fit_trajectory(
                         key=lambda f: f.statistic)  # fmt: skip
         if likeliest.statistic >= opts.kinematics_lr:
             source = likeliest
-    sel_problem = _Problem(segments, source.kind, kinematics, dt_s)
+    sel_problem = segments.problem(source.kind, kinematics, dt_s)
     gain_t = sel_problem.gain_t_statistics(np.asarray(source.eta))
     if not np.all(gain_t >= opts.min_gain_t):
         return _failed(
@@ -906,7 +915,7 @@ def _fit_families(
     iterations = 0
     a_none: np.ndarray | None = None
     for kind in families:
-        problem = _Problem(segments, kind, kinematics, dt_s)
+        problem = segments.problem(kind, kinematics, dt_s)
         lo, hi = problem.bounds(opts)
         warm = _start_eta(starts.get(kind), problem)
         a0 = a_none if a_none is not None else np.full(problem.n_a, 1.0 - 0.5 * dt_s)
@@ -1008,7 +1017,7 @@ def _score(
     lengths = segments.lengths
     loglik = {}
     for f in fits:
-        problem = _Problem(segments, f.kind, kinematics, dt_s)
+        problem = segments.problem(f.kind, kinematics, dt_s)
         _rss, _beta, projected = problem.project(np.asarray(f.eta))
         loglik[f.kind] = (
             -math.inf if projected is None

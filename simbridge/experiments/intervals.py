@@ -166,6 +166,21 @@ def bootstrap_gain(
     return GainInterval(point, float(lo), float(hi))
 
 
+def ratio_of_means(
+    ref_rows: Sequence[Row], cand_rows: Sequence[Row], key: str
+) -> dict[str, float | int | list[float]]:
+    """The candidate's mean of ``key`` over the reference's, rows paired by ``index``, with the
+    95 % paired bootstrap interval of :func:`bootstrap_gain` over every row (population
+    ``all``; the gain there is ``100 (1 - ratio)``): ``{"pairs", "ratio", "ratio_ci"}``."""
+    g = bootstrap_gain(ref_rows, cand_rows, key, population="all")
+    pairs = {r["index"] for r in ref_rows} & {r["index"] for r in cand_rows}
+    return {
+        "pairs": len(pairs),
+        "ratio": 1.0 - g.gain / 100.0,
+        "ratio_ci": [1.0 - g.hi / 100.0, 1.0 - g.lo / 100.0],
+    }
+
+
 def paired_comparison(
     first_rows: Sequence[Row], second_rows: Sequence[Row], *, first: str, second: str
 ) -> dict[str, Any]:

@@ -582,6 +582,15 @@ def _exact_paper_plant(plant: Any) -> bool:
     return isinstance(spec, PaperPlantSpec) and spec.is_default
 
 
+def _runs_listed(summary: dict[str, Any]) -> str:
+    """The sweep's runs for the tables' header: episodes, backend and wall time of each."""
+    return ", ".join(
+        f"{r['episodes_run']} on {r['backend']} in {r['wall_s']:.1f} s"
+        for r in summary["runs"]
+        if r
+    )
+
+
 def render_tables(summary: dict[str, Any]) -> str:
     """tables.md: every cell ``ours (paper)``; NaN/undefined as —.  A grid with a plant axis:
     :func:`render_plant_tables`."""
@@ -595,11 +604,7 @@ def render_tables(summary: dict[str, Any]) -> str:
         (exp["description"] + "\n") if exp["description"] else "",
         f"**{summary['episodes']} episodes, wall time {summary['wall_s']:.1f} s** "
         f"({len(summary['runs'])} run(s): "
-        + ", ".join(
-            f"{r['episodes_run']} on {r['backend']} in {r['wall_s']:.1f} s"
-            for r in summary["runs"]
-            if r
-        )
+        + _runs_listed(summary)
         + ").",
         "",
         "Every cell reads `ours (paper)`"
@@ -963,11 +968,7 @@ def render_plant_tables(summary: dict[str, Any]) -> str:
         (exp["description"] + "\n") if exp["description"] else "",
         f"**{summary['episodes']} episodes, {len(summary['plants'])} plant variants, wall time "
         f"{summary['wall_s']:.1f} s** ({len(summary['runs'])} run(s): "
-        + ", ".join(
-            f"{r['episodes_run']} on {r['backend']} in {r['wall_s']:.1f} s"
-            for r in summary["runs"]
-            if r
-        )
+        + _runs_listed(summary)
         + ").",
         "",
         "Every plant variant runs the same initial states with the same seeds (common random "
