@@ -26,6 +26,12 @@
 
 The same object is driven by ``simbridge episode``, ``simbridge sweep`` and the MAVLink
 companion, so the code that flies is the code that is evaluated.
+
+Size: one module on purpose.  The step's order (apply, estimate, window, identify, control,
+record) and the state it carries from step to step (the update in flight, the goal, leg and
+orbit, the previous command) are one sequence; the pure pieces it calls (the draws, the orbit
+points, :func:`selection_margin`) are module functions, and guidance, the MPC and the updates
+live in their own modules.
 """
 
 from __future__ import annotations
