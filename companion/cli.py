@@ -10,7 +10,6 @@ install, for images and CI), so the first run loads them instead of compiling.
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import logging
 import os
@@ -397,11 +396,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
-    finally:
-        # The interpreter's last collections walk numba's object graph (0.35 s of the exit);
-        # nothing is left to collect that the process exit does not free anyway.
-        gc.freeze()
+
+
+def entry() -> None:
+    """The ``companion`` command: :func:`main`, then the exit without the interpreter's
+    teardown (:mod:`companion.shutdown`)."""
+    from companion.shutdown import exit_now
+
+    exit_now(main())
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -146,5 +146,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+def entry() -> None:
+    """The ``simbridge`` command: :func:`main`, then the exit without the interpreter's
+    teardown (``companion.shutdown``: every log and child is closed when main returns)."""
+    from companion.shutdown import exit_now
+
+    exit_now(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

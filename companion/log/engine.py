@@ -121,11 +121,20 @@ def git_revision(start: Path | None = None) -> str:
     return "unknown"
 
 
+def platform_string() -> str:
+    """``platform.platform()``'s system, release and machine (and the C library), without the
+    ``uname -p`` child process ``platform.platform()`` starts on Linux to learn the processor
+    (10-30 ms of each log's start)."""
+    lib, lib_version = platform.libc_ver()
+    parts = [platform.system(), platform.release(), platform.machine()]
+    return "-".join(parts + ([f"with-{lib}{lib_version}"] if lib else []))
+
+
 def run_versions() -> dict[str, str]:
     """Package versions, Python, platform and git revision (for the ``versions`` metadata)."""
     out = {
         "python": platform.python_version(),
-        "platform": platform.platform(),
+        "platform": platform_string(),
         "git_revision": git_revision(),
         "mcap_library": LIBRARY_IDENTIFIER,
         "foxglove_schemas": FOXGLOVE_PACKAGE_VERSION,
