@@ -63,6 +63,7 @@ matrix; split up, a change of that layout would have to be made in several files
 from __future__ import annotations
 
 import enum
+import functools
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -125,6 +126,13 @@ class Kinematics(enum.StrEnum):
     AUTO = "auto"  # isotropic or diagonal, chosen from the data (``structure_penalty``)
 
 
+class StructureSearch(enum.StrEnum):
+    """Which kinematic structures an update compares (``candidate_structures``)."""
+
+    FULL = "full"  # every structure of the grid, on every update
+    LOCAL = "local"  # the previous update's and its neighbours (one step along each axis)
+
+
 class NoiseModel(enum.StrEnum):
     """What the selection assumes of the output error's residual (module docstring)."""
 
@@ -156,6 +164,11 @@ class TrajectoryOptions:
     #: Re-choose the structure on every k-th update only (between them, the previous one's:
     #: about k times less of the structure search's cost; 1, the default, every update).
     structure_every: int = 1
+    #: ``full``: every structure on every update; ``local``: after the first update, the
+    #: previous update's structure and its neighbours only (the next and previous lag of the
+    #: grid, the other velocity blocks at the same lag): a climb along the criterion across
+    #: updates, at a third of the full search's cost (docs/identification.md).
+    structure_search: StructureSearch = StructureSearch.FULL
     noise_model: NoiseModel = NoiseModel.AR2
     #: LR a three-parameter family needs beyond the constant field to replace it.
     simpler_margin: float = 4.0
@@ -188,6 +201,7 @@ class TrajectoryOptions:
     def __post_init__(self) -> None:
         object.__setattr__(self, "kinematics", Kinematics(self.kinematics))
         object.__setattr__(self, "noise_model", NoiseModel(self.noise_model))
+        object.__setattr__(self, "structure_search", StructureSearch(self.structure_search))
         lags = tuple(float(v) for v in self.lag_s)
         if (
             not lags
@@ -770,6 +784,8 @@ def fit_trajectory(
         base = previous.structure
         if index % opts.structure_every != 0:
             structures = [base]  # the structure is re-chosen on every structure_every-th update
+        elif opts.structure_search is StructureSearch.LOCAL:
+            structures = neighbour_structures(structures, base)
     lagged = {lag: _Window([(obs, lagged_controls(u, dt_s, lag)) for obs, u in segments])
               for lag in {st[1] for st in structures}}  # fmt: skip
     # The base structure (the previous update's) gets the whole search (warm starts, the θ
@@ -869,6 +885,19 @@ def candidate_structures(opts: TrajectoryOptions) -> list[tuple[Kinematics, floa
     )
     lags = sorted(opts.lag_s)
     return [(k, lag) for k in kins for lag in lags]
+
+
+def neighbour_structures(
+    structures: list[tuple[Kinematics, float]], base: tuple[Kinematics, float]
+) -> list[tuple[Kinematics, float]]:
+    """``base`` and its neighbours among ``structures`` (in their order): the same velocity
+    blocks with the next shorter and longer lag of the grid, the other blocks with the same
+    lag."""
+    lags = sorted({lag for _kin, lag in structures})
+    i = lags.index(base[1])
+    near = set(lags[max(i - 1, 0) : i + 2])
+    return [st for st in structures if st == base or (st[0] == base[0] and st[1] in near)
+            or st[1] == base[1]]  # fmt: skip
 
 
 def structure_parameters(structure: tuple[Kinematics, float]) -> int:
@@ -1043,28 +1072,36 @@ def ar_log_likelihood(
     wins only by what the innovations, not the raw residual, lose."""
     r = np.asarray(residual, dtype=float)
     total = 0.0
-    offset = 0
-    targets: dict[int, list[np.ndarray]] = {0: [], 1: []}
-    lagged: dict[int, list[np.ndarray]] = {0: [], 1: []}
-    for n in lengths:
-        for block in range(4):
-            run = r[offset + block * n : offset + (block + 1) * n]
-            if n > order:
-                kind = 0 if block < 2 else 1
-                targets[kind].append(run[order:])
-                lagged[kind].append(
-                    np.column_stack([run[order - k - 1 : n - k - 1] for k in range(order)])
-                    if order else np.zeros((n, 0))
-                )  # fmt: skip
-        offset += 4 * n
-    for kind in (0, 1):
-        if not targets[kind]:
-            continue
-        y = np.concatenate(targets[kind])
-        x = np.vstack(lagged[kind])
-        e = y - x @ np.linalg.lstsq(x, y, rcond=None)[0] if order else y
-        total -= y.size * math.log(max(float(e @ e) / y.size, floor_m**2))
+    for target, lagged in _ar_rows(tuple(int(n) for n in lengths), order):
+        y = r[target]
+        if order:
+            x = r[lagged]
+            y = y - x @ np.linalg.lstsq(x, y, rcond=None)[0]
+        total -= y.size * math.log(max(float(y @ y) / y.size, floor_m**2))
     return total
+
+
+@functools.lru_cache(maxsize=64)
+def _ar_rows(lengths: tuple[int, ...], order: int) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """For :func:`ar_log_likelihood`: per block kind (positions, velocities) that has a run
+    longer than ``order``, the residual's row indices of the targets ``(n,)`` and of their
+    lags ``1..order`` ``(n, order)`` (every run of every segment, conditional on its first
+    ``order`` values)."""
+    rows: dict[int, list[np.ndarray]] = {0: [], 1: []}
+    offset = 0
+    for n in lengths:
+        if n > order:
+            for block in range(4):
+                start = offset + block * n
+                rows[0 if block < 2 else 1].append(np.arange(start + order, start + n))
+        offset += 4 * n
+    out = []
+    for kind in (0, 1):
+        if rows[kind]:
+            target = np.concatenate(rows[kind])
+            lags = target[:, None] - np.arange(1, order + 1)[None, :]
+            out.append((target, lags))
+    return tuple(out)
 
 
 def select_family(fits: list[TrajectoryFit], opts: TrajectoryOptions) -> TrajectoryFit:

@@ -16,9 +16,11 @@ from companion.nav.trajectory import (
     NoiseModel,
     TrajectoryOptions,
     ar_log_likelihood,
+    StructureSearch,
     candidate_structures,
     fit_trajectory,
     lagged_controls,
+    neighbour_structures,
     structure_parameters,
 )
 
@@ -205,3 +207,33 @@ def test_structure_every_keeps_the_previous_structure_between_its_updates():
     assert second.structure == first.structure
     with pytest.raises(ConfigError, match="structure_every"):
         TrajectoryOptions(structure_every=0)
+
+
+def test_neighbour_structures_are_one_step_along_each_axis():
+    grid = candidate_structures(TrajectoryOptions())  # iso, diag x lags 0, .1, .2, .3, .5
+    iso, dia = Kinematics.ISOTROPIC, Kinematics.DIAGONAL
+    assert neighbour_structures(grid, (iso, 0.2)) == [(iso, 0.1), (iso, 0.2), (iso, 0.3), (dia, 0.2)]
+    assert neighbour_structures(grid, (dia, 0.0)) == [(iso, 0.0), (dia, 0.0), (dia, 0.1)]
+    assert neighbour_structures(grid, (dia, 0.5)) == [(iso, 0.5), (dia, 0.3), (dia, 0.5)]
+
+
+def test_local_search_climbs_to_the_lag_from_a_far_start():
+    """From the simplest structure, the local search reaches the window's lag in a few updates
+    of the same window (one lag step per update), and then compares 3-4 structures, not 10."""
+    s, u, s_next = _window(lag_s=0.3, seed=4)
+    full = fit_trajectory(s, u, s_next, DT)
+    opts = TrajectoryOptions(structure_search="local")
+    assert opts.structure_search is StructureSearch.LOCAL
+    assert full.structure == (Kinematics.ISOTROPIC, 0.3)
+    first = fit_trajectory(s, u, s_next, DT, options=opts)
+    assert first.meta["structures"] == len(candidate_structures(opts))  # the first: all
+    no_lag = TrajectoryOptions(kinematics="isotropic", lag_s=(0.0,))
+    est = fit_trajectory(s, u, s_next, DT, options=no_lag)  # a previous update at lag 0
+    lags = []
+    for _ in range(4):
+        est = fit_trajectory(s, u, s_next, DT, options=opts, previous=est)
+        assert est.meta["structures"] <= 4
+        lags.append(est.structure[1])
+    assert lags == [0.1, 0.2, 0.3, 0.3]
+    with pytest.raises(ValueError, match="nearby"):
+        TrajectoryOptions(structure_search="nearby")
