@@ -28,10 +28,10 @@ trajectory:                 # identification.method: trajectory (companion/nav/t
   kinematics: auto          # isotropic: velocity blocks a I, b I | diagonal: per axis | auto: chosen
   lag_s: [0.0, 0.1, 0.2, 0.3, 0.5]  # input-lag time constants the fit chooses among (0: no lag state)
   structure_penalty: 12.0   # LR an extra kinematic parameter (diagonal, lag) must buy
-  structure_search: full    # full: every structure, every update | local: the previous one's
-                            # and its neighbours (docs/identification.md, "Speed")
+  structure_search: local   # local: the previous update's structure and its neighbours (the
+                            # first update: all) | full: every structure, every update
   noise_model: ar2          # ar2: residual as an AR(2) process per block | white: white noise
-  kinematics_lr: 0.0        # no field selected: the likeliest family's kinematics if its LR >= this
+  kinematics_lr: 16.0       # no field selected: the likeliest family's kinematics if its LR >= this
   families: [swirl, hcurrent, vcurrent, constant]
   threshold: 80.0           # LR a field needs against "no field" (calibrated on mismatched worlds,
                             # docs/identification.md)

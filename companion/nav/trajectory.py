@@ -160,7 +160,9 @@ class TrajectoryOptions:
     #: when its statistic is at least this (else "none"'s): a field below the threshold can
     #: still explain the window better than "none", whose kinematics absorb it.  0: always
     #: the likeliest ("none" counts 0); the selected family's only: a value above any statistic.
-    kinematics_lr: float = 0.0
+    #: 16 (chosen on development seeds, docs/identification.md): a likelier field whose LR no
+    #: noise-free exact-null episode reaches does not lend "none" its kinematics.
+    kinematics_lr: float = 16.0
     #: Re-choose the structure on every k-th update only (between them, the previous one's:
     #: about k times less of the structure search's cost; 1, the default, every update).
     structure_every: int = 1
@@ -168,7 +170,7 @@ class TrajectoryOptions:
     #: previous update's structure and its neighbours only (the next and previous lag of the
     #: grid, the other velocity blocks at the same lag): a climb along the criterion across
     #: updates, at a third of the full search's cost (docs/identification.md).
-    structure_search: StructureSearch = StructureSearch.FULL
+    structure_search: StructureSearch = StructureSearch.LOCAL
     noise_model: NoiseModel = NoiseModel.AR2
     #: LR a three-parameter family needs beyond the constant field to replace it.
     simpler_margin: float = 4.0
