@@ -67,6 +67,10 @@ class MissionResult:
     cross_track_by_leg_m: tuple[float, ...] = ()
     #: the time on each leg (from the previous item reached to this one), s
     time_by_leg_s: tuple[float, ...] = ()
+    #: a companion model's exploration orbits at a new item (``exploration.at_new_goal``) and
+    #: its field family at the end (None: ardusub-auto)
+    new_goal_orbits: int | None = None
+    detected: str | None = None
 
 
 def cross_track_m(position_ne_m: np.ndarray, start_ne_m: np.ndarray, end_ne_m: np.ndarray) -> float:
@@ -111,7 +115,7 @@ def mission_run(
     )  # fmt: skip
     dt = scenario.dt_s
     wps = [np.array(w[:2]) for w in mission]
-    item, arrived_s, close = 0, None, None
+    item, arrived_s, close, pilot = 0, None, None, None
     leg_start = stepper.truth.state[:2].copy()
     if model == "ardusub-auto":
         profile = guided_profile("ardusub", scenario, stepper.truth)
@@ -185,6 +189,10 @@ def mission_run(
     path = float(np.sum(np.hypot(*np.diff(states[:, :2], axis=0).T)))
     duration = stepper.n * dt
     done = item == len(wps)
+    orbits = detected = None
+    if pilot is not None:
+        orbits = pilot.new_goal_orbits
+        detected = "none" if pilot.disturbance is None else pilot.disturbance.kind.value
     return MissionResult(
         field,
         model,
@@ -201,6 +209,8 @@ def mission_run(
         tuple(
             float(np.sum(np.asarray(legs_of_steps) == i) * dt) for i in sorted(set(legs_of_steps))
         ),
+        orbits,
+        detected,
     )
 
 

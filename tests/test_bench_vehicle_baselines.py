@@ -26,6 +26,7 @@ def test_the_vehicles_own_auto_flies_the_mission_at_wpnav_speed():
     assert r.completed and r.items_reached == 3
     assert 0.5 < r.mean_speed_m_s <= 1.05  # WPNAV_SPEED 1 m/s (ArduSub/Parameters.h)
     assert r.cross_track_rms_m < 0.5  # straight legs
+    assert r.new_goal_orbits is None and r.detected is None  # no companion flew it
 
 
 def test_poshold_holds_its_entry_point_after_guided_took_it_there():
@@ -71,6 +72,8 @@ def test_path_following_holds_the_line_better_than_each_item_as_a_goal():
     goal = mission_run("hcurrent", "TFDE+D", 901, plant="bluerov2", legs="goal")
     assert follow.completed and goal.completed
     assert follow.cross_track_rms_m < 0.5 * goal.cross_track_rms_m
+    assert follow.new_goal_orbits == 0  # no orbit on a leg (navigation.legs.orbit: false)
+    assert goal.detected in {"none", "swirl", "hcurrent", "vcurrent", "constant"}
 
 
 def _hold(field: str, model: str, seed: int, rms: float | None) -> HoldResult:
