@@ -169,7 +169,7 @@ class TrajectoryOptions:
     #: ``full``: every structure on every update; ``local``: after the first update, the
     #: previous update's structure and its neighbours only (the next and previous lag of the
     #: grid, the other velocity blocks at the same lag): a climb along the criterion across
-    #: updates, at a third of the full search's cost (docs/identification.md).
+    #: updates, 3-4 structures instead of 10 (docs/identification.md, "Speed").
     structure_search: StructureSearch = StructureSearch.LOCAL
     noise_model: NoiseModel = NoiseModel.AR2
     #: LR a three-parameter family needs beyond the constant field to replace it.
@@ -1088,7 +1088,7 @@ def _ar_rows(lengths: tuple[int, ...], order: int) -> tuple[tuple[np.ndarray, np
     """For :func:`ar_log_likelihood`: per block kind (positions, velocities) that has a run
     longer than ``order``, the residual's row indices of the targets ``(n,)`` and of their
     lags ``1..order`` ``(n, order)`` (every run of every segment, conditional on its first
-    ``order`` values)."""
+    ``order`` values).  Cached per layout: the arrays are shared, read only."""
     rows: dict[int, list[np.ndarray]] = {0: [], 1: []}
     offset = 0
     for n in lengths:
