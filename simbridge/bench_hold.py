@@ -111,7 +111,7 @@ def hold_run(
         close = None
     else:
         config = load_pilot_config(None, model=ModelKind(model))
-        pilot = Pilot(config, rng=streams.exploration)
+        pilot = Pilot(config, rng=streams.exploration, velocity_setpoints=autopilot != "ideal")
         pilot.set_goal(scenario.target_ne_m)
         step = pilot_stepper(stepper, pilot, scenario, config, autopilot)
         close = pilot.close

@@ -144,7 +144,7 @@ def mission_run(
         config = config.replace(
             navigation=dataclasses.replace(nav, legs=dataclasses.replace(nav.legs, **over))
         )
-        pilot = Pilot(config, rng=streams.exploration)
+        pilot = Pilot(config, rng=streams.exploration, velocity_setpoints=autopilot != "ideal")
         pilot.set_leg(leg_start, wps[0])  # what the mission navigator does at each item
         close = pilot.close
         advance = pilot_stepper(stepper, pilot, scenario, config, autopilot)

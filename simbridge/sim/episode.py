@@ -396,7 +396,10 @@ def run_episode(
         config = config.replace(exploration=replace(config.exploration, steps=burn_in_steps))
     if config.navigation.goal != scenario.target_ne_m:  # the scenario's target is the goal
         config = config.replace(navigation=replace(config.navigation, goal=scenario.target_ne_m))
-    pilot = make_pilot(config, scenario, truth, rng=streams.exploration, executor=executor)
+    pilot = make_pilot(
+        config, scenario, truth, rng=streams.exploration, executor=executor,
+        velocity_setpoints=AutopilotKind(autopilot) is not AutopilotKind.IDEAL,
+    )
     quant = _q32 if wire_float32 else (lambda x: np.asarray(x, dtype=float))
 
     if burn_in_steps > 0:
