@@ -5,7 +5,8 @@ The worlds of ``config/experiments/real-water.yaml`` (BlueROV2 Heavy behind Ardu
 water-velocity fields up to 0.4 m/s, turbulence, the vehicle's fused sensors), P/KF, TFDE, on
 development seeds ``--first-seed`` + i (default 910000: no reported grid uses them), ``--episodes``
 initial states per field.  For ``inner_loop.model`` none (identify on the MPC's u) and
-ardusub_guided (on the thrust share GUIDED makes of v_sp), it prints:
+ardusub_guided (on the thrust share GUIDED makes of v_sp) with ``drag`` linear and quadratic
+(its signed square root), it prints:
 
 * the loop (first model only, from the vehicle's own controller state): the share of MPC steps
   with a command on its bound, the share of steps whose demand is on the vector limit
@@ -37,6 +38,7 @@ import simbridge.sim.profiles as profiles  # noqa: E402
 from companion.nav.inner_loop import (  # noqa: E402
     GuidedInput,
     InnerLoopConfig,
+    InnerLoopDrag,
     InnerLoopFrame,
     InnerLoopKind,
 )
@@ -86,13 +88,20 @@ def main() -> int:
         tasks = expand(load_experiment(path))
     profiles.ArduSubProfile.advance = _logged_advance
     t0 = time.perf_counter()
-    for kind in (InnerLoopKind.NONE, InnerLoopKind.ARDUSUB_GUIDED):
+    variants = [
+        (InnerLoopKind.NONE, InnerLoopDrag.QUADRATIC),
+        (InnerLoopKind.ARDUSUB_GUIDED, InnerLoopDrag.LINEAR),
+        (InnerLoopKind.ARDUSUB_GUIDED, InnerLoopDrag.QUADRATIC),
+    ]
+    for kind, drag in variants:
         finals: dict[str, Counter] = defaultdict(Counter)
         bound = limit = steps = 0
         integ, err_u, err_w = [], [], []
         for task in tasks:
             _LOG.clear()
-            config = task.pilot.replace(inner_loop=replace(task.pilot.inner_loop, model=kind))
+            config = task.pilot.replace(
+                inner_loop=replace(task.pilot.inner_loop, model=kind, drag=drag)
+            )
             scenario = task.spec.resolve(episode_streams(task.seed), noise_std=task.noise_std)
             r = run_episode(
                 scenario, config, seed=task.seed, keep_records=True, autopilot="ardusub"
@@ -101,13 +110,15 @@ def main() -> int:
             if kind is not InnerLoopKind.NONE:
                 continue
             replica = GuidedInput(
-                InnerLoopConfig(frame=InnerLoopFrame.NONE), dt_s=config.dt_s,
+                InnerLoopConfig(frame=InnerLoopFrame.NONE, drag=InnerLoopDrag.LINEAR),
+                dt_s=config.dt_s,
                 lead_s=config.velocity_lead_s,
             )
             for rec, log in zip(r.records, _LOG, strict=False):
                 u = rec.command
-                w = replica.step(rec.state_estimate[2:4] + u * config.velocity_lead_s,
-                                 rec.observation[2:4])
+                w = replica.step(
+                    rec.state_estimate[2:4] + u * config.velocity_lead_s, rec.observation[2:4]
+                )
                 thr = log["applied"] / 2.0 * replica.scale  # throttle x limit 2 -> u units
                 err_u.append(np.sum((u - thr) ** 2))
                 err_w.append(np.sum((w - thr) ** 2))
@@ -123,7 +134,10 @@ def main() -> int:
                   f"|integrator| p50/p90/p99 {q[0]:.2f}/{q[1]:.2f}/{q[2]:.2f} m/s^2; vehicle's "
                   f"throttle vs u RMS {np.sqrt(np.mean(err_u) / 2):.3f}, vs the replica "
                   f"{np.sqrt(np.mean(err_w) / 2):.3f} (u units)")  # fmt: skip
-        print(f"inner_loop.model {kind.value}:")
+        print(
+            f"inner_loop.model {kind.value}"
+            + (f", drag {drag.value}:" if kind.value != "none" else ":")
+        )
         for field, c in finals.items():
             n = sum(c.values())
             hit = n - c["none"] if field == "none" else c[field]

@@ -12,6 +12,7 @@ inner_loop:                 # velocity setpoints only: the identification's inpu
   vel_xy_imax_m_s2: 10.0    # PSC_VELXY_IMAX 1000 cm/s^2 (AC_PosControl.cpp, Sub defaults)
   angle_max_deg: 45.0       # ANGLE_MAX 4500 cdeg (ArduSub/config.h)
   frame: vectored           # vectored: AP_Motors6DOF's mix keeps |forward| + |lateral| <= 1 | none
+  drag: quadratic           # quadratic: the input is sign(t) sqrt|t| of the thrust share t (v|v| drag) | linear: t
 exploration:
   steps: 20                 # random controls in the actuator box for the first E steps
   orbit_steps: 60           # then the MPC circles the goal for this many steps (0: straight in),

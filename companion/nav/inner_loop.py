@@ -19,11 +19,18 @@ what it sent and what the vehicle reported, so it can compute the input the thru
    ``SUB_FRAME_VECTORED``: every horizontal motor takes ``±forward ± lateral``, all divided by
    the largest ``|output|`` above 1, so ``|forward| + |lateral| <= 1``).
 
-The result, the thrust direction and share, is returned in the MPC's input units: scaled so that
-a small command with ``v̂`` equal to the reported velocity gives back u (``g·ANGLE_MAX /
-(P·lead)`` per unit of throttle).  The measured reason (docs/identification.md, "What it
-gives"): the MPC's u sits on its bound in most steps, the demand then on the vector limit, and
-a diagonal command gets about 0.5 of the thrust per axis where a command along one axis gets 1.
+5. with ``drag: quadratic``, the signed square root of each axis' share: against a drag
+   ``D |v_r| v_r`` (the BlueROV2's, X_uu 141 and Y_vv 217 N s²/m² against X_u 13.7 N s/m,
+   docs/vehicle-and-sea.md) a thrust share t holds the speed through the water
+   ``sign(t) sqrt(|t| T_max / D)``, so the vehicle's velocity is that plus the water's: linear
+   in this input and in the water's velocity field, which is what the identification's model
+   assumes (with ``linear`` the field's pull would scale with the speed through the water).
+
+The result is returned in the MPC's input units: times ``g·ANGLE_MAX / (P·lead)``, so that with
+``drag: linear`` a small command with ``v̂`` equal to the reported velocity gives back u. The
+measured reason (docs/identification.md, "What it gives"): the MPC's u sits on its bound in most
+steps, the demand then on the vector limit, and a diagonal command gets about 0.5 of the thrust
+per axis where a command along one axis gets 1.
 
 Not modelled: the 5 Hz error and derivative filters (shorter than a control period), the
 vehicle's heading (the lean and the mix are taken in NED), the thrusters' forward/reverse
@@ -40,7 +47,14 @@ import numpy as np
 
 from companion.errors import ConfigError
 
-__all__ = ["InnerLoopKind", "InnerLoopFrame", "InnerLoopConfig", "GuidedInput", "GRAVITY_M_S2"]
+__all__ = [
+    "InnerLoopKind",
+    "InnerLoopFrame",
+    "InnerLoopDrag",
+    "InnerLoopConfig",
+    "GuidedInput",
+    "GRAVITY_M_S2",
+]
 
 #: AP_Math's GRAVITY_MSS.
 GRAVITY_M_S2 = 9.80665
@@ -49,6 +63,11 @@ GRAVITY_M_S2 = 9.80665
 class InnerLoopKind(enum.StrEnum):
     NONE = "none"  # identify on the MPC's u
     ARDUSUB_GUIDED = "ardusub_guided"  # identify on what ArduSub's GUIDED applies (above)
+
+
+class InnerLoopDrag(enum.StrEnum):
+    LINEAR = "linear"  # the input is the thrust share
+    QUADRATIC = "quadratic"  # its signed square root: the speed it holds against v|v| drag
 
 
 class InnerLoopFrame(enum.StrEnum):
@@ -67,10 +86,12 @@ class InnerLoopConfig:
     vel_xy_imax_m_s2: float = 10.0  # PSC_VELXY_IMAX, m/s^2
     angle_max_deg: float = 45.0  # ANGLE_MAX, deg
     frame: InnerLoopFrame = InnerLoopFrame.VECTORED
+    drag: InnerLoopDrag = InnerLoopDrag.QUADRATIC
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "model", InnerLoopKind(self.model))
         object.__setattr__(self, "frame", InnerLoopFrame(self.frame))
+        object.__setattr__(self, "drag", InnerLoopDrag(self.drag))
         if not (self.vel_xy_p > 0 and math.isfinite(self.vel_xy_p)):
             raise ConfigError(f"vel_xy_p: expected a number > 0, got {self.vel_xy_p}")
         for name in ("vel_xy_i", "vel_xy_imax_m_s2"):
@@ -131,6 +152,8 @@ class GuidedInput:
             peak = abs(throttle[0]) + abs(throttle[1])
             if peak > 1.0:
                 throttle = throttle / peak
+        if c.drag is InnerLoopDrag.QUADRATIC:
+            throttle = np.sign(throttle) * np.sqrt(np.abs(throttle))
         return throttle * self.scale
 
 

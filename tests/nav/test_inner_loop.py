@@ -14,6 +14,7 @@ from companion.nav.inner_loop import (
     GRAVITY_M_S2,
     GuidedInput,
     InnerLoopConfig,
+    InnerLoopDrag,
     InnerLoopFrame,
     InnerLoopKind,
 )
@@ -22,8 +23,8 @@ from companion.nav.pilot import Pilot
 from companion.nav.updates import IdentificationSnapshot, identify
 
 
-def _guided(frame=InnerLoopFrame.VECTORED, **kw) -> GuidedInput:
-    return GuidedInput(InnerLoopConfig(frame=frame, **kw), dt_s=0.1, lead_s=1.0)
+def _guided(frame=InnerLoopFrame.VECTORED, drag=InnerLoopDrag.LINEAR, **kw) -> GuidedInput:
+    return GuidedInput(InnerLoopConfig(frame=frame, drag=drag, **kw), dt_s=0.1, lead_s=1.0)
 
 
 def test_a_small_command_comes_back_as_itself():
@@ -47,6 +48,15 @@ def test_saturation_the_vector_limit_and_the_vectored_mix():
     assert 0.75 * scale < lean[0] < 0.8 * scale  # atan(6.9 / g) / 45 deg without the mix
 
 
+def test_quadratic_drag_takes_the_signed_square_root_of_the_share():
+    lin, quad = _guided(), _guided(drag=InnerLoopDrag.QUADRATIC)
+    for v_sp in ([0.05, -0.03], [2.0, 0.0], [2.0, -2.0]):
+        w_lin = lin.step(np.array(v_sp), np.zeros(2))
+        w_quad = quad.step(np.array(v_sp), np.zeros(2))
+        share = w_lin / lin.scale
+        np.testing.assert_allclose(w_quad, np.sign(share) * np.sqrt(np.abs(share)) * lin.scale)
+
+
 def test_the_integrator_accumulates_and_is_held_when_the_output_is_limited():
     g = _guided()
     for _ in range(10):
@@ -67,6 +77,7 @@ def test_the_integrator_accumulates_and_is_held_when_the_output_is_limited():
         ({"vel_xy_i": -1}, "vel_xy_i: expected a number >= 0"),
         ({"angle_max_deg": 90}, "angle_max_deg: expected a number in (0, 85]"),
         ({"frame": "x"}, "inner_loop.frame: expected one of"),
+        ({"drag": "cubic"}, "inner_loop.drag: expected one of"),
         ({"gain": 1}, "inner_loop.gain: unknown key"),
     ],
 )
@@ -77,10 +88,13 @@ def test_inner_loop_keys_are_validated(data, needle):
 
 def test_inner_loop_keys_load():
     cfg = load_mapping(
-        PilotConfig, {"inner_loop": {"model": "none", "frame": "none"}}, source="t.yaml"
+        PilotConfig,
+        {"inner_loop": {"model": "none", "frame": "none", "drag": "linear"}},
+        source="t.yaml",
     )
     assert cfg.inner_loop.model is InnerLoopKind.NONE
     assert cfg.inner_loop.frame is InnerLoopFrame.NONE
+    assert cfg.inner_loop.drag is InnerLoopDrag.LINEAR
 
 
 def _drive(pilot, steps):
