@@ -80,7 +80,7 @@ class InnerLoopConfig:
     """``inner_loop`` in config/companion.yaml: what the identification takes as its input when
     the commands go out as velocity setpoints (with acceleration setpoints it is always u)."""
 
-    model: InnerLoopKind = InnerLoopKind.ARDUSUB_GUIDED
+    model: InnerLoopKind = InnerLoopKind.NONE  # opt-in: docs/identification.md, "What it gives"
     vel_xy_p: float = 6.0  # PSC_VELXY_P, 1/s
     vel_xy_i: float = 0.5  # PSC_VELXY_I, 1/s^2
     vel_xy_imax_m_s2: float = 10.0  # PSC_VELXY_IMAX, m/s^2

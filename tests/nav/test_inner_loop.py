@@ -86,6 +86,11 @@ def test_inner_loop_keys_are_validated(data, needle):
         load_mapping(PilotConfig, {"inner_loop": data}, source="t.yaml")
 
 
+def test_the_inner_loop_is_opt_in():
+    assert PilotConfig().inner_loop.model is InnerLoopKind.NONE
+    assert PilotConfig().inner_loop.drag is InnerLoopDrag.QUADRATIC  # when it is turned on
+
+
 def test_inner_loop_keys_load():
     cfg = load_mapping(
         PilotConfig,
@@ -107,13 +112,10 @@ def _drive(pilot, steps):
 
 def test_the_window_holds_u_unless_the_commands_are_velocity_setpoints():
     cfg = PilotConfig(model=ModelKind.T, exploration=ExplorationConfig(steps=12))
-    accel = Pilot(cfg, rng=np.random.default_rng(0))
-    velocity = Pilot(cfg, rng=np.random.default_rng(0), velocity_setpoints=True)
-    off = Pilot(
-        cfg.replace(inner_loop=replace(cfg.inner_loop, model=InnerLoopKind.NONE)),
-        rng=np.random.default_rng(0),
-        velocity_setpoints=True,
-    )
+    on = cfg.replace(inner_loop=replace(cfg.inner_loop, model=InnerLoopKind.ARDUSUB_GUIDED))
+    accel = Pilot(on, rng=np.random.default_rng(0))
+    velocity = Pilot(on, rng=np.random.default_rng(0), velocity_setpoints=True)
+    off = Pilot(cfg, rng=np.random.default_rng(0), velocity_setpoints=True)  # the default
     for p in (accel, velocity, off):
         _drive(p, 8)  # exploration only: the same draws
     _s, u_accel, _n = accel.window.arrays()
