@@ -14,9 +14,9 @@ from companion.nav.model import field_accel
 from companion.nav.trajectory import (
     Kinematics,
     NoiseModel,
+    StructureSearch,
     TrajectoryOptions,
     ar_log_likelihood,
-    StructureSearch,
     candidate_structures,
     fit_trajectory,
     lagged_controls,
@@ -212,7 +212,8 @@ def test_structure_every_keeps_the_previous_structure_between_its_updates():
 def test_neighbour_structures_are_one_step_along_each_axis():
     grid = candidate_structures(TrajectoryOptions())  # iso, diag x lags 0, .1, .2, .3, .5
     iso, dia = Kinematics.ISOTROPIC, Kinematics.DIAGONAL
-    assert neighbour_structures(grid, (iso, 0.2)) == [(iso, 0.1), (iso, 0.2), (iso, 0.3), (dia, 0.2)]
+    near = [(iso, 0.1), (iso, 0.2), (iso, 0.3), (dia, 0.2)]
+    assert neighbour_structures(grid, (iso, 0.2)) == near
     assert neighbour_structures(grid, (dia, 0.0)) == [(iso, 0.0), (dia, 0.0), (dia, 0.1)]
     assert neighbour_structures(grid, (dia, 0.5)) == [(iso, 0.5), (dia, 0.3), (dia, 0.5)]
 
