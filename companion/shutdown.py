@@ -1,8 +1,9 @@
 """Leaving a process once its work is closed and written (the console entry points).
 
 Python's own exit joins the non-daemon threads, runs the ``atexit`` handlers, then tears down
-every module and object.  With numba's object graph loaded that teardown takes 0.1-0.4 s of a
-companion's or vehicle's exit (``docs/performance.md``, "The warm demo"), and frees nothing the
+every module and object.  With numba's objects loaded that teardown took 0.35-0.4 s of a fresh
+interpreter's exit, 0.05-0.1 s once they are frozen from the collector (``docs/performance.md``,
+"The local structure search, and where issue 22 stands": "The exit"), and it frees nothing the
 operating system does not free anyway.  :func:`exit_now` does the first two steps, flushes
 stdout and stderr, and leaves with ``os._exit``.  Only the entry points call it, after
 ``main()`` has returned (every log, summary and child closed); ``main()`` itself returns, for
@@ -34,5 +35,3 @@ def exit_now(code: int | None) -> NoReturn:
         except (OSError, ValueError):  # a closed pipe or stream: nothing more can be said
             pass
     os._exit(int(code or 0) & 0xFF)
-
-
