@@ -90,7 +90,7 @@ def hold_run(
     """One station-keeping run; see the module docstring."""
     from companion.nav.config import ModelKind, load_pilot_config
     from companion.nav.pilot import Pilot
-    from simbridge.sim.episode import EpisodeStepper, Until
+    from simbridge.sim.episode import EpisodeStepper, Until, takes_velocity_setpoints
     from simbridge.sim.scenario import episode_streams, load_scenario, observation_noise
 
     spec = load_scenario(scenario_name(field, plant))
@@ -111,7 +111,8 @@ def hold_run(
         close = None
     else:
         config = load_pilot_config(None, model=ModelKind(model))
-        pilot = Pilot(config, rng=streams.exploration, velocity_setpoints=autopilot != "ideal")
+        velocity = takes_velocity_setpoints(autopilot)
+        pilot = Pilot(config, rng=streams.exploration, velocity_setpoints=velocity)
         pilot.set_goal(scenario.target_ne_m)
         step = pilot_stepper(stepper, pilot, scenario, config, autopilot)
         close = pilot.close
@@ -275,6 +276,30 @@ def hold_comparisons(runs: dict[tuple[str, str, str], list[HoldResult]]) -> list
     return out
 
 
+def ratio_table(what: str, comparisons: list[dict[str, Any]], keys: tuple[str, ...]) -> list[str]:
+    """Markdown lines of paired ratios (:func:`simbridge.experiments.intervals.ratio_of_means`
+    results with the ``keys`` columns first), headed by ``what``; none without comparisons.
+    bench-hold's and bench-mission's tables."""
+    if not comparisons:
+        return []
+
+    def num(value: float | None) -> str:
+        return "-" if value is None else f"{value:.2f}"
+
+    lines = [
+        "",
+        f"{what}: ratio of the means over the seeds, 95 % paired bootstrap interval",
+        "",
+        "| " + " | ".join(keys) + " | pairs | ratio | 95 % interval |",
+        "|" + "---|" * (len(keys) + 3),
+    ]
+    for c in comparisons:
+        lo, hi = c["ratio_ci"]
+        cells = [str(c[k]) for k in keys] + [str(c["pairs"]), num(c["ratio"])]
+        lines.append("| " + " | ".join(cells) + f" | [{num(lo)}, {num(hi)}] |")
+    return lines
+
+
 def _mm(value: float | None) -> str:
     return "-" if value is None else f"{value * 1000:.1f}"
 
@@ -296,21 +321,11 @@ def format_table(result: dict[str, Any]) -> str:
             f"{_mm(r['rms_m'])} | {_mm(r['max_m'])} | {_mm(r['offset_m'])} | "
             f"{_mm(r['worst_max_m'])} |"
         )
-    if result.get("comparisons"):
-        lines += [
-            "",
-            "RMS hold error, companion / ardusub-poshold: ratio of the means over the seeds, "
-            "95 % paired bootstrap interval",
-            "",
-            "| fields | observation | model | pairs | ratio | 95 % interval |",
-            "|---|---|---|---|---|---|",
-        ]
-        for c in result["comparisons"]:
-            lo, hi = c["ratio_ci"]
-            lines.append(
-                f"| {c['fields']} | {c['observation']} | {c['model']} | {c['pairs']} | "
-                f"{c['ratio']:.2f} | [{lo:.2f}, {hi:.2f}] |"
-            )
+    lines += ratio_table(
+        "RMS hold error, companion / ardusub-poshold",
+        result.get("comparisons") or [],
+        ("fields", "observation", "model"),
+    )
     lines.append("")
     lines.append(f"wall {result['wall_s']:.0f} s")
     return "\n".join(lines)

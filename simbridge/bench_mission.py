@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from simbridge.bench_hold import FIELDS, VARYING
+from simbridge.bench_hold import FIELDS, VARYING, ratio_table
 
 __all__ = ["MissionResult", "mission_run", "cross_track_m", "register", "DEFAULT_MISSION"]
 
@@ -103,7 +103,12 @@ def mission_run(
     config's ``navigation.legs`` values."""
     from simbridge.bench_hold import pilot_stepper, scenario_name
     from simbridge.sim.ardusub.modes import ModeNumber
-    from simbridge.sim.episode import EpisodeStepper, Until, guided_profile
+    from simbridge.sim.episode import (
+        EpisodeStepper,
+        Until,
+        guided_profile,
+        takes_velocity_setpoints,
+    )
     from simbridge.sim.scenario import episode_streams, load_scenario, observation_noise
 
     spec = load_scenario(scenario_name(field, plant))
@@ -148,7 +153,8 @@ def mission_run(
         config = config.replace(
             navigation=dataclasses.replace(nav, legs=dataclasses.replace(nav.legs, **over))
         )
-        pilot = Pilot(config, rng=streams.exploration, velocity_setpoints=autopilot != "ideal")
+        velocity = takes_velocity_setpoints(autopilot)
+        pilot = Pilot(config, rng=streams.exploration, velocity_setpoints=velocity)
         pilot.set_leg(leg_start, wps[0])  # what the mission navigator does at each item
         close = pilot.close
         advance = pilot_stepper(stepper, pilot, scenario, config, autopilot)
@@ -333,21 +339,11 @@ def format_table(result: dict[str, Any]) -> str:
             f"{_fmt(r['time_s'], '.1f')} | {_fmt(r['cross_track_rms_m'], '.3f')} | "
             f"{_fmt(r['mean_speed_m_s'], '.2f')} |"
         )
-    if result.get("comparisons"):
-        lines += [
-            "",
-            "cross-track RMS, companion / ardusub-auto: ratio of the means over the seeds, 95 %"
-            " paired bootstrap interval",
-            "",
-            "| fields | model | pairs | ratio | 95 % interval |",
-            "|---|---|---|---|---|",
-        ]
-        for c in result["comparisons"]:
-            lo, hi = c["ratio_ci"]
-            lines.append(
-                f"| {c['fields']} | {c['model']} | {c['pairs']} | {_fmt(c['ratio'], '.2f')} | "
-                f"[{_fmt(lo, '.2f')}, {_fmt(hi, '.2f')}] |"
-            )
+    lines += ratio_table(
+        "cross-track RMS, companion / ardusub-auto",
+        result.get("comparisons") or [],
+        ("fields", "model"),
+    )
     lines += ["", f"wall {result['wall_s']:.0f} s"]
     return "\n".join(lines)
 

@@ -342,12 +342,18 @@ def _raw_burn_in(
         obs = obs_next
 
 
+def takes_velocity_setpoints(autopilot: AutopilotKind | str) -> bool:
+    """Whether the Pilot's u goes to this vehicle as a velocity setpoint (ArduSub's GUIDED);
+    the ideal vehicle applies u itself (``Pilot(velocity_setpoints=...)``)."""
+    return AutopilotKind(autopilot) is not AutopilotKind.IDEAL
+
+
 def guided_profile(
     autopilot: AutopilotKind | str, scenario: Scenario, vehicle: TruthVehicle | BlueROV2Truth
 ) -> ArduSubProfile | None:
     """None for the ideal vehicle; else an ArduSub armed in GUIDED at the vehicle's state (what
     the companion's handshake leaves over MAVLink)."""
-    if AutopilotKind(autopilot) is AutopilotKind.IDEAL:
+    if not takes_velocity_setpoints(autopilot):
         return None
     profile = ArduSubProfile(scenario.dt_s, accel_limit_m_s2=vehicle.limit)
     profile.enter_mode(ModeNumber.GUIDED, vehicle.nav_state(), 0.0)
@@ -398,7 +404,7 @@ def run_episode(
         config = config.replace(navigation=replace(config.navigation, goal=scenario.target_ne_m))
     pilot = make_pilot(
         config, scenario, truth, rng=streams.exploration, executor=executor,
-        velocity_setpoints=AutopilotKind(autopilot) is not AutopilotKind.IDEAL,
+        velocity_setpoints=takes_velocity_setpoints(autopilot),
     )
     quant = _q32 if wire_float32 else (lambda x: np.asarray(x, dtype=float))
 
