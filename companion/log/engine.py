@@ -40,6 +40,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+import orjson
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from companion.log.schemas import FOXGLOVE_PACKAGE_VERSION, schema_bytes
@@ -78,8 +79,22 @@ def _sanitize(obj: Any) -> Any:
     return obj
 
 
+#: orjson's options: numpy arrays and scalars as JSON numbers, int keys as strings (as the
+#: standard library does).  orjson writes non-finite floats as null, as :func:`_sanitize` does.
+_ORJSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
+
+
 def dumps(obj: Any) -> bytes:
-    """Compact strict JSON; non-finite floats become null."""
+    """Compact strict JSON; non-finite floats become null.
+
+    orjson: 13x the standard library's speed on the companion's per-step payloads (0.06
+    against 0.79 ms a step, docs/performance.md), which the writer pays every step.  A value
+    orjson does not take (an integer over 64 bits, a float subclass) goes through the
+    standard library, whose error names what cannot be written."""
+    try:
+        return orjson.dumps(obj, option=_ORJSON_OPTIONS)
+    except TypeError:
+        pass
     try:
         return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
     except ValueError:
