@@ -48,6 +48,8 @@ trajectory:                 # identification.method: trajectory (companion/nav/t
   simpler_margin: 4.0       # LR a 3-parameter family needs beyond the constant field
   max_samples: 300          # fit the last 300 samples of the window
   full_every: 1             # compare all families on every k-th update (others: refit in use)
+  full_window_every: 4      # once the window holds max_samples: all families and structures on
+                            # every k-th update only (station keeping's steady state; 1: always)
   max_field_m_s2: 3.0       # an estimated |k| above this is not used
   min_field_m_s2: 0.05      # nor one below this (2.5 % of the input bound)
   min_width_m: 0.5          # nor a current narrower than this

@@ -181,6 +181,12 @@ class TrajectoryOptions:
     #: Compare every family on every k-th update; between them re-fit only "none" and the
     #: family in use (1: always compare all).
     full_every: int = 1
+    #: Once the window is full (``max_samples``) it slides by a few samples an update: compare
+    #: every family, and re-choose the structure, on every k-th update only (at least
+    #: ``full_every``, ``structure_every``); between them re-fit the structure and the family in
+    #: use.  Station keeping's steady state costs about half the worker's time (a change of
+    #: family is seen up to k - 1 updates later; docs/performance.md).  1: every update.
+    full_window_every: int = 4
     max_field_m_s2: float = 3.0
     #: Nor one weaker than this (2.5 % of the 2 m/s^2 input bound): under process noise a long
     #: window's residual wanders, and fields of 0.01-0.04 m/s^2 fit the wander
@@ -235,6 +241,7 @@ class TrajectoryOptions:
             "max_iter_cold",
             "max_iter_warm",
             "full_every",
+            "full_window_every",
             "structure_every",
             "grid_starts",
         ):
@@ -772,7 +779,10 @@ def fit_trajectory(
     if not segments:
         return _failed("no segment of 2 or more chained samples", t0, index, m)
 
-    full = previous is None or not previous.found or index % opts.full_every == 0
+    slides = m >= opts.max_samples  # a full window: each update moves it by a few samples
+    full_period = max(opts.full_every, opts.full_window_every if slides else 1)
+    structure_period = max(opts.structure_every, opts.full_window_every if slides else 1)
+    full = previous is None or not previous.found or index % full_period == 0
     families = [K.NONE, *opts.families]
     if not full and previous is not None and previous.selected is not None:
         families = [K.NONE] + (
@@ -784,8 +794,8 @@ def fit_trajectory(
     base = structures[0]
     if previous is not None and previous.found and previous.structure in structures:
         base = previous.structure
-        if index % opts.structure_every != 0:
-            structures = [base]  # the structure is re-chosen on every structure_every-th update
+        if index % structure_period != 0:
+            structures = [base]  # the structure is re-chosen on every structure_period-th update
         elif opts.structure_search is StructureSearch.LOCAL:
             structures = neighbour_structures(structures, base)
     lagged = {lag: _Window([(obs, lagged_controls(u, dt_s, lag)) for obs, u in segments])

@@ -222,3 +222,28 @@ def test_options_are_validated_and_errors_name_the_field():
         TrajectoryOptions(max_width_m=0.0)
     with pytest.raises(ValueError):
         TrajectoryOptions(kinematics="coupled")
+
+
+def test_a_full_window_compares_everything_on_every_kth_update_only():
+    s, u, s_next = _trajectory(K.CONSTANT, (0.8, 1.0), sigma=0.1, n=110, seed=8)
+    opts = TrajectoryOptions(max_samples=80, full_window_every=3)
+    updates, est = [], None
+    for end in (70, 75, 80, 85, 90, 95, 100):  # the window is full (80 samples) from end 80 on
+        est = fit_trajectory(s[:end], u[:end], s_next[:end], DT, options=opts, previous=est)
+        updates.append(est)
+    # indices 0..6; growing (index 0, 1) every update is full; full (2..6) every 3rd: 3 and 6
+    assert [e.full_update for e in updates] == [True, True, False, True, False, False, True]
+    assert all(e.meta["structures"] == 1 for e in updates if not e.full_update)
+    for light in (e for e in updates if not e.full_update):
+        assert {f.kind for f in light.fits} == {K.NONE, K.CONSTANT}
+    assert updates[-1].selected.kind is K.CONSTANT
+
+
+def test_full_window_every_one_is_every_update_and_zero_is_refused():
+    s, u, s_next = _trajectory(K.NONE, (), n=60)
+    opts = TrajectoryOptions(max_samples=40, full_window_every=1)
+    first = fit_trajectory(s[:50], u[:50], s_next[:50], DT, options=opts)
+    second = fit_trajectory(s, u, s_next, DT, options=opts, previous=first)
+    assert first.full_update and second.full_update
+    with pytest.raises(ConfigError, match="full_window_every"):
+        TrajectoryOptions(full_window_every=0)
