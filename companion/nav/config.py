@@ -150,7 +150,8 @@ class ExplorationConfig:
       from the goal), and at most ``orbit_max_steps`` steps (None: ``orbit_steps`` only, as
       with acceleration setpoints, which always keep ``orbit_steps``).  A BlueROV2 at its 0.8
       m/s swept 28 degrees (median) in the 60 steps in which the paper's plant, at 2 m/s,
-      sweeps 162 (docs/identification.md, "The orbit in real water").
+      sweeps 162 (docs/identification.md, "The orbit in real water").  Off by default (None):
+      180 found the family more often on the BlueROV2, inside the intervals, and cost more.
 
     Every draw comes from the Pilot's ``rng``: one ``uniform(-bound, bound)`` ``(2,)`` per
     open-loop or dither draw, one ``uniform(0, 2 pi)`` for the timed orbit's phase.
@@ -165,7 +166,7 @@ class ExplorationConfig:
     orbit_radius_m: float = 3.0
     orbit_period_s: float = 8.0
     orbit_lead_deg: float | None = 45.0
-    orbit_sweep_deg: float | None = 180.0
+    orbit_sweep_deg: float | None = None
     orbit_max_steps: int = 300
     #: At a new goal (:meth:`companion.nav.pilot.Pilot.set_goal`: a mission item, a new
     #: target) orbit it again for ``orbit_steps``: ``never``; ``always``; ``unconfident``: when
