@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 import time
 from collections import Counter, defaultdict
 from dataclasses import replace
@@ -78,14 +77,9 @@ def main() -> int:
     p.add_argument("--episodes", type=int, default=24)
     p.add_argument("--first-seed", type=int, default=910000)
     args = p.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "dev.yaml"
-        path.write_text(
-            f"extends: {REPO / 'config/experiments/real-water.yaml'}\nname: guided-dev\n"
-            f"seed: {args.first_seed}\nmodels: [TFDE]\nobservations: [[partial, kf]]\n"
-            f"episodes: {args.episodes}\n"
-        )
-        tasks = expand(load_experiment(path))
+    dev = {"name": "guided-dev", "seed": args.first_seed, "models": ["TFDE"],
+           "observations": [["partial", "kf"]], "episodes": args.episodes}  # fmt: skip
+    tasks = expand(load_experiment(REPO / "config/experiments/real-water.yaml", overrides=dev))
     profiles.ArduSubProfile.advance = _logged_advance
     t0 = time.perf_counter()
     variants = [

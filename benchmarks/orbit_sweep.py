@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -57,14 +56,9 @@ def main() -> int:
     args = p.parse_args()
     t0 = time.perf_counter()
     for name, autopilot in WORLDS:
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / "dev.yaml"
-            path.write_text(
-                f"extends: {REPO / 'config/experiments' / name}\nname: orbit-dev\n"
-                f"seed: {args.first_seed}\nmodels: [TFDE]\nobservations: [[partial, kf]]\n"
-                f"episodes: {args.episodes}\n"
-            )
-            tasks = expand(load_experiment(path))
+        dev = {"name": "orbit-dev", "seed": args.first_seed, "models": ["TFDE"],
+               "observations": [["partial", "kf"]], "episodes": args.episodes}  # fmt: skip
+        tasks = expand(load_experiment(REPO / "config/experiments" / name, overrides=dev))
         for sweep in (None, args.sweep):
             swept, steps, speeds = [], [], []
             for task in tasks:

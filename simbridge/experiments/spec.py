@@ -383,10 +383,13 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def load_experiment(path: str | Path) -> Experiment:
-    """Read and validate an experiment file (following ``extends``)."""
+def load_experiment(path: str | Path, overrides: dict[str, Any] | None = None) -> Experiment:
+    """Read and validate an experiment file (following ``extends``), with ``overrides``
+    merged over it as a file that ``extends`` it would (a development grid on other seeds)."""
     path = Path(path)
     data = _read_with_extends(path, seen=())
+    if overrides:
+        data = _merge(data, overrides)
     return parse_experiment(data, source=str(path))
 
 

@@ -4,6 +4,8 @@ the file and the key."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from simbridge.errors import ExperimentError
@@ -37,3 +39,26 @@ def test_fuzz_findings_are_experiment_errors(tmp_path, data, needle):
         load_experiment(path)
     assert str(path) in str(exc.value)
     assert needle in str(exc.value)
+
+
+def test_overrides_merge_over_the_file_as_an_extending_file_would(tmp_path):
+    base = load_experiment("config/experiments/ours.yaml")
+    dev = load_experiment(
+        "config/experiments/ours.yaml",
+        overrides={"seed": 920000, "models": ["TFDE"], "episodes": 2, "episode": {"max_steps": 50}},
+    )
+    child = tmp_path / "dev.yaml"
+    child.write_text(
+        "extends: " + str(Path("config/experiments/ours.yaml").resolve()) + "\n"
+        "seed: 920000\nmodels: [TFDE]\nepisodes: 2\nepisode: {max_steps: 50}\n"
+    )
+    extended = load_experiment(child)
+    assert (dev.seed, dev.episodes, dev.max_steps) == (920000, 2, 50)
+    assert [m.value for m in dev.models] == ["TFDE"]
+    assert dev.reach_radius_m == base.reach_radius_m  # merged, not replaced
+    assert dev.fingerprint() == extended.fingerprint()
+
+
+def test_a_bad_override_is_named():
+    with pytest.raises(ExperimentError, match="seed"):
+        load_experiment("config/experiments/ours.yaml", overrides={"seed": -1})
