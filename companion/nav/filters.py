@@ -751,6 +751,13 @@ def warm_up() -> float:
         np.array([0.5, -9.0, -9.0]), np.array([1.0, 9.0, 9.0]), 2, 1e-6, 1, _SWIRL, 0.1,
         lengths, offsets, inputs, pos, 1, 5, y, 1e-10,
     )  # fmt: skip
+    # the two the fit also calls from Python (trajectory._Problem.project / .jacobian), with
+    # the types it passes: without them the first update loaded them, some 12 ms
+    eta = np.array([0.9, 0.5, 0.5])
+    _rss, beta, ct, qt, _resid, _ok = project_at(
+        eta, 1, _SWIRL, 0.1, lengths, offsets, inputs, pos, 1, y, 1e-10
+    )
+    jacobian_at(eta, beta, ct, qt, 1, _SWIRL, 0.1, lengths, offsets, pos, 1)
     for n_a in (1, 2):
         eta = np.array([0.9] * n_a + [0.5, 0.5])
         levenberg_marquardt(

@@ -182,3 +182,46 @@ def test_llvm_pages_are_dropped_when_no_copy_on_write_page_would_be_lost():
         (0x7F0000001000, 0x7F0000009000, 28),
     ]
 
+
+
+_LAZY_LOADS_CODE = """
+import numpy as np
+from companion.nav import filters
+from companion.nav.config import load_pilot_config
+from companion.nav.model import paper_matrices
+from companion.nav.pilot import Pilot
+from companion.nav.updates import InlineExecutor
+
+
+def signatures():
+    return {n: sorted(map(str, getattr(filters, n).signatures)) for n in filters.kernel_names()}
+
+
+filters.warm_up()
+before = signatures()
+pilot = Pilot(load_pilot_config(None), rng=np.random.default_rng(0), executor=InlineExecutor())
+a, b = paper_matrices(0.1)
+s = np.array([6.0, -4.0, 0.5, 0.0])
+for _ in range(60):
+    u, _rec = pilot.step(s)
+    s = a @ s + b @ u
+assert pilot.started_updates > 5, pilot.started_updates
+after = signatures()
+print({n: after[n] for n in after if after[n] != before[n]} or "none")
+"""
+
+
+def test_warm_up_prepares_every_kernel_the_updates_call():
+    """After ``filters.warm_up`` an update adds no signature to any kernel: each one it calls
+    from Python, with the types it passes, was loaded by the warm-up.  ``project_at`` (which
+    the shipped config's AR(2) scores call) and ``jacobian_at`` were not, and the first update
+    of a run loaded them from the cache (some 12 ms) or compiled them.  In a child
+    interpreter, so that no other test's calls have loaded them."""
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-c", _LAZY_LOADS_CODE], capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "none", done.stdout
