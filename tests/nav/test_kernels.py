@@ -215,7 +215,7 @@ def test_warm_up_prepares_every_kernel_the_updates_call():
     """After ``filters.warm_up`` an update adds no signature to any kernel: each one it calls
     from Python, with the types it passes, was loaded by the warm-up.  ``project_at`` (which
     the shipped config's AR(2) scores call) and ``jacobian_at`` were not, and the first update
-    of a run loaded them from the cache (some 12 ms) or compiled them.  In a child
+    of a run loaded them from the cache (some 12 ms).  In a child
     interpreter, so that no other test's calls have loaded them."""
     import subprocess
     import sys
