@@ -503,6 +503,10 @@ class ThreadExecutor:
         self.wait = wait
         self.identify_fn = identify_fn
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="identification")
+        # Start the worker now: a pool starts its thread at the first submit, and the caller
+        # then waits for the new thread to come up while it holds the GIL in the update's
+        # Python (3.5-5.4 ms of the first update's control step in lockstep, bench-loop logs)
+        self._pool.submit(int).result()
 
     def submit(
         self,

@@ -553,3 +553,19 @@ def test_the_process_executor_prepares_the_next_qp_on_this_side():
         executor.shutdown()
     assert outcome.error is None and outcome.update is not None and outcome.update.found
     assert outcome.prepared == ("QP for", (4, 4), (4, 2))
+
+
+def test_the_thread_executor_starts_its_worker_when_built():
+    """The worker thread exists before the first submit (a pool would start it there, and the
+    first update's control step would wait for it); shutdown joins it."""
+    import threading
+
+    def workers() -> list[threading.Thread]:
+        return [t for t in threading.enumerate() if t.name.startswith("identification")]
+
+    before = set(workers())
+    executor = ThreadExecutor(wait=True)
+    started = [t for t in workers() if t not in before]
+    assert len(started) == 1 and started[0].is_alive()
+    executor.shutdown()
+    assert not started[0].is_alive()
