@@ -50,6 +50,7 @@ from simbridge.experiments.tasks import (
 
 __all__ = [
     "SweepResult",
+    "code_files",
     "code_fingerprint",
     "run_sweep",
     "trajectory_results",
@@ -71,19 +72,30 @@ class SweepResult:
 
 
 #: Source files whose content determines an episode's row (hashed into sweep.json).
-_CODE_FILES = ("simbridge/sim/episode.py", "simbridge/sim/physics.py", "simbridge/sim/scenario.py")
+#: What an episode's row depends on: the companion, the whole simulation (plants, water,
+#: sensors, ArduSub's controllers, profiles, the episode loop) and the row's own making.
+_CODE_TREES = ("companion", "simbridge/sim")
+_CODE_FILES = ("simbridge/experiments/backends.py", "simbridge/experiments/tasks.py")
 
 
-def code_fingerprint() -> str:
-    """Hash of the companion package and the simulation modules: a resumed sweep must run the
-    same code as the rows it keeps."""
-    root = Path(__file__).resolve().parents[2]
-    files = sorted((root / "companion").rglob("*.py")) + [root / f for f in _CODE_FILES]
+def code_files(root: Path | None = None) -> list[Path]:
+    """The source files :func:`code_fingerprint` hashes, under ``root`` (default: this
+    checkout)."""
+    root = root if root is not None else Path(__file__).resolve().parents[2]
+    files = [f for tree in _CODE_TREES for f in sorted((root / tree).rglob("*.py"))]
+    return files + [root / f for f in _CODE_FILES if (root / f).is_file()]
+
+
+def code_fingerprint(root: Path | None = None) -> str:
+    """Hash of :func:`code_files` (paths and contents): a resumed sweep must run the same code
+    as the rows it keeps, and ``sweep --all`` records the one code version of its pages.
+    (Before 2026-12-21 it hashed three simulation modules only, so a change of the BlueROV2
+    plant, the water, the sensors or ArduSub's controllers kept the fingerprint.)"""
+    root = root if root is not None else Path(__file__).resolve().parents[2]
     h = hashlib.sha256()
-    for f in files:
-        if f.is_file():
-            h.update(f.relative_to(root).as_posix().encode())
-            h.update(f.read_bytes())
+    for f in code_files(root):
+        h.update(f.relative_to(root).as_posix().encode())
+        h.update(f.read_bytes())
     return h.hexdigest()[:16]
 
 

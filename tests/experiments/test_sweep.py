@@ -473,3 +473,32 @@ def test_sweep_all_bad_arguments(argv, needle, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert simbridge_main(argv) == 2
     assert needle in capsys.readouterr().err
+
+
+def test_the_code_fingerprint_covers_the_whole_simulation():
+    """Every module an episode's row depends on is hashed: the companion, each file of the
+    simulation (plants, water, sensors, ArduSub's controllers, profiles) and the row's making."""
+    from pathlib import Path
+
+    from simbridge.experiments.sweep import code_files
+
+    root = Path(__file__).resolve().parents[2]
+    hashed = {f.relative_to(root).as_posix() for f in code_files()}
+    for tree in ("companion", "simbridge/sim"):
+        for f in (root / tree).rglob("*.py"):
+            assert f.relative_to(root).as_posix() in hashed
+    for name in ("plants/bluerov2.py", "water.py", "sensors.py", "ardusub/poscontrol.py"):
+        assert f"simbridge/sim/{name}" in hashed
+    assert "simbridge/experiments/tasks.py" in hashed
+
+
+def test_the_code_fingerprint_changes_with_a_simulation_module(tmp_path):
+    from simbridge.experiments.sweep import code_fingerprint
+
+    for rel in ("companion/nav/pilot.py", "simbridge/sim/water.py", "simbridge/sim/plants/b.py"):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text("x = 1\n")
+    before = code_fingerprint(tmp_path)
+    assert code_fingerprint(tmp_path) == before
+    (tmp_path / "simbridge/sim/plants/b.py").write_text("x = 2\n")
+    assert code_fingerprint(tmp_path) != before
