@@ -26,10 +26,19 @@ stored mission in GUIDED and sequences the items itself, with messages ArduSub h
   COMPLETE we switch back to GUIDED and hold station there with the MPC;
 * in AUTO the vehicle flies the mission itself: the navigator stands by (``passive``).
 
+"Do" items (id > MAV_CMD_NAV_LAST) are never the current item on ArduSub (``AP_Mission`` runs
+them on its way to the next navigation item, and ``set_current_cmd`` at one moves to the next
+navigation item): after an item we ask for the next navigation item, and the "do" items between
+are acted on here: MAV_CMD_DO_CHANGE_SPEED (param2 m/s, from WPNAV_WP_SPEED_MIN 0.2 m/s:
+``Sub::do_change_speed``, ``AC_WPNav::set_speed_xy``) is the speed of the legs from then on, as
+ArduSub's AUTO flies them (MAVSDK's mission plugin inserts one after each item that sets a
+speed); any other is skipped (said once), as ArduSub skips what it cannot use.  A mission the
+ground station starts at an item takes the speed of the last DO_CHANGE_SPEED before it.
+
 Pure apart from the ``set_goal`` and ``say`` callables: messages in, messages out, times passed
-in.  Items that are not MAV_CMD_NAV_WAYPOINT in a global frame, or outside our operating area,
-are not flown: the navigator says so and holds its current goal.  z (depth) is not ours: the
-vehicle's depth hold keeps it.
+in.  Navigation items that are not MAV_CMD_NAV_WAYPOINT in a global frame, or outside our
+operating area, are not flown: the navigator says so and holds its current goal.  z (depth) is
+not ours: the vehicle's depth hold keeps it.
 """
 
 from __future__ import annotations
@@ -64,6 +73,13 @@ from companion.mavlink.mission import DownloadState, MissionDownload
 __all__ = ["MissionWaypoint", "MissionNavigator", "MODE_AUTO"]
 
 _COMPLETE = MAV.MISSION_STATE_COMPLETE
+#: WPNAV_WP_SPEED_MIN (AC_WPNav.h, 20 cm/s): a slower DO_CHANGE_SPEED changes nothing.
+WP_SPEED_MIN_M_S = 0.2
+
+
+def is_nav_command(command: int) -> bool:
+    """``AP_Mission::is_nav_cmd``: a navigation command (id <= MAV_CMD_NAV_LAST)."""
+    return command <= MAV.MAV_CMD_NAV_LAST
 
 
 
@@ -90,10 +106,11 @@ class MissionNavigator:
         say: Callable[[str, str], None] = lambda level, text: None,
         default_radius_m: float = 1.0,
         resend_s: float = 0.5,
-        set_leg: Callable[[tuple[float, float], tuple[float, float]], None] | None = None,
+        set_leg: Callable[..., None] | None = None,
     ) -> None:
         self._set_goal = set_goal
-        #: ``set_leg(start, end)``: fly the leg to an item along its line (the Pilot's path
+        #: ``set_leg(start, end, speed_m_s=None)``: fly the leg to an item along its line at
+        #: that speed (None: the Pilot's ``navigation.legs.speed_m_s``; the Pilot's path
         #: following, companion.nav.guidance); without it every item is a goal
         self._set_leg = set_leg
         self._position_ne_m: tuple[float, float] | None = None  # the last estimate seen
@@ -123,6 +140,10 @@ class MissionNavigator:
         self._requested: tuple[int, float] | None = None  # (seq, t_s) of our last set-current
         self._refused: set[int] = set()
         self.reached: list[int] = []
+        #: the mission's "do" items: seq -> DO_CHANGE_SPEED's speed (m/s), None for the others
+        self.do_items: dict[int, float | None] = {}
+        #: the legs' speed from the mission's DO_CHANGE_SPEED (None: the Pilot's default)
+        self.leg_speed_m_s: float | None = None
 
     # ------------------------------------------------------------------ inputs
 
@@ -173,6 +194,7 @@ class MissionNavigator:
             self._say("info", f"the ground station set item {msg.seq}: flying the mission (GUIDED)")
             self.flying, self.complete, self.handed_over = True, False, False
             self._requested = None
+            self.leg_speed_m_s = self._speed_before(msg.seq)
         if self.handed_over and not self.complete and msg.mission_state == _COMPLETE:
             self.complete = True
             self._say("info", "the vehicle completed the mission: back to GUIDED, holding there")
@@ -201,7 +223,8 @@ class MissionNavigator:
             return []
         wp = self.waypoints[seq]
         distance = math.hypot(position_ne_m[0] - wp.north_m, position_ne_m[1] - wp.east_m)
-        last = self.total is not None and seq >= self.total
+        following = self._next_nav(seq + 1)
+        last = following is None
         if self._arrived_t_s is None:
             if distance > wp.acceptance_radius_m:
                 return []
@@ -220,8 +243,10 @@ class MissionNavigator:
         self._say(
             "info", f"mission item {seq} reached ({distance:.2f} m off), held {wp.hold_s:g} s"
         )
-        self._requested = (seq + 1, t_s)
-        return [MissionItemReached(seq), self._set_current(seq + 1)]
+        assert following is not None
+        self._pass_do_items(seq + 1, following)
+        self._requested = (following, t_s)
+        return [MissionItemReached(seq), self._set_current(following)]
 
     def _request_mode(self, mode: int, now_s: float | None) -> CommandLong:
         """DO_SET_MODE(mode), resent by :meth:`tick` until the vehicle's HEARTBEAT shows it."""
@@ -258,6 +283,7 @@ class MissionNavigator:
             "goal_seq": self.goal_seq,
             "state": self.mission_state,
             "flying": self.flying,
+            "leg_speed_m_s": self.leg_speed_m_s,
         }
 
     # ------------------------------------------------------------------ internals
@@ -283,7 +309,13 @@ class MissionNavigator:
         if self.origin_deg is None:
             return
         self.waypoints = {}
+        self.do_items = {}
         for item in self._raw[1:]:  # item 0 is home
+            if not is_nav_command(item.command):
+                speed = float(item.params[1])
+                ok = item.command == MAV.MAV_CMD_DO_CHANGE_SPEED and speed >= WP_SPEED_MIN_M_S
+                self.do_items[item.seq] = speed if ok else None
+                continue
             if item.command != MAV.MAV_CMD_NAV_WAYPOINT or item.frame not in GLOBAL_FRAMES:
                 self._refuse(item.seq, f"command {item.command} in frame {item.frame}")
                 continue
@@ -305,7 +337,7 @@ class MissionNavigator:
         start = self._leg_start(seq)
         try:
             if self._set_leg is not None and start is not None:
-                self._set_leg(start, (wp.north_m, wp.east_m))
+                self._set_leg(start, (wp.north_m, wp.east_m), speed_m_s=self.leg_speed_m_s)
             else:
                 self._set_goal((wp.north_m, wp.east_m))
         except GoalOutsideArea as exc:
@@ -317,14 +349,40 @@ class MissionNavigator:
             "info", f"mission item {seq}: goal north {wp.north_m:.2f} m, east {wp.east_m:.2f} m"
         )
 
+    def _next_nav(self, seq: int) -> int | None:
+        """The first navigation item at or after ``seq`` (flown or refused), None if none."""
+        end = len(self._raw)
+        return next((i for i in range(max(seq, 1), end) if i not in self.do_items), None)
+
+    def _pass_do_items(self, first: int, end: int) -> None:
+        """Act on the "do" items ``first .. end - 1`` on the way to the next navigation item."""
+        for seq in range(first, end):
+            if seq not in self.do_items:
+                continue
+            speed = self.do_items[seq]
+            if speed is not None:
+                self.leg_speed_m_s = speed
+                self._say("info", f"mission item {seq}: legs at {speed:g} m/s from now on")
+            elif seq not in self._refused:
+                self._refused.add(seq)
+                command = self._raw[seq].command if seq < len(self._raw) else "?"
+                self._say("info", f"mission item {seq} (command {command}) skipped: not ours to do")
+
+    def _speed_before(self, seq: int) -> float | None:
+        """The speed of the last DO_CHANGE_SPEED before item ``seq`` (a mission started there),
+        else the speed in effect."""
+        speeds = [v for k, v in self.do_items.items() if k < seq and v is not None]
+        return speeds[-1] if speeds else self.leg_speed_m_s
+
     def _leg_start(self, seq: int) -> tuple[float, float] | None:
         """Where the leg to item ``seq`` starts: the previous item when we have just flown to
         it (as ArduSub's AUTO does: ``libraries/AC_WPNav/AC_WPNav.cpp`` set_wp_destination,
         "use previous destination as origin"), else where the vehicle is now (a mission
         started or jumped to ``seq``; AC_WPNav re-initialises from the stopping point then);
         None before any estimate."""
-        prev = self.waypoints.get(seq - 1)
-        if prev is not None and self.goal_seq == seq - 1:
+        before = [i for i in range(1, seq) if i not in self.do_items]  # navigation items
+        prev = self.waypoints.get(before[-1]) if before else None
+        if prev is not None and self.goal_seq == prev.seq:
             return (prev.north_m, prev.east_m)
         return self._position_ne_m
 

@@ -124,7 +124,9 @@ def test_a_new_upload_is_downloaded_again_and_stops_the_flight():
 
 def test_with_set_leg_each_item_is_a_leg_from_the_previous_one_and_the_end_a_goal():
     legs, goals = [], []
-    nav = MissionNavigator(set_goal=goals.append, set_leg=lambda a, b: legs.append((a, b)))
+    nav = MissionNavigator(
+        set_goal=goals.append, set_leg=lambda a, b, speed_m_s=None: legs.append((a, b))
+    )
     nav.on_message(GpsGlobalOrigin(0, 0), 0.0)
     nav.on_message(Heartbeat(12, 3, 0, GUIDED), 0.0)
     nav.on_message(MissionCurrent(0, 2, NOT_STARTED, 0), 0.0)
@@ -144,3 +146,67 @@ def test_with_set_leg_each_item_is_a_leg_from_the_previous_one_and_the_end_a_goa
     nav.on_message(Heartbeat(12, 3, 0, AUTO), 4.1)
     nav.on_message(MissionCurrent(2, 2, COMPLETE, 1), 6.0)
     assert goals == [pytest.approx((-5.0, 6.0), abs=0.02)]  # station keeping: a goal again
+
+
+def _do(seq, command, *params):
+    p = tuple(params) + (0.0,) * (4 - len(params))
+    return MissionItemInt(1, 191, seq, 2, command, 0, 1, p, 0, 0, 0.0)  # fmt: skip
+
+
+def _navigator_with_do_items():
+    legs, said = [], []
+    nav = MissionNavigator(
+        set_goal=lambda g: None,
+        set_leg=lambda a, b, speed_m_s=None: legs.append((a, b, speed_m_s)),
+        say=lambda level, text: said.append(text),
+    )
+    items = [
+        _item(0, 0, 0),
+        _item(1, 5, 5, radius=0.5),
+        _do(2, MAV.MAV_CMD_DO_CHANGE_SPEED, 1.0, 0.5, -1.0),  # ground speed 0.5 m/s
+        _do(3, MAV.MAV_CMD_DO_SET_ROI, 0.0),
+        _item(4, -5, 6),
+    ]
+    nav.on_message(GpsGlobalOrigin(0, 0), 0.0)
+    nav.on_message(Heartbeat(12, 3, 0, GUIDED), 0.0)
+    nav.on_message(MissionCurrent(0, 4, NOT_STARTED, 0), 0.0)
+    nav.on_message(MissionCount(1, 191, len(items)), 0.0)
+    for item in items:
+        nav.on_message(item, 0.0)
+    nav.on_estimate(np.array([0.0, 0.0]), 0.5)
+    return nav, legs, said
+
+
+def test_do_items_are_passed_on_the_way_and_change_speed_sets_the_legs_speed():
+    """As ArduSub's AP_Mission: after item 1 the next navigation item (4) is asked for, the
+    "do" items between run on the way: DO_CHANGE_SPEED's param2 is the next legs' speed, the
+    ROI is skipped (said once); item 4 is the last, closed by the vehicle's AUTO."""
+    nav, legs, said = _navigator_with_do_items()
+    assert nav.total == 4 and sorted(nav.waypoints) == [1, 4] and nav.do_items == {2: 0.5, 3: None}
+    nav.on_message(MissionCurrent(1, 4, NOT_STARTED, 0), 1.0)
+    assert legs[-1][2] is None  # no speed item before item 1: the Pilot's default
+    assert nav.on_estimate(np.array([5.0, 5.0]), 2.0) == [MissionItemReached(1), _set_current(4)]
+    assert any("0.5 m/s" in t for t in said) and any("item 3" in t and "skipped" in t for t in said)
+    nav.on_message(MissionCurrent(4, 4, NOT_STARTED, 0), 2.1)  # the vehicle took item 4
+    start, end, speed = legs[-1]
+    assert start == pytest.approx((5.0, 5.0), abs=0.02) and speed == 0.5
+    assert end == pytest.approx((-5.0, 6.0), abs=0.02)
+    assert nav.on_estimate(np.array([-5.0, 6.0]), 3.0) == [_set_mode(AUTO)]  # the last item
+
+
+def test_a_mission_started_after_a_change_speed_item_flies_at_its_speed():
+    nav, legs, _said = _navigator_with_do_items()
+    nav.on_message(MissionCurrent(4, 4, NOT_STARTED, 0), 1.0)  # the GCS set item 4 current
+    assert nav.flying and legs[-1][2] == 0.5
+
+
+def test_a_change_speed_below_the_navigators_minimum_changes_nothing():
+    nav = MissionNavigator(set_goal=lambda g: None)
+    nav.on_message(GpsGlobalOrigin(0, 0), 0.0)
+    nav.on_message(MissionCurrent(0, 3, NOT_STARTED, 0), 0.0)
+    items = [_item(0, 0, 0), _do(1, MAV.MAV_CMD_DO_CHANGE_SPEED, 1.0, 0.1), _item(2, 1, 1),
+             _do(3, MAV.MAV_CMD_DO_CHANGE_SPEED, 1.0, -1.0)]  # fmt: skip
+    nav.on_message(MissionCount(1, 191, len(items)), 0.0)
+    for item in items:
+        nav.on_message(item, 0.0)
+    assert nav.do_items == {1: None, 3: None}  # 0.1 < 0.2 m/s (WPNAV_WP_SPEED_MIN), -1: no change

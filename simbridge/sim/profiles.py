@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import numpy as np
@@ -223,11 +223,17 @@ class ArduSubProfile:
             t_s,
         )
 
-    def start_leg(self, origin_m: np.ndarray, destination_m: np.ndarray) -> None:
-        """AUTO: fly a NAV_WAYPOINT leg with the waypoint navigator (mode_auto.cpp)."""
+    def start_leg(
+        self, origin_m: np.ndarray, destination_m: np.ndarray, speed_m_s: float | None = None
+    ) -> None:
+        """AUTO: fly a NAV_WAYPOINT leg with the waypoint navigator (mode_auto.cpp), at
+        ``speed_m_s`` (a mission's DO_CHANGE_SPEED; None: WPNAV_SPEED)."""
         self.nav_guided = False
         self._guided = None
         self._leg = True
+        speed = self.wp_params.speed_m_s if speed_m_s is None else float(speed_m_s)
+        if speed != self.wp.params.speed_m_s:
+            self.wp.params = replace(self.wp.params, speed_m_s=speed)
         self.wp.set_destination(np.asarray(origin_m, dtype=float), np.asarray(destination_m))
 
     def start_nav_guided(self, state: np.ndarray) -> None:

@@ -302,7 +302,10 @@ class ArduSubVehicle(Vehicle):
             return
         wp = self.mission.waypoint(seq)
         if wp is not None:
-            self.profile.start_leg(self._estimate()[:2].copy(), np.array([wp.north_m, wp.east_m]))
+            self.profile.start_leg(
+                self._estimate()[:2].copy(), np.array([wp.north_m, wp.east_m]),
+                speed_m_s=self.mission.speed_m_s,
+            )  # fmt: skip
 
     def _auto_progress(self) -> None:
         """verify_nav_wp (commands_logic.cpp): at the destination, hold param1 s, report."""

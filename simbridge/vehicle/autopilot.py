@@ -489,7 +489,7 @@ class Vehicle:
         if seq in self.companion_reached or not 1 <= seq <= self.mission.total:
             return
         self.companion_reached.append(seq)
-        if seq == self.mission.total and not self.stepper.done:
+        if seq == self.mission.last_nav() and not self.stepper.done:
             self.event("info", f"companion reports the last item #{seq} reached")
             self.stepper.complete_mission()
             if self.stepper.done:

@@ -26,6 +26,25 @@ relative to home; param1 hold time (s, >= 0), param2 acceptance radius (m, >= 0;
 MAV_MISSION_UNSUPPORTED_FRAME, latitude (north) outside the area MAV_MISSION_INVALID_PARAM5_X,
 longitude (east) MAV_MISSION_INVALID_PARAM6_Y, a bad hold or radius INVALID_PARAM1 / PARAM2.
 The altitude (z) is not checked: the Pilot is 2-D and depth is the vehicle's depth hold.
+
+MAV_CMD_DO_CHANGE_SPEED items are accepted too (any frame; a non-finite param is
+MAV_MISSION_INVALID_PARAMn, ``AP_Mission::sanity_check_params``), as ArduSub takes them and as
+MAVSDK's mission plugin inserts one after each item that sets a speed.  They are "do" commands
+(id > MAV_CMD_NAV_LAST), never the current item, as in ``AP_Mission``:
+
+* the current item is always a navigation item: setting the current item (MISSION_SET_CURRENT,
+  DO_SET_MISSION_CURRENT) or starting the mission at a "do" item moves it to the next
+  navigation item at or after it (``AP_Mission::set_current_cmd``, which searches forward for
+  one), and MISSION_CURRENT reports that;
+* after a navigation item the mission moves on to the next navigation item, starting the "do"
+  items between on the way (``advance_current_nav_cmd``); in AUTO each one is then reported
+  with MISSION_ITEM_REACHED (``Sub::verify_command_callback``: a "do" command verifies at once);
+* DO_CHANGE_SPEED sets the waypoint navigator's speed to param2 when that is at least
+  WPNAV_WP_SPEED_MIN, 0.2 m/s (``Sub::do_change_speed``, ``AC_WPNav::set_speed_xy``); it holds
+  until the next one, and entering AUTO resets it to WPNAV_SPEED (``wp_and_spline_init``):
+  :attr:`MissionStore.speed_m_s` is it (None: WPNAV_SPEED).  A mission started or resumed at
+  an item also runs the "do" items just before it, after the previous navigation item
+  (``set_current_cmd`` loads the first of them, ``resume`` starts it).
 """
 
 from __future__ import annotations
@@ -57,6 +76,15 @@ __all__ = ["MissionState", "Waypoint", "MissionStore", "MissionSettings"]
 
 _MISSION = MAV.MAV_MISSION_TYPE_MISSION
 _FLOWN_COMMANDS = frozenset({MAV.MAV_CMD_NAV_WAYPOINT})
+#: The "do" commands kept (``Sub::start_command``'s); their params are only checked finite.
+_DO_COMMANDS = frozenset({MAV.MAV_CMD_DO_CHANGE_SPEED})
+#: WPNAV_WP_SPEED_MIN (AC_WPNav.h, 20 cm/s): ``set_speed_xy`` ignores a slower speed.
+WP_SPEED_MIN_M_S = 0.2
+
+
+def is_nav_command(command: int) -> bool:
+    """``AP_Mission::is_nav_cmd``: a navigation command (id <= MAV_CMD_NAV_LAST)."""
+    return command <= MAV.MAV_CMD_NAV_LAST
 
 
 class MissionState(enum.IntEnum):
@@ -127,7 +155,12 @@ class MissionStore:
         self.system_id = system_id
         self.component_id = component_id
         self.items: tuple[MissionItemInt, ...] = ()  # committed, item 0 = home
-        self.waypoints: tuple[Waypoint, ...] = ()  # items 1.. in the local frame
+        self.waypoints: dict[int, Waypoint] = {}  # seq -> navigation item in the local frame
+        #: DO_CHANGE_SPEED's speed in effect (m/s; None: WPNAV_SPEED): see the module doc
+        self.speed_m_s: float | None = None
+        #: a set-current outside a running mission at a "do" item: the first "do" item to
+        #: start on the next start or resume (``set_current_cmd`` loads it)
+        self._do_from: int | None = None
         self.current = 0
         self.state = MissionState.NO_MISSION
         self.reached: list[int] = []  # seqs reached in this run of the mission, in order
@@ -143,7 +176,36 @@ class MissionStore:
         return max(len(self.items) - 1, 0)
 
     def waypoint(self, seq: int) -> Waypoint | None:
-        return self.waypoints[seq - 1] if 1 <= seq <= len(self.waypoints) else None
+        return self.waypoints.get(seq)
+
+    def next_nav(self, seq: int) -> int | None:
+        """The first navigation item at or after ``seq`` (>= 1), None when there is none."""
+        for i in range(max(seq, 1), len(self.items)):
+            if is_nav_command(self.items[i].command):
+                return i
+        return None
+
+    def last_nav(self) -> int | None:
+        """The mission's last navigation item (the one that completes it)."""
+        for i in range(len(self.items) - 1, 0, -1):
+            if is_nav_command(self.items[i].command):
+                return i
+        return None
+
+    def _run_do_items(self, first: int, end: int) -> list[int]:
+        """Start the "do" items ``first .. end - 1`` (DO_CHANGE_SPEED sets :attr:`speed_m_s`);
+        returns their seqs."""
+        ran = []
+        for i in range(max(first, 1), min(end, len(self.items))):
+            item = self.items[i]
+            if is_nav_command(item.command):
+                continue
+            if item.command == MAV.MAV_CMD_DO_CHANGE_SPEED and item.params[1] >= WP_SPEED_MIN_M_S:
+                self.speed_m_s = float(item.params[1])
+            ran.append(i)
+        return ran
+
+
 
     def current_message(self, *, auto: bool) -> MissionCurrent:
         total = self.total if self.items else 65535  # UINT16_MAX: no mission on the vehicle
@@ -253,6 +315,12 @@ class MissionStore:
             return MAV.MAV_MISSION_ACCEPTED, ""
         if self.nav_guided and item.command == MAV.MAV_CMD_NAV_GUIDED_ENABLE:
             return MAV.MAV_MISSION_ACCEPTED, ""  # no position: nothing to check
+        if item.command in _DO_COMMANDS:
+            for i, value in enumerate(item.params[:4]):
+                if not math.isfinite(value):
+                    code = getattr(MAV, f"MAV_MISSION_INVALID_PARAM{i + 1}")
+                    return code, f"param{i + 1} {value}"
+            return MAV.MAV_MISSION_ACCEPTED, ""
         if item.command not in _FLOWN_COMMANDS:
             return MAV.MAV_MISSION_UNSUPPORTED, f"command {item.command} unsupported"
         if item.frame not in GLOBAL_FRAMES:
@@ -299,16 +367,19 @@ class MissionStore:
     def _replace(self, items: tuple[MissionItemInt, ...]) -> None:
         self.items = items
         default = self.settings.default_radius_m
-        self.waypoints = tuple(
-            Waypoint(
+        self.waypoints = {
+            it.seq: Waypoint(
                 it.seq,
                 *self._local(it),
                 hold_s=float(it.params[0]) if it.command == MAV.MAV_CMD_NAV_WAYPOINT else 0.0,
                 acceptance_radius_m=float(it.params[1]) if it.params[1] > 0 else default,
             )
             for it in items[1:]
-        )
+            if is_nav_command(it.command)
+        }
         self.current = 0
+        self.speed_m_s = None
+        self._do_from = None
         self.reached = []
         self.state = MissionState.NOT_STARTED if self.total > 0 else MissionState.NO_MISSION
 
@@ -320,12 +391,23 @@ class MissionStore:
             return False, "no mission to start"
         if not 0 <= first <= self.total:
             return False, f"first item {first} not in 1..{self.total}"
+        self.speed_m_s = None  # entering AUTO: wp_and_spline_init, WPNAV_SPEED
+        loaded, self._do_from = self._do_from, None
         if self.state in (MissionState.PAUSED,) and first == 0:
             self.state = MissionState.ACTIVE  # resume where it was
+            if loaded is not None:
+                self._run_do_items(loaded, self.current)
             return True, f"mission resumed at item {self.current}"
-        self.current = max(first, 1)
+        requested = max(first, 1)
+        start = self.next_nav(requested)
+        if start is None:
+            return False, f"no navigation item at or after item {requested}"
+        if loaded is not None and start == self.current:
+            requested = min(requested, loaded)  # set there by a set-current: its "do" items
+        self.current = start
         self.reached = []
         self.state = MissionState.ACTIVE
+        self._run_do_items(requested, start)
         return True, f"mission started at item {self.current}"
 
     def leave_auto(self) -> None:
@@ -340,20 +422,29 @@ class MissionStore:
             return []
         self.reached.append(seq)
         out: list[Message] = [MissionItemReached(seq)]
-        if seq >= self.total:
+        following = self.next_nav(seq + 1)
+        ran = self._run_do_items(seq + 1, len(self.items) if following is None else following)
+        if auto:  # each "do" item verifies at once and is reported (verify_command_callback)
+            out.extend(MissionItemReached(i) for i in ran)
+        if following is None:
             self.state = MissionState.COMPLETE  # hold station at the last item
             out.append(StatusText(MAV.MAV_SEVERITY_INFO, f"Mission complete at item {seq}"))
         else:
-            self.current = seq + 1
+            self.current = following
         out.append(self.current_message(auto=auto))
         return out
 
     def set_current(self, seq: int, *, auto: bool) -> list[Message]:
         """MISSION_SET_CURRENT / MAV_CMD_DO_SET_MISSION_CURRENT: broadcast MISSION_CURRENT on
         success, a STATUSTEXT on failure (the protocol's acknowledgement)."""
-        if not 1 <= seq <= self.total:
+        target = self.next_nav(seq) if 1 <= seq <= self.total else None
+        if target is None:
             return [StatusText(MAV.MAV_SEVERITY_WARNING, f"Mission item {seq} does not exist")]
-        self.current = seq
+        self.current = target
+        if auto and self.state is MissionState.ACTIVE:
+            self._run_do_items(seq, target)  # advance_current_nav_cmd(seq) starts them
+        else:
+            self._do_from = seq if seq < target else None  # loaded; started on resume
         if self.state is MissionState.COMPLETE:
             self.state = MissionState.ACTIVE if auto else MissionState.PAUSED
         return [self.current_message(auto=auto)]

@@ -159,3 +159,57 @@ def test_mission_current_follows_the_navigator_and_completes_at_the_last_item():
 def test_settings_are_validated():
     with pytest.raises(SimbridgeError, match="item_timeout_s"):
         MissionSettings(item_timeout_s=0)
+
+
+def _do(seq, command, *params):
+    p = tuple(params) + (0.0,) * (4 - len(params))
+    return MissionItemInt(1, 1, seq, 2, command, 0, 1, p, 0, 0, 0.0)  # fmt: skip
+
+
+SPEED_MISSION = [
+    _item(0),
+    _item(1, 5, 5),
+    _do(2, MAV.MAV_CMD_DO_CHANGE_SPEED, 1.0, 0.5, -1.0),
+    _item(3, -5, 6),
+    _do(4, MAV.MAV_CMD_DO_CHANGE_SPEED, 1.0, 0.8, -1.0),
+]
+
+
+def test_change_speed_items_are_accepted_and_a_bad_param_is_named():
+    store = _store()
+    assert _upload(store, SPEED_MISSION) == [MissionAck(*GCS, MAV.MAV_MISSION_ACCEPTED, 0)]
+    assert store.total == 4 and sorted(store.waypoints) == [1, 3]
+    assert store.next_nav(2) == 3 and store.last_nav() == 3 and store.next_nav(4) is None
+    bad = _do(2, MAV.MAV_CMD_DO_CHANGE_SPEED, 1.0, float("inf"))
+    out = _upload(_store(), [SPEED_MISSION[0], SPEED_MISSION[1], bad])
+    assert out[0] == MissionAck(*GCS, MAV.MAV_MISSION_INVALID_PARAM2, 0)
+
+
+def test_in_auto_the_mission_moves_between_navigation_items_running_the_do_items():
+    """AP_Mission: item 1 done -> the DO_CHANGE_SPEED at 2 runs (reported in AUTO: a "do"
+    command verifies at once), item 3 is current; after 3 the trailing one runs and the
+    mission completes."""
+    store = _store()
+    _upload(store, SPEED_MISSION)
+    assert store.start() == (True, "mission started at item 1") and store.speed_m_s is None
+    out = store.item_reached(1, auto=True)
+    assert out[:2] == [MissionItemReached(1), MissionItemReached(2)]
+    assert out[-1] == MissionCurrent(3, 4, MAV.MISSION_STATE_ACTIVE, 1) and store.speed_m_s == 0.5
+    out = store.item_reached(3, auto=True)
+    assert out[:2] == [MissionItemReached(3), MissionItemReached(4)]
+    assert store.state is MissionState.COMPLETE and store.speed_m_s == 0.8
+    assert store.start() == (True, "mission started at item 1") and store.speed_m_s is None
+
+
+def test_setting_a_do_item_current_moves_to_the_next_navigation_item():
+    """set_current_cmd on a "do" item of a stopped mission: MISSION_CURRENT shows the next
+    navigation item; the "do" item runs when the mission is resumed there (AUTO)."""
+    store = _store()
+    _upload(store, SPEED_MISSION)
+    out = store.set_current(2, auto=False)
+    assert out == [MissionCurrent(3, 4, MAV.MISSION_STATE_NOT_STARTED, 0)]
+    assert store.speed_m_s is None
+    assert store.start(store.current) == (True, "mission started at item 3")
+    assert store.speed_m_s == 0.5
+    (warning,) = store.set_current(4, auto=False)  # no navigation item at or after it
+    assert isinstance(warning, StatusText) and store.current == 3

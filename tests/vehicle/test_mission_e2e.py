@@ -221,6 +221,81 @@ def test_a_pymavlink_ground_station_uploads_and_the_mission_is_flown_in_a_curren
         assert min(math.hypot(s[0] - n, s[1] - e) for s in states) <= radius
 
 
+def _leg_speed_m_s(gcs: PymavlinkGcs, a: tuple[float, float], b: tuple[float, float]) -> float:
+    """The mean ground speed from the last time the vehicle was within 1 m of ``a`` to the
+    first time after it within 1 m of ``b`` (LOCAL_POSITION_NED)."""
+    near = [t for t, x, y in gcs.positions if math.hypot(x - a[0], y - a[1]) <= 1.0]
+    later = [
+        t for t, x, y in gcs.positions
+        if near and t > near[0] and math.hypot(x - b[0], y - b[1]) <= 1.0
+    ]  # fmt: skip
+    left = max(t for t in near if t < later[0])
+    return (math.dist(a, b) - 2.0) / (later[0] - left)
+
+
+@pytest.mark.parametrize("route", ["guided", "auto"])
+def test_a_change_speed_item_slows_the_next_leg_on_either_route(procs, tmp_path, route):
+    """home, item 1, DO_CHANGE_SPEED 0.4 m/s (param2, ground speed), items 3 and 4: as on
+    ArduSub the "do" item is never current (MISSION_CURRENT 1, 3, 4), the mission completes,
+    and the legs after it are flown at about 0.4 m/s, by the companion (guided) or by the
+    vehicle's waypoint navigator (auto); without it both default to 1 m/s (WPNAV_SPEED, the
+    companion's ``navigation.legs.speed_m_s``)."""
+    gcs_port, companion_port = free_udp_port(), free_udp_port()
+    gcs = PymavlinkGcs(gcs_port)
+    wps = [(5.0, 5.0), (-5.0, 6.0), (-4.0, -6.0)]
+    try:
+        comp = procs.start(
+            "companion",
+            "--udp", f"127.0.0.1:{companion_port}", "--lockstep", "--seed", "0", "--no-log",
+            "--summary-json", str(tmp_path / "companion.json"),
+        )  # fmt: skip
+        vehicle = _vehicle(
+            procs, companion_port, gcs_port, tmp_path, "--until", "mission", "--max-steps", "6000"
+        )
+        gcs.wait_for(lambda m: m.get_type() == "HEARTBEAT", 20, "the vehicle", procs)
+        gcs.wait_for(lambda m: m.get_type() == "GPS_GLOBAL_ORIGIN", 10, "the origin", procs)
+        speed = gcs.conn.mav.mission_item_int_encode(
+            1, 1, 2, MAV.MAV_FRAME_MISSION, MAV.MAV_CMD_DO_CHANGE_SPEED, 0, 1,
+            1.0, 0.4, -1.0, 0.0, 0, 0, 0.0,
+        )  # fmt: skip
+        items = [gcs.item(0, 0.0, 0.0), gcs.item(1, *wps[0]), speed, gcs.item(3, *wps[1]),
+                 gcs.item(4, *wps[2])]  # fmt: skip
+        assert gcs.upload(items, procs) == MAV.MAV_MISSION_ACCEPTED
+        gcs.wait_for(
+            lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED,
+            30,
+            "the companion to arm the vehicle",
+            procs,
+        )
+        command = (
+            MAV.MAV_CMD_DO_SET_MISSION_CURRENT if route == "guided" else MAV.MAV_CMD_MISSION_START
+        )
+        gcs.conn.mav.command_long_send(1, 1, command, 0, 1 if route == "guided" else 0,
+                                       0, 0, 0, 0, 0, 0)  # fmt: skip
+        deadline = time.monotonic() + 240
+        while vehicle.poll() is None and time.monotonic() < deadline:
+            gcs.recv(0.05)
+        assert vehicle.poll() == 0, procs.text()
+    finally:
+        while gcs.recv(0.05) is not None:
+            pass
+        gcs.close()
+    summary = json.loads((tmp_path / "vehicle.json").read_text())
+    assert summary["end_reason"] == "mission_complete", procs.text()
+    assert procs.stop(comp) == 0
+    assert [s for s in gcs.current if s > 0] == [1, 3, 4], procs.text()
+    if route == "guided":
+        assert gcs.companion_reached == [1, 3], procs.text()
+        assert gcs.reached == [4]
+    else:
+        assert gcs.reached == [1, 2, 3, 4], procs.text()  # the "do" item reported too
+    # both legs after it: the speed holds until the next DO_CHANGE_SPEED (measured 0.43 / 0.41
+    # m/s by the companion, 0.38 / 0.40 by the vehicle's AUTO)
+    for a, b in ((wps[0], wps[1]), (wps[1], wps[2])):
+        slow = _leg_speed_m_s(gcs, a, b)
+        assert 0.25 < slow < 0.5, (a, b, slow, procs.text())
+
+
 @pytest.fixture
 def idle_vehicle(procs, tmp_path):
     """A vehicle nobody flies: uploads only (it waits disarmed at n = 0)."""
