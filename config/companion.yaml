@@ -5,15 +5,6 @@ state_estimator: kf         # none | kf
 dt_s: 0.1                   # control period (s); the vehicle streams at 1/dt
 known_friction_per_s: 0.5   # k_f, used only by model K
 velocity_lead_s: 1.0        # velocity setpoints (ArduSub's GUIDED): v_sp = v̂ + u * lead (s)
-inner_loop:                 # velocity setpoints only: the identification's input (companion/nav/inner_loop.py)
-  model: none               # none: the MPC's u | ardusub_guided: the thrust GUIDED makes of v_sp (opt-in:
-                            # no detection gain held out, station keeping worse; docs/identification.md)
-  vel_xy_p: 6.0             # PSC_VELXY_P (ArduSub/Parameters.h defaults_table), 1/s
-  vel_xy_i: 0.5             # PSC_VELXY_I (AC_PosControl.cpp, Sub defaults), 1/s^2
-  vel_xy_imax_m_s2: 10.0    # PSC_VELXY_IMAX 1000 cm/s^2 (AC_PosControl.cpp, Sub defaults)
-  angle_max_deg: 45.0       # ANGLE_MAX 4500 cdeg (ArduSub/config.h)
-  frame: vectored           # vectored: AP_Motors6DOF's mix keeps |forward| + |lateral| <= 1 | none
-  drag: quadratic           # quadratic: the input is sign(t) sqrt|t| of the thrust share t (v|v| drag) | linear: t
 exploration:
   steps: 20                 # random controls in the actuator box for the first E steps
   orbit_steps: 60           # then the MPC circles the goal for this many steps (0: straight in),

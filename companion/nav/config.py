@@ -26,7 +26,6 @@ import numpy as np
 
 from companion.errors import ConfigError
 from companion.nav.disturbance import FdeOptions
-from companion.nav.inner_loop import InnerLoopConfig
 from companion.nav.mpc import MpcSettings
 from companion.nav.navigation import NavigationConfig
 from companion.nav.trajectory import TrajectoryOptions
@@ -325,9 +324,6 @@ class PilotConfig:
     #: velocity setpoints (ArduSub's GUIDED) are v̂ + u * velocity_lead_s: how far ahead of the
     #: estimate the MPC's input u (m/s^2) places the target, s (companion.nav.navigation)
     velocity_lead_s: float = 1.0
-    #: with velocity setpoints, the vehicle's velocity loop whose output the identification
-    #: takes as its input (companion.nav.inner_loop; acceleration setpoints: always u)
-    inner_loop: InnerLoopConfig = field(default_factory=InnerLoopConfig)
 
     def __post_init__(self) -> None:
         if tuple(self.mpc.state_bound[:2]) != (10.0, 10.0):

@@ -54,7 +54,6 @@ from companion.nav.config import (
 from companion.nav.disturbance import DisturbanceEstimate, FamilyFit
 from companion.nav.guidance import Leg
 from companion.nav.identification import LeastSquaresResult, SampleWindow
-from companion.nav.inner_loop import GuidedInput, InnerLoopKind
 from companion.nav.kalman import KalmanFilter
 from companion.nav.kernels import KernelGate
 from companion.nav.model import (
@@ -66,7 +65,6 @@ from companion.nav.model import (
     paper_matrices,
 )
 from companion.nav.mpc import MpcController, MpcResult, PreparedModel
-from companion.nav.navigation import velocity_setpoint
 from companion.nav.trajectory import TrajectoryEstimate
 from companion.nav.updates import (
     NO_FIT_TIMES,
@@ -156,15 +154,6 @@ class Pilot:
         self.config = config
         #: the commands go out as velocity setpoints (ArduSub's GUIDED), not accelerations
         self.velocity_setpoints = velocity_setpoints
-        #: the commands go out as velocity setpoints v̂ + u·lead to a vehicle's velocity loop:
-        #: with ``inner_loop.model: ardusub_guided`` the window holds what that loop applies
-        #: (companion.nav.inner_loop), else u itself (acceleration setpoints: always u)
-        self.inner: GuidedInput | None = None
-        if velocity_setpoints and config.inner_loop.model is InnerLoopKind.ARDUSUB_GUIDED:
-            self.inner = GuidedInput(
-                config.inner_loop, dt_s=config.dt_s, lead_s=config.velocity_lead_s
-            )
-        self._commands: list[np.ndarray] = []  # u of the window's samples (with self.inner)
         #: the trajectory fit's compiled kernels, when this Pilot identifies with them: None
         #: means they are loaded here, now (episodes, sweeps, tests); a KernelGate (the
         #: companion) prepares them in the background and the updates wait for it
@@ -218,7 +207,6 @@ class Pilot:
         self._prev_estimate: np.ndarray | None = None
         self._prev_sample: np.ndarray | None = None
         self._prev_command: np.ndarray | None = None
-        self._prev_input: np.ndarray | None = None  # the window's input of the last step
         self._last_plan: MpcResult | None = None
         self._held: np.ndarray | None = None  # the open-loop draw in use (hold_steps > 1)
         self._dither: np.ndarray | None = None  # the dither in use (dither_hold_steps > 1)
@@ -244,9 +232,6 @@ class Pilot:
         self._prev_estimate = None
         self._prev_sample = None
         self._prev_command = None
-        self._prev_input = None
-        if self.inner is not None:  # the vehicle is put back: its loop starts again
-            self.inner.reset()
         self._last_plan = None
         self._held = None
         self._dither = None
@@ -362,10 +347,7 @@ class Pilot:
         # 2. sample window
         sample = obs if cfg.identification.samples is SampleSource.OBSERVATION else estimate
         if self._prev_sample is not None and self._prev_command is not None:
-            self.window.append(self._prev_sample, self._prev_input, sample)
-            if self.inner is not None:
-                self._commands.append(self._prev_command)
-                del self._commands[: -self.window.capacity]
+            self.window.append(self._prev_sample, self._prev_command, sample)
 
         # 3. identification: start an update (at most one in flight); d = 0 applies it now
         submit_after_control = False
@@ -458,11 +440,6 @@ class Pilot:
         self._prev_estimate = estimate
         self._prev_sample = sample
         self._prev_command = command
-        self._prev_input = command
-        if self.inner is not None:  # what the vehicle's loop makes of the setpoint sent
-            self._prev_input = self.inner.step(
-                velocity_setpoint(estimate, command, cfg.velocity_lead_s), obs[2:4]
-            )
         self.n = n + 1
         total = t_end - t_start
         record = StepRecord(
@@ -531,19 +508,7 @@ class Pilot:
             a=None if self.a is None else self.a.copy(),
             b=None if self.b is None else self.b.copy(),
             previous=self._warm_start.get(self.config.identification.method),
-            input_gain=None if self.inner is None else self._input_gain(u),
         )
-
-    def _input_gain(self, effective: np.ndarray) -> np.ndarray:
-        """Per axis, the least-squares gain ``(2,)`` of the window's effective inputs on the
-        MPC's commands over the rows the fit uses: the model's B for u is the fit's B for the
-        effective input times it (the MPC and the KF act on u)."""
-        last = self.config.trajectory.max_samples
-        u = np.asarray(self._commands[-last:], dtype=float).reshape(-1, 2)
-        w = effective[-last:][-u.shape[0] :] if u.shape[0] else effective[:0]
-        den = np.sum(u * u, axis=0)
-        gain = np.divide(np.sum(w * u, axis=0), den, out=np.ones(2), where=den > 0)
-        return np.clip(gain, 0.05, 2.0)
 
     def _apply(self, n: int, pending: _Pending, outcome: UpdateOutcome) -> _Applied:
         """Commit an update's field and model together, or keep the previous ones."""

@@ -101,9 +101,6 @@ class IdentificationSnapshot:
     a: np.ndarray | None
     b: np.ndarray | None
     previous: Any = None
-    #: ``control`` is an effective input (companion.nav.inner_loop), not the MPC's u: the
-    #: per-axis gain ``(2,)`` of it on u, which turns the fitted B into the model's (None: u)
-    input_gain: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -162,9 +159,6 @@ def identify(snapshot: IdentificationSnapshot, config: PilotConfig) -> Identific
         update = identify_paper(snapshot, config)
     else:  # pragma: no cover - the enum and this switch grow together
         raise ConfigError(f"identification.method: no implementation for {method.value!r}")
-    if snapshot.input_gain is not None and update.b is not None:
-        # fitted on the effective input w (companion.nav.inner_loop): the model's B is for u
-        update = replace(update, b=update.b * np.asarray(snapshot.input_gain, dtype=float))
     return replace(update, started_step=snapshot.step, elapsed_s=time.perf_counter() - t0)
 
 
