@@ -10,10 +10,6 @@ exploration:
   orbit_steps: 60           # then the MPC circles the goal for this many steps (0: straight in),
   orbit_radius_m: 3.0       # on this circle, chasing the point 45 deg ahead of its own bearing:
   orbit_lead_deg: 45.0      # the field shows in every direction (docs/identification.md)
-  orbit_sweep_deg: null     # velocity setpoints only: orbit on past orbit_steps until the bearing round
-                            # the goal has swept this (null: orbit_steps only; a BlueROV2 swept 28 deg
-                            # in 60 steps, the paper plant 162; 180 is opt-in: docs/identification.md)
-  orbit_max_steps: 300      # velocity setpoints only: the orbit's cap with orbit_sweep_deg
   at_new_goal: unconfident  # orbit a later goal (mission item) again: never | always | unconfident
   confident_lr: 40.0        # unconfident: the family's LR is not this far above every other's
 identification:

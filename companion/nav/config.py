@@ -142,15 +142,7 @@ class ExplorationConfig:
       of the vehicle's own bearing from the goal (the vehicle comes onto the circle and goes
       round it); without, a point circling the goal once per ``orbit_period_s`` seconds from a
       random phase.  The path bends round the goal, where the per-step cost is low, and shows
-      the field in more directions than the straight approach does;
-    * with velocity setpoints only (ArduSub's GUIDED: ``Pilot(velocity_setpoints=True)``), the
-      orbit goes on past ``orbit_steps`` until the vehicle's bearing from the goal has swept
-      ``orbit_sweep_deg`` degrees (counted on the steps the vehicle is at least half the radius
-      from the goal), and at most ``orbit_max_steps`` steps (None: ``orbit_steps`` only, as
-      with acceleration setpoints, which always keep ``orbit_steps``).  A BlueROV2 at its 0.8
-      m/s swept 28 degrees (median) in the 60 steps in which the paper's plant, at 2 m/s,
-      sweeps 162 (docs/identification.md, "The orbit in real water").  Off by default (None):
-      180 found the family more often on the BlueROV2, inside the intervals, and cost more.
+      the field in more directions than the straight approach does.
 
     Every draw comes from the Pilot's ``rng``: one ``uniform(-bound, bound)`` ``(2,)`` per
     open-loop or dither draw, one ``uniform(0, 2 pi)`` for the timed orbit's phase.
@@ -165,8 +157,6 @@ class ExplorationConfig:
     orbit_radius_m: float = 3.0
     orbit_period_s: float = 8.0
     orbit_lead_deg: float | None = 45.0
-    orbit_sweep_deg: float | None = None
-    orbit_max_steps: int = 300
     #: At a new goal (:meth:`companion.nav.pilot.Pilot.set_goal`: a mission item, a new
     #: target) orbit it again for ``orbit_steps``: ``never``; ``always``; ``unconfident``: when
     #: the identification is not confident of its family (the selected family's statistic is
@@ -203,17 +193,6 @@ class ExplorationConfig:
         if not self.orbit_period_s > 0:
             raise ConfigError(
                 f"orbit_period_s: expected a positive number of seconds, got {self.orbit_period_s}"
-            )
-        if self.orbit_sweep_deg is not None and not (
-            math.isfinite(self.orbit_sweep_deg) and self.orbit_sweep_deg > 0
-        ):
-            raise ConfigError(
-                f"orbit_sweep_deg: expected a positive number of degrees or null, got "
-                f"{self.orbit_sweep_deg}"
-            )
-        if self.orbit_max_steps < 0:
-            raise ConfigError(
-                f"orbit_max_steps: expected an integer >= 0, got {self.orbit_max_steps}"
             )
         if self.orbit_lead_deg is not None and not -90 < self.orbit_lead_deg < 90:
             raise ConfigError(

@@ -80,9 +80,7 @@ __all__ = [
     "StepRecord",
     "Phase",
     "held_draw",
-    "bearing_step_rad",
     "lead_point",
-    "orbit_continues",
     "orbit_point",
     "selection_margin",
 ]
@@ -214,10 +212,6 @@ class Pilot:
         #: the step the current orbit round the goal starts at (the exploration's end, then
         #: every new goal the identification is not confident at: ExplorationConfig)
         self._orbit_start = config.exploration.steps
-        #: velocity setpoints with ``exploration.orbit_sweep_deg``: the angle the current
-        #: orbit has flown round the goal (rad, either way), and the last bearing counted
-        self._orbit_swept_rad = 0.0
-        self._orbit_bearing: float | None = None
         self.new_goal_orbits = 0  # orbits started at a new goal
         self.leg: Leg | None = None  # a mission leg being followed (set_leg), else None
 
@@ -236,7 +230,6 @@ class Pilot:
         self._held = None
         self._dither = None
         self._orbit_phase = None
-        self._orbit_swept_rad, self._orbit_bearing = 0.0, None
         self.mpc.reset()  # a fallback must not replay a plan from before the jump
         if self.kf is not None:
             self.kf.x = None
@@ -289,7 +282,6 @@ class Pilot:
         ):
             self._orbit_start = self.n
             self._orbit_phase = None
-            self._orbit_swept_rad, self._orbit_bearing = 0.0, None
             self.new_goal_orbits += 1
 
     def identification_confident(self) -> bool:
@@ -383,23 +375,9 @@ class Pilot:
             phase = Phase.MPC
             offset = self._prediction_offset(estimate)
             goal = self.mpc.goal_ne_m
-            sweep_deg = ec.orbit_sweep_deg if self.velocity_setpoints else None
             orbiting = (
-                n >= self._orbit_start
-                and orbit_continues(
-                    n - self._orbit_start,
-                    self._orbit_swept_rad,
-                    ec.orbit_steps,
-                    sweep_deg,
-                    ec.orbit_max_steps,
-                )
-                and self._orbits()
+                self._orbit_start <= n < self._orbit_start + ec.orbit_steps and self._orbits()
             )
-            if orbiting and sweep_deg is not None:
-                self._orbit_bearing, turned = bearing_step_rad(
-                    self._orbit_bearing, estimate[:2], goal, 0.5 * ec.orbit_radius_m
-                )
-                self._orbit_swept_rad += abs(turned)
             if orbiting:
                 if ec.orbit_lead_deg is not None:
                     point = lead_point(goal, ec.orbit_radius_m, ec.orbit_lead_deg, estimate[:2])
@@ -661,47 +639,6 @@ def orbit_point(
     return np.asarray(centre_ne_m, dtype=float) + radius_m * np.array(
         [np.cos(angle), np.sin(angle)]
     )
-
-
-def orbit_continues(
-    steps_in: int,
-    swept_rad: float,
-    orbit_steps: int,
-    sweep_deg: float | None,
-    max_steps: int,
-) -> bool:
-    """Is the orbit still on at its ``steps_in``-th step (0 = its first)?  For its first
-    ``orbit_steps`` steps, yes (none when ``orbit_steps`` is 0); after them, with ``sweep_deg``
-    set, while the bearing it has swept, ``|swept_rad|`` (rad), is short of ``sweep_deg``
-    (degrees) and ``steps_in < max_steps``; with None, no.  Once no, no for every later step
-    (the sweep is counted only while orbiting)."""
-    if orbit_steps == 0:
-        return False
-    if steps_in < orbit_steps:
-        return True
-    if sweep_deg is None:
-        return False
-    return steps_in < max_steps and abs(swept_rad) < math.radians(sweep_deg)
-
-
-def bearing_step_rad(
-    previous_rad: float | None,
-    position_ne_m: np.ndarray,
-    centre_ne_m: np.ndarray,
-    min_distance_m: float,
-) -> tuple[float | None, float]:
-    """The bearing (rad, from north towards east) of ``position_ne_m (2,)`` from
-    ``centre_ne_m (2,)`` and how far it turned from ``previous_rad`` (signed, wrapped to
-    [-pi, pi), rad; 0 without a previous bearing).  Closer than ``min_distance_m`` (m) the
-    bearing is not counted: it returns ``(previous_rad, 0.0)`` (crossing near the centre would
-    count a half turn that no orbit flew)."""
-    rel = np.asarray(position_ne_m, dtype=float) - np.asarray(centre_ne_m, dtype=float)
-    if float(np.hypot(rel[0], rel[1])) < min_distance_m:
-        return previous_rad, 0.0
-    bearing = math.atan2(rel[1], rel[0])
-    if previous_rad is None:
-        return bearing, 0.0
-    return bearing, (bearing - previous_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def lead_point(
