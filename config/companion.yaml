@@ -5,24 +5,11 @@ state_estimator: kf         # none | kf
 dt_s: 0.1                   # control period (s); the vehicle streams at 1/dt
 known_friction_per_s: 0.5   # k_f, used only by model K
 velocity_lead_s: 1.0        # velocity setpoints (ArduSub's GUIDED): v_sp = v̂ + u * lead (s)
-inner_loop:                 # velocity setpoints only: the identification's input (companion/nav/inner_loop.py)
-  model: none               # none: the MPC's u | ardusub_guided: the thrust GUIDED makes of v_sp (opt-in:
-                            # no detection gain held out, station keeping worse; docs/identification.md)
-  vel_xy_p: 6.0             # PSC_VELXY_P (ArduSub/Parameters.h defaults_table), 1/s
-  vel_xy_i: 0.5             # PSC_VELXY_I (AC_PosControl.cpp, Sub defaults), 1/s^2
-  vel_xy_imax_m_s2: 10.0    # PSC_VELXY_IMAX 1000 cm/s^2 (AC_PosControl.cpp, Sub defaults)
-  angle_max_deg: 45.0       # ANGLE_MAX 4500 cdeg (ArduSub/config.h)
-  frame: vectored           # vectored: AP_Motors6DOF's mix keeps |forward| + |lateral| <= 1 | none
-  drag: quadratic           # quadratic: the input is sign(t) sqrt|t| of the thrust share t (v|v| drag) | linear: t
 exploration:
   steps: 20                 # random controls in the actuator box for the first E steps
   orbit_steps: 60           # then the MPC circles the goal for this many steps (0: straight in),
   orbit_radius_m: 3.0       # on this circle, chasing the point 45 deg ahead of its own bearing:
   orbit_lead_deg: 45.0      # the field shows in every direction (docs/identification.md)
-  orbit_sweep_deg: null     # velocity setpoints only: orbit on past orbit_steps until the bearing round
-                            # the goal has swept this (null: orbit_steps only; a BlueROV2 swept 28 deg
-                            # in 60 steps, the paper plant 162; 180 is opt-in: docs/identification.md)
-  orbit_max_steps: 300      # velocity setpoints only: the orbit's cap with orbit_sweep_deg
   at_new_goal: unconfident  # orbit a later goal (mission item) again: never | always | unconfident
   confident_lr: 40.0        # unconfident: the family's LR is not this far above every other's
 identification:

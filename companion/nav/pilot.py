@@ -54,7 +54,6 @@ from companion.nav.config import (
 from companion.nav.disturbance import DisturbanceEstimate, FamilyFit
 from companion.nav.guidance import Leg
 from companion.nav.identification import LeastSquaresResult, SampleWindow
-from companion.nav.inner_loop import GuidedInput, InnerLoopKind
 from companion.nav.kalman import KalmanFilter
 from companion.nav.kernels import KernelGate
 from companion.nav.model import (
@@ -66,7 +65,6 @@ from companion.nav.model import (
     paper_matrices,
 )
 from companion.nav.mpc import MpcController, MpcResult, PreparedModel
-from companion.nav.navigation import velocity_setpoint
 from companion.nav.trajectory import TrajectoryEstimate
 from companion.nav.updates import (
     NO_FIT_TIMES,
@@ -82,9 +80,7 @@ __all__ = [
     "StepRecord",
     "Phase",
     "held_draw",
-    "bearing_step_rad",
     "lead_point",
-    "orbit_continues",
     "orbit_point",
     "selection_margin",
 ]
@@ -156,15 +152,6 @@ class Pilot:
         self.config = config
         #: the commands go out as velocity setpoints (ArduSub's GUIDED), not accelerations
         self.velocity_setpoints = velocity_setpoints
-        #: the commands go out as velocity setpoints v̂ + u·lead to a vehicle's velocity loop:
-        #: with ``inner_loop.model: ardusub_guided`` the window holds what that loop applies
-        #: (companion.nav.inner_loop), else u itself (acceleration setpoints: always u)
-        self.inner: GuidedInput | None = None
-        if velocity_setpoints and config.inner_loop.model is InnerLoopKind.ARDUSUB_GUIDED:
-            self.inner = GuidedInput(
-                config.inner_loop, dt_s=config.dt_s, lead_s=config.velocity_lead_s
-            )
-        self._commands: list[np.ndarray] = []  # u of the window's samples (with self.inner)
         #: the trajectory fit's compiled kernels, when this Pilot identifies with them: None
         #: means they are loaded here, now (episodes, sweeps, tests); a KernelGate (the
         #: companion) prepares them in the background and the updates wait for it
@@ -218,7 +205,6 @@ class Pilot:
         self._prev_estimate: np.ndarray | None = None
         self._prev_sample: np.ndarray | None = None
         self._prev_command: np.ndarray | None = None
-        self._prev_input: np.ndarray | None = None  # the window's input of the last step
         self._last_plan: MpcResult | None = None
         self._held: np.ndarray | None = None  # the open-loop draw in use (hold_steps > 1)
         self._dither: np.ndarray | None = None  # the dither in use (dither_hold_steps > 1)
@@ -226,10 +212,6 @@ class Pilot:
         #: the step the current orbit round the goal starts at (the exploration's end, then
         #: every new goal the identification is not confident at: ExplorationConfig)
         self._orbit_start = config.exploration.steps
-        #: velocity setpoints with ``exploration.orbit_sweep_deg``: the angle the current
-        #: orbit has flown round the goal (rad, either way), and the last bearing counted
-        self._orbit_swept_rad = 0.0
-        self._orbit_bearing: float | None = None
         self.new_goal_orbits = 0  # orbits started at a new goal
         self.leg: Leg | None = None  # a mission leg being followed (set_leg), else None
 
@@ -244,14 +226,10 @@ class Pilot:
         self._prev_estimate = None
         self._prev_sample = None
         self._prev_command = None
-        self._prev_input = None
-        if self.inner is not None:  # the vehicle is put back: its loop starts again
-            self.inner.reset()
         self._last_plan = None
         self._held = None
         self._dither = None
         self._orbit_phase = None
-        self._orbit_swept_rad, self._orbit_bearing = 0.0, None
         self.mpc.reset()  # a fallback must not replay a plan from before the jump
         if self.kf is not None:
             self.kf.x = None
@@ -304,7 +282,6 @@ class Pilot:
         ):
             self._orbit_start = self.n
             self._orbit_phase = None
-            self._orbit_swept_rad, self._orbit_bearing = 0.0, None
             self.new_goal_orbits += 1
 
     def identification_confident(self) -> bool:
@@ -362,10 +339,7 @@ class Pilot:
         # 2. sample window
         sample = obs if cfg.identification.samples is SampleSource.OBSERVATION else estimate
         if self._prev_sample is not None and self._prev_command is not None:
-            self.window.append(self._prev_sample, self._prev_input, sample)
-            if self.inner is not None:
-                self._commands.append(self._prev_command)
-                del self._commands[: -self.window.capacity]
+            self.window.append(self._prev_sample, self._prev_command, sample)
 
         # 3. identification: start an update (at most one in flight); d = 0 applies it now
         submit_after_control = False
@@ -401,23 +375,9 @@ class Pilot:
             phase = Phase.MPC
             offset = self._prediction_offset(estimate)
             goal = self.mpc.goal_ne_m
-            sweep_deg = ec.orbit_sweep_deg if self.velocity_setpoints else None
             orbiting = (
-                n >= self._orbit_start
-                and orbit_continues(
-                    n - self._orbit_start,
-                    self._orbit_swept_rad,
-                    ec.orbit_steps,
-                    sweep_deg,
-                    ec.orbit_max_steps,
-                )
-                and self._orbits()
+                self._orbit_start <= n < self._orbit_start + ec.orbit_steps and self._orbits()
             )
-            if orbiting and sweep_deg is not None:
-                self._orbit_bearing, turned = bearing_step_rad(
-                    self._orbit_bearing, estimate[:2], goal, 0.5 * ec.orbit_radius_m
-                )
-                self._orbit_swept_rad += abs(turned)
             if orbiting:
                 if ec.orbit_lead_deg is not None:
                     point = lead_point(goal, ec.orbit_radius_m, ec.orbit_lead_deg, estimate[:2])
@@ -458,11 +418,6 @@ class Pilot:
         self._prev_estimate = estimate
         self._prev_sample = sample
         self._prev_command = command
-        self._prev_input = command
-        if self.inner is not None:  # what the vehicle's loop makes of the setpoint sent
-            self._prev_input = self.inner.step(
-                velocity_setpoint(estimate, command, cfg.velocity_lead_s), obs[2:4]
-            )
         self.n = n + 1
         total = t_end - t_start
         record = StepRecord(
@@ -531,19 +486,7 @@ class Pilot:
             a=None if self.a is None else self.a.copy(),
             b=None if self.b is None else self.b.copy(),
             previous=self._warm_start.get(self.config.identification.method),
-            input_gain=None if self.inner is None else self._input_gain(u),
         )
-
-    def _input_gain(self, effective: np.ndarray) -> np.ndarray:
-        """Per axis, the least-squares gain ``(2,)`` of the window's effective inputs on the
-        MPC's commands over the rows the fit uses: the model's B for u is the fit's B for the
-        effective input times it (the MPC and the KF act on u)."""
-        last = self.config.trajectory.max_samples
-        u = np.asarray(self._commands[-last:], dtype=float).reshape(-1, 2)
-        w = effective[-last:][-u.shape[0] :] if u.shape[0] else effective[:0]
-        den = np.sum(u * u, axis=0)
-        gain = np.divide(np.sum(w * u, axis=0), den, out=np.ones(2), where=den > 0)
-        return np.clip(gain, 0.05, 2.0)
 
     def _apply(self, n: int, pending: _Pending, outcome: UpdateOutcome) -> _Applied:
         """Commit an update's field and model together, or keep the previous ones."""
@@ -696,47 +639,6 @@ def orbit_point(
     return np.asarray(centre_ne_m, dtype=float) + radius_m * np.array(
         [np.cos(angle), np.sin(angle)]
     )
-
-
-def orbit_continues(
-    steps_in: int,
-    swept_rad: float,
-    orbit_steps: int,
-    sweep_deg: float | None,
-    max_steps: int,
-) -> bool:
-    """Is the orbit still on at its ``steps_in``-th step (0 = its first)?  For its first
-    ``orbit_steps`` steps, yes (none when ``orbit_steps`` is 0); after them, with ``sweep_deg``
-    set, while the bearing it has swept, ``|swept_rad|`` (rad), is short of ``sweep_deg``
-    (degrees) and ``steps_in < max_steps``; with None, no.  Once no, no for every later step
-    (the sweep is counted only while orbiting)."""
-    if orbit_steps == 0:
-        return False
-    if steps_in < orbit_steps:
-        return True
-    if sweep_deg is None:
-        return False
-    return steps_in < max_steps and abs(swept_rad) < math.radians(sweep_deg)
-
-
-def bearing_step_rad(
-    previous_rad: float | None,
-    position_ne_m: np.ndarray,
-    centre_ne_m: np.ndarray,
-    min_distance_m: float,
-) -> tuple[float | None, float]:
-    """The bearing (rad, from north towards east) of ``position_ne_m (2,)`` from
-    ``centre_ne_m (2,)`` and how far it turned from ``previous_rad`` (signed, wrapped to
-    [-pi, pi), rad; 0 without a previous bearing).  Closer than ``min_distance_m`` (m) the
-    bearing is not counted: it returns ``(previous_rad, 0.0)`` (crossing near the centre would
-    count a half turn that no orbit flew)."""
-    rel = np.asarray(position_ne_m, dtype=float) - np.asarray(centre_ne_m, dtype=float)
-    if float(np.hypot(rel[0], rel[1])) < min_distance_m:
-        return previous_rad, 0.0
-    bearing = math.atan2(rel[1], rel[0])
-    if previous_rad is None:
-        return bearing, 0.0
-    return bearing, (bearing - previous_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def lead_point(
