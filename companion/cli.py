@@ -212,8 +212,7 @@ def _run(args: argparse.Namespace) -> int:
     link = MavlinkLink(transport, system_id=1, component_id=191, signing_key=key, signing_link_id=1)
     executor = make_executor(args.executor, wait=args.lockstep)
     pilot = Pilot(
-        config, rng=exploration_rng(args.seed), executor=executor, kernels=kernels,
-        velocity_setpoints=SetpointMode(args.setpoint) is SetpointMode.VELOCITY,
+        config, rng=exploration_rng(args.seed), executor=executor, kernels=kernels
     )
     metadata = {
         "role": "companion",

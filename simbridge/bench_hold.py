@@ -90,7 +90,7 @@ def hold_run(
     """One station-keeping run; see the module docstring."""
     from companion.nav.config import ModelKind, load_pilot_config
     from companion.nav.pilot import Pilot
-    from simbridge.sim.episode import EpisodeStepper, Until, takes_velocity_setpoints
+    from simbridge.sim.episode import EpisodeStepper, Until
     from simbridge.sim.scenario import episode_streams, load_scenario, observation_noise
 
     spec = load_scenario(scenario_name(field, plant))
@@ -111,8 +111,7 @@ def hold_run(
         close = None
     else:
         config = load_pilot_config(None, model=ModelKind(model))
-        velocity = takes_velocity_setpoints(autopilot)
-        pilot = Pilot(config, rng=streams.exploration, velocity_setpoints=velocity)
+        pilot = Pilot(config, rng=streams.exploration)
         pilot.set_goal(scenario.target_ne_m)
         step = pilot_stepper(stepper, pilot, scenario, config, autopilot)
         close = pilot.close

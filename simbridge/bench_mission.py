@@ -103,12 +103,7 @@ def mission_run(
     config's ``navigation.legs`` values."""
     from simbridge.bench_hold import pilot_stepper, scenario_name
     from simbridge.sim.ardusub.modes import ModeNumber
-    from simbridge.sim.episode import (
-        EpisodeStepper,
-        Until,
-        guided_profile,
-        takes_velocity_setpoints,
-    )
+    from simbridge.sim.episode import EpisodeStepper, Until, guided_profile
     from simbridge.sim.scenario import episode_streams, load_scenario, observation_noise
 
     spec = load_scenario(scenario_name(field, plant))
@@ -153,8 +148,7 @@ def mission_run(
         config = config.replace(
             navigation=dataclasses.replace(nav, legs=dataclasses.replace(nav.legs, **over))
         )
-        velocity = takes_velocity_setpoints(autopilot)
-        pilot = Pilot(config, rng=streams.exploration, velocity_setpoints=velocity)
+        pilot = Pilot(config, rng=streams.exploration)
         pilot.set_leg(leg_start, wps[0])  # what the mission navigator does at each item
         close = pilot.close
         advance = pilot_stepper(stepper, pilot, scenario, config, autopilot)

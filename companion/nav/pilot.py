@@ -147,11 +147,8 @@ class Pilot:
         rng: np.random.Generator,
         executor: UpdateExecutor | None = None,
         kernels: KernelGate | None = None,
-        velocity_setpoints: bool = False,
     ) -> None:
         self.config = config
-        #: the commands go out as velocity setpoints (ArduSub's GUIDED), not accelerations
-        self.velocity_setpoints = velocity_setpoints
         #: the trajectory fit's compiled kernels, when this Pilot identifies with them: None
         #: means they are loaded here, now (episodes, sweeps, tests); a KernelGate (the
         #: companion) prepares them in the background and the updates wait for it

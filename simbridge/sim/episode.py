@@ -344,7 +344,7 @@ def _raw_burn_in(
 
 def takes_velocity_setpoints(autopilot: AutopilotKind | str) -> bool:
     """Whether the Pilot's u goes to this vehicle as a velocity setpoint (ArduSub's GUIDED);
-    the ideal vehicle applies u itself (``Pilot(velocity_setpoints=...)``)."""
+    the ideal vehicle applies u itself."""
     return AutopilotKind(autopilot) is not AutopilotKind.IDEAL
 
 
@@ -402,10 +402,7 @@ def run_episode(
         config = config.replace(exploration=replace(config.exploration, steps=burn_in_steps))
     if config.navigation.goal != scenario.target_ne_m:  # the scenario's target is the goal
         config = config.replace(navigation=replace(config.navigation, goal=scenario.target_ne_m))
-    pilot = make_pilot(
-        config, scenario, truth, rng=streams.exploration, executor=executor,
-        velocity_setpoints=takes_velocity_setpoints(autopilot),
-    )
+    pilot = make_pilot(config, scenario, truth, rng=streams.exploration, executor=executor)
     quant = _q32 if wire_float32 else (lambda x: np.asarray(x, dtype=float))
 
     if burn_in_steps > 0:

@@ -67,13 +67,11 @@ def make_pilot(
     *,
     rng: np.random.Generator,
     executor: Any = None,
-    velocity_setpoints: bool = False,
 ) -> Pilot:
-    """A :class:`Pilot` for ``config``, given the parts of the truth that ``truth`` asks for;
-    ``velocity_setpoints``: its commands go out as velocity setpoints (ArduSub's GUIDED)."""
+    """A :class:`Pilot` for ``config``, given the parts of the truth that ``truth`` asks for."""
     from companion.nav.pilot import Pilot  # here: the MAVLink vehicle imports this module
 
-    pilot = Pilot(config, rng=rng, executor=executor, velocity_setpoints=velocity_setpoints)
+    pilot = Pilot(config, rng=rng, executor=executor)
     if truth.field_in_prediction:
         if config.model.estimates_transition or config.model.disturbance_estimator is not None:
             raise SimbridgeError(
