@@ -299,6 +299,7 @@ class MissionNavigator:
             self._raw = list(d.items)
             self.total = max(len(self._raw) - 1, 0)
             self._refused = set()
+            self.leg_speed_m_s = None  # a new mission: its own DO_CHANGE_SPEED items
             self._convert()
             self._say("info", f"mission downloaded: {self.total} items after home")
         elif d.state is DownloadState.FAILED:
@@ -313,7 +314,11 @@ class MissionNavigator:
         for item in self._raw[1:]:  # item 0 is home
             if not is_nav_command(item.command):
                 speed = float(item.params[1])
-                ok = item.command == MAV.MAV_CMD_DO_CHANGE_SPEED and speed >= WP_SPEED_MIN_M_S
+                ok = (
+                    item.command == MAV.MAV_CMD_DO_CHANGE_SPEED
+                    and math.isfinite(speed)
+                    and speed >= WP_SPEED_MIN_M_S
+                )
                 self.do_items[item.seq] = speed if ok else None
                 continue
             if item.command != MAV.MAV_CMD_NAV_WAYPOINT or item.frame not in GLOBAL_FRAMES:

@@ -203,10 +203,13 @@ def test_a_mission_started_after_a_change_speed_item_flies_at_its_speed():
 def test_a_change_speed_below_the_navigators_minimum_changes_nothing():
     nav = MissionNavigator(set_goal=lambda g: None)
     nav.on_message(GpsGlobalOrigin(0, 0), 0.0)
-    nav.on_message(MissionCurrent(0, 3, NOT_STARTED, 0), 0.0)
+    nav.on_message(MissionCurrent(0, 4, NOT_STARTED, 0), 0.0)
     items = [_item(0, 0, 0), _do(1, MAV.MAV_CMD_DO_CHANGE_SPEED, 1.0, 0.1), _item(2, 1, 1),
-             _do(3, MAV.MAV_CMD_DO_CHANGE_SPEED, 1.0, -1.0)]  # fmt: skip
+             _do(3, MAV.MAV_CMD_DO_CHANGE_SPEED, 1.0, -1.0),
+             _do(4, MAV.MAV_CMD_DO_CHANGE_SPEED, 1.0, float("inf"))]  # fmt: skip
     nav.on_message(MissionCount(1, 191, len(items)), 0.0)
     for item in items:
         nav.on_message(item, 0.0)
-    assert nav.do_items == {1: None, 3: None}  # 0.1 < 0.2 m/s (WPNAV_WP_SPEED_MIN), -1: no change
+    # 0.1 < 0.2 m/s (WPNAV_WP_SPEED_MIN), -1: no change, inf: not a speed (ArduSub's
+    # sanity_check_params refuses it on upload)
+    assert nav.do_items == {1: None, 3: None, 4: None}
