@@ -42,9 +42,11 @@ MAVSDK's mission plugin inserts one after each item that sets a speed.  They are
 * DO_CHANGE_SPEED sets the waypoint navigator's speed to param2 when that is at least
   WPNAV_WP_SPEED_MIN, 0.2 m/s (``Sub::do_change_speed``, ``AC_WPNav::set_speed_xy``); it holds
   until the next one, and entering AUTO resets it to WPNAV_SPEED (``wp_and_spline_init``):
-  :attr:`MissionStore.speed_m_s` is it (None: WPNAV_SPEED).  A mission started or resumed at
-  an item also runs the "do" items just before it, after the previous navigation item
-  (``set_current_cmd`` loads the first of them, ``resume`` starts it).
+  :attr:`MissionStore.speed_m_s` is it (None: WPNAV_SPEED).  MISSION_START runs the "do" items
+  before the first navigation item (``advance_current_nav_cmd(1)``); a set-current at a "do"
+  item of a stopped mission runs the "do" items from there to the navigation item it lands on
+  when the mission next starts or resumes (``set_current_cmd`` loads the first, ``resume``
+  starts it).
 """
 
 from __future__ import annotations
