@@ -122,17 +122,22 @@ def test_a_new_upload_is_downloaded_again_and_stops_the_flight():
     assert out == [MissionRequestList(1, 1, 0)] and not nav.flying
 
 
+def _download(nav, items):
+    """A GUIDED vehicle at origin (0, 0) with ``items`` (home first) on it: downloaded."""
+    nav.on_message(GpsGlobalOrigin(0, 0), 0.0)
+    nav.on_message(Heartbeat(12, 3, 0, GUIDED), 0.0)
+    nav.on_message(MissionCurrent(0, len(items) - 1, NOT_STARTED, 0), 0.0)
+    nav.on_message(MissionCount(1, 191, len(items)), 0.0)
+    for item in items:
+        nav.on_message(item, 0.0)
+
+
 def test_with_set_leg_each_item_is_a_leg_from_the_previous_one_and_the_end_a_goal():
     legs, goals = [], []
     nav = MissionNavigator(
         set_goal=goals.append, set_leg=lambda a, b, speed_m_s=None: legs.append((a, b))
     )
-    nav.on_message(GpsGlobalOrigin(0, 0), 0.0)
-    nav.on_message(Heartbeat(12, 3, 0, GUIDED), 0.0)
-    nav.on_message(MissionCurrent(0, 2, NOT_STARTED, 0), 0.0)
-    nav.on_message(MissionCount(1, 191, len(ITEMS)), 0.0)
-    for item in ITEMS:
-        nav.on_message(item, 0.0)
+    _download(nav, ITEMS)
     nav.on_estimate(np.array([1.0, -2.0]), 0.5)  # where the vehicle is when the mission starts
     nav.on_message(MissionCurrent(1, 2, NOT_STARTED, 0), 1.0)
     assert legs == [((1.0, -2.0), pytest.approx((5.0, 5.0), abs=0.02))] and goals == []
@@ -167,12 +172,7 @@ def _navigator_with_do_items():
         _do(3, MAV.MAV_CMD_DO_SET_ROI, 0.0),
         _item(4, -5, 6),
     ]
-    nav.on_message(GpsGlobalOrigin(0, 0), 0.0)
-    nav.on_message(Heartbeat(12, 3, 0, GUIDED), 0.0)
-    nav.on_message(MissionCurrent(0, 4, NOT_STARTED, 0), 0.0)
-    nav.on_message(MissionCount(1, 191, len(items)), 0.0)
-    for item in items:
-        nav.on_message(item, 0.0)
+    _download(nav, items)
     nav.on_estimate(np.array([0.0, 0.0]), 0.5)
     return nav, legs, said
 

@@ -137,6 +137,44 @@ def _vehicle(procs: Procs, companion_port: int, gcs_port: int, tmp: Path, *extra
     )  # fmt: skip
 
 
+def _start_pair(procs: Procs, gcs_port: int, tmp: Path, max_steps: int):
+    """The companion (lockstep) and the vehicle (``--until mission``) on loopback."""
+    companion_port = free_udp_port()
+    comp = procs.start(
+        "companion",
+        "--udp", f"127.0.0.1:{companion_port}", "--lockstep", "--seed", "0", "--no-log",
+        "--summary-json", str(tmp / "companion.json"),
+    )  # fmt: skip
+    vehicle = _vehicle(
+        procs, companion_port, gcs_port, tmp, "--until", "mission", "--max-steps", str(max_steps)
+    )
+    return comp, vehicle
+
+
+def _fly(gcs: PymavlinkGcs, procs: Procs, vehicle, route: str) -> None:
+    """Once the companion has armed the vehicle, start the mission by ``route`` (guided: set
+    item 1 current; auto: MISSION_START) and wait for the vehicle's episode to end."""
+    gcs.wait_for(  # the companion armed it: the episode runs
+        lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED,
+        30,
+        "the companion to arm the vehicle",
+        procs,
+    )
+    command = (
+        MAV.MAV_CMD_DO_SET_MISSION_CURRENT if route == "guided" else MAV.MAV_CMD_MISSION_START
+    )
+    first = 1 if route == "guided" else 0
+    gcs.conn.mav.command_long_send(1, 1, command, 0, first, 0, 0, 0, 0, 0, 0)
+    ack = gcs.wait_for(
+        lambda m: m.get_type() == "COMMAND_ACK" and m.command == command, 5, "the ack", procs
+    )
+    assert ack.result == MAV.MAV_RESULT_ACCEPTED
+    deadline = time.monotonic() + 240
+    while vehicle.poll() is None and time.monotonic() < deadline:
+        gcs.recv(0.05)
+    assert vehicle.poll() == 0, procs.text()
+
+
 @pytest.mark.parametrize("route", ["guided", "auto"])
 def test_a_pymavlink_ground_station_uploads_and_the_mission_is_flown_in_a_current(
     procs, tmp_path, route
@@ -146,17 +184,10 @@ def test_a_pymavlink_ground_station_uploads_and_the_mission_is_flown_in_a_curren
     last one to the vehicle's AUTO, which holds it and completes the mission; auto: a plain
     MISSION_START puts the vehicle in AUTO and its own navigator flies it, the companion
     stands by and sends no setpoints (as on ArduSub)."""
-    gcs_port, companion_port = free_udp_port(), free_udp_port()
+    gcs_port = free_udp_port()
     gcs = PymavlinkGcs(gcs_port)
     try:
-        comp = procs.start(
-            "companion",
-            "--udp", f"127.0.0.1:{companion_port}", "--lockstep", "--seed", "0", "--no-log",
-            "--summary-json", str(tmp_path / "companion.json"),
-        )  # fmt: skip
-        vehicle = _vehicle(
-            procs, companion_port, gcs_port, tmp_path, "--until", "mission", "--max-steps", "4000"
-        )
+        comp, vehicle = _start_pair(procs, gcs_port, tmp_path, 4000)
         gcs.wait_for(lambda m: m.get_type() == "HEARTBEAT", 20, "the vehicle", procs)
         home = gcs.wait_for(lambda m: m.get_type() == "HOME_POSITION", 10, "HOME_POSITION", procs)
         assert (home.latitude, home.longitude) == (0, 0)
@@ -166,25 +197,7 @@ def test_a_pymavlink_ground_station_uploads_and_the_mission_is_flown_in_a_curren
         assert [m.seq for m in back] == [0, 1, 2, 3]
         got = [v for m in back[1:] for v in (m.param1, m.param2)]
         assert got == pytest.approx([v for _n, _e, r, h in WAYPOINTS for v in (h, r)])
-        gcs.wait_for(  # the companion armed it: the episode runs
-            lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED,
-            30,
-            "the companion to arm the vehicle",
-            procs,
-        )
-        command = (
-            MAV.MAV_CMD_DO_SET_MISSION_CURRENT if route == "guided" else MAV.MAV_CMD_MISSION_START
-        )
-        first = 1 if route == "guided" else 0
-        gcs.conn.mav.command_long_send(1, 1, command, 0, first, 0, 0, 0, 0, 0, 0)
-        ack = gcs.wait_for(
-            lambda m: m.get_type() == "COMMAND_ACK" and m.command == command, 5, "the ack", procs
-        )
-        assert ack.result == MAV.MAV_RESULT_ACCEPTED
-        deadline = time.monotonic() + 240
-        while vehicle.poll() is None and time.monotonic() < deadline:
-            gcs.recv(0.05)
-        assert vehicle.poll() == 0, procs.text()
+        _fly(gcs, procs, vehicle, route)
     finally:
         while gcs.recv(0.05) is not None:
             pass
@@ -240,18 +253,11 @@ def test_a_change_speed_item_slows_the_next_leg_on_either_route(procs, tmp_path,
     and the legs after it are flown at about 0.4 m/s, by the companion (guided) or by the
     vehicle's waypoint navigator (auto); without it both default to 1 m/s (WPNAV_SPEED, the
     companion's ``navigation.legs.speed_m_s``)."""
-    gcs_port, companion_port = free_udp_port(), free_udp_port()
+    gcs_port = free_udp_port()
     gcs = PymavlinkGcs(gcs_port)
     wps = [(5.0, 5.0), (-5.0, 6.0), (-4.0, -6.0)]
     try:
-        comp = procs.start(
-            "companion",
-            "--udp", f"127.0.0.1:{companion_port}", "--lockstep", "--seed", "0", "--no-log",
-            "--summary-json", str(tmp_path / "companion.json"),
-        )  # fmt: skip
-        vehicle = _vehicle(
-            procs, companion_port, gcs_port, tmp_path, "--until", "mission", "--max-steps", "6000"
-        )
+        comp, vehicle = _start_pair(procs, gcs_port, tmp_path, 6000)
         gcs.wait_for(lambda m: m.get_type() == "HEARTBEAT", 20, "the vehicle", procs)
         gcs.wait_for(lambda m: m.get_type() == "GPS_GLOBAL_ORIGIN", 10, "the origin", procs)
         speed = gcs.conn.mav.mission_item_int_encode(
@@ -261,21 +267,7 @@ def test_a_change_speed_item_slows_the_next_leg_on_either_route(procs, tmp_path,
         items = [gcs.item(0, 0.0, 0.0), gcs.item(1, *wps[0]), speed, gcs.item(3, *wps[1]),
                  gcs.item(4, *wps[2])]  # fmt: skip
         assert gcs.upload(items, procs) == MAV.MAV_MISSION_ACCEPTED
-        gcs.wait_for(
-            lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED,
-            30,
-            "the companion to arm the vehicle",
-            procs,
-        )
-        command = (
-            MAV.MAV_CMD_DO_SET_MISSION_CURRENT if route == "guided" else MAV.MAV_CMD_MISSION_START
-        )
-        gcs.conn.mav.command_long_send(1, 1, command, 0, 1 if route == "guided" else 0,
-                                       0, 0, 0, 0, 0, 0)  # fmt: skip
-        deadline = time.monotonic() + 240
-        while vehicle.poll() is None and time.monotonic() < deadline:
-            gcs.recv(0.05)
-        assert vehicle.poll() == 0, procs.text()
+        _fly(gcs, procs, vehicle, route)
     finally:
         while gcs.recv(0.05) is not None:
             pass
