@@ -35,9 +35,14 @@ ArduSub's AUTO flies them (MAVSDK's mission plugin inserts one after each item t
 speed); any other is skipped (said once), as ArduSub skips what it cannot use.  A mission the
 ground station starts at an item takes the speed of the last DO_CHANGE_SPEED before it.
 
+Navigation items flown besides MAV_CMD_NAV_WAYPOINT (param1 hold s, param2 radius m), as
+ArduSub's AUTO flies them: NAV_LOITER_TIME (param1 s at its position), NAV_LOITER_UNLIM (held
+for ever: the mission stays there, as ``verify_loiter_unlimited`` is false) and
+NAV_RETURN_TO_LAUNCH (to HOME_POSITION), each within ``default_radius_m``.
+
 Pure apart from the ``set_goal`` and ``say`` callables: messages in, messages out, times passed
-in.  Navigation items that are not MAV_CMD_NAV_WAYPOINT in a global frame, or outside our
-operating area, are not flown: the navigator says so and holds its current goal.  z (depth) is
+in.  Other navigation items, items outside a global frame or outside our operating area are not
+flown: the navigator says so and holds its current goal.  z (depth) is
 not ours: the vehicle's depth hold keeps it.
 """
 
@@ -75,6 +80,10 @@ __all__ = ["MissionWaypoint", "MissionNavigator", "MODE_AUTO"]
 _COMPLETE = MAV.MISSION_STATE_COMPLETE
 #: WPNAV_WP_SPEED_MIN (AC_WPNav.h, 20 cm/s): a slower DO_CHANGE_SPEED changes nothing.
 WP_SPEED_MIN_M_S = 0.2
+
+
+#: The navigation commands flown at an item's position (NAV_RETURN_TO_LAUNCH: to home).
+_FLOWN = (MAV.MAV_CMD_NAV_WAYPOINT, MAV.MAV_CMD_NAV_LOITER_TIME, MAV.MAV_CMD_NAV_LOITER_UNLIM)
 
 
 def is_nav_command(command: int) -> bool:
@@ -122,6 +131,7 @@ class MissionNavigator:
         )
         self._target = (target_system, target_component)
         self.origin_deg: tuple[float, float] | None = None
+        self.home_deg: tuple[float, float] | None = None  # HOME_POSITION: where RTL goes
         self._origin_from_home = True
         self._raw: list[MissionItemInt] = []
         self.waypoints: dict[int, MissionWaypoint] = {}
@@ -162,6 +172,10 @@ class MissionNavigator:
             out += self._on_current(msg, now_s)
         elif isinstance(msg, GpsGlobalOrigin | HomePosition):
             from_home = isinstance(msg, HomePosition)
+            if from_home and (msg.lat_e7 * 1e-7, msg.lon_e7 * 1e-7) != self.home_deg:
+                self.home_deg = (msg.lat_e7 * 1e-7, msg.lon_e7 * 1e-7)
+                if any(it.command == MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH for it in self._raw):
+                    self._convert()  # RTL flies to home
             if from_home and self.origin_deg is not None and not self._origin_from_home:
                 return out  # GPS_GLOBAL_ORIGIN is the local frame's origin; home only until then
             origin = (msg.lat_e7 * 1e-7, msg.lon_e7 * 1e-7)
@@ -321,16 +335,35 @@ class MissionNavigator:
                 )
                 self.do_items[item.seq] = speed if ok else None
                 continue
-            if item.command != MAV.MAV_CMD_NAV_WAYPOINT or item.frame not in GLOBAL_FRAMES:
-                self._refuse(item.seq, f"command {item.command} in frame {item.frame}")
+            wp = self._waypoint(item)
+            if isinstance(wp, str):
+                self._refuse(item.seq, wp)
                 continue
-            north, east = global_to_local_m(item.x * 1e-7, item.y * 1e-7, self.origin_deg)
-            radius = float(item.params[1]) if item.params[1] > 0 else self.default_radius_m
-            self.waypoints[item.seq] = MissionWaypoint(
-                item.seq, north, east, radius, max(float(item.params[0]), 0.0)
-            )
+            self.waypoints[item.seq] = wp
         self.goal_seq = None
         self._update_goal()
+
+    def _waypoint(self, item: MissionItemInt) -> MissionWaypoint | str:
+        """The goal of a navigation item we fly, or why we do not (as ArduSub's AUTO flies
+        them, ``ArduSub/commands_logic.cpp``): NAV_WAYPOINT held its param1 s within its param2
+        m (0: the default radius); NAV_LOITER_TIME held its param1 s and NAV_LOITER_UNLIM for
+        ever (``verify_loiter_unlimited`` is false), within the default radius; and
+        NAV_RETURN_TO_LAUNCH to home (HOME_POSITION, ``do_RTL``)."""
+        command, p = item.command, item.params
+        radius = self.default_radius_m
+        if command == MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            if self.home_deg is None or self.origin_deg is None:
+                return "no HOME_POSITION yet to return to"
+            north, east = global_to_local_m(*self.home_deg, self.origin_deg)
+            return MissionWaypoint(item.seq, north, east, radius, 0.0)
+        if command not in _FLOWN or item.frame not in GLOBAL_FRAMES:
+            return f"command {command} in frame {item.frame}"
+        assert self.origin_deg is not None
+        north, east = global_to_local_m(item.x * 1e-7, item.y * 1e-7, self.origin_deg)
+        if command == MAV.MAV_CMD_NAV_WAYPOINT and p[1] > 0:
+            radius = float(p[1])
+        hold = math.inf if command == MAV.MAV_CMD_NAV_LOITER_UNLIM else max(float(p[0]), 0.0)
+        return MissionWaypoint(item.seq, north, east, radius, hold)
 
     def _update_goal(self) -> None:
         seq = self.current

@@ -13,6 +13,7 @@ from companion.mavlink.messages import (
     CommandLong,
     GpsGlobalOrigin,
     Heartbeat,
+    HomePosition,
     MissionCount,
     MissionCurrent,
     MissionItemInt,
@@ -213,3 +214,38 @@ def test_a_change_speed_below_the_navigators_minimum_changes_nothing():
     # 0.1 < 0.2 m/s (WPNAV_WP_SPEED_MIN), -1: no change, inf: not a speed (ArduSub's
     # sanity_check_params refuses it on upload)
     assert nav.do_items == {1: None, 3: None, 4: None}
+
+
+def test_loiter_items_hold_and_rtl_flies_home():
+    """NAV_LOITER_TIME holds its param1 s, NAV_RETURN_TO_LAUNCH goes to HOME_POSITION (refused
+    until the vehicle has sent one), NAV_LOITER_UNLIM holds for ever (ArduSub's
+    verify_loiter_unlimited is false): the mission stays there."""
+    said, goals = [], []
+    nav = MissionNavigator(set_goal=goals.append, say=lambda level, text: said.append(text))
+    home_n, home_e = 2.0, -3.0
+    lat, lon = local_to_global_deg(home_n, home_e)
+    items = [
+        _item(0, 0, 0),
+        _item(1, 5, 5, hold=2.0, command=MAV.MAV_CMD_NAV_LOITER_TIME),
+        _do(2, MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH),
+        _item(3, -5, 6, command=MAV.MAV_CMD_NAV_LOITER_UNLIM),
+        _item(4, -4, -6),
+    ]
+    _download(nav, items)
+    assert 2 not in nav.waypoints and any("HOME_POSITION" in t for t in said)
+    nav.on_message(HomePosition(round(lat * 1e7), round(lon * 1e7)), 0.1)
+    rtl = nav.waypoints[2]
+    assert (rtl.north_m, rtl.east_m) == pytest.approx((home_n, home_e), abs=0.02)
+    assert nav.waypoints[1].hold_s == 2.0 and nav.waypoints[3].hold_s == float("inf")
+    nav.on_message(MissionCurrent(1, 4, NOT_STARTED, 0), 1.0)
+    assert nav.on_estimate(np.array([5.0, 5.0]), 2.0) == []  # arrived: the 2 s hold starts
+    assert nav.on_estimate(np.array([5.0, 5.0]), 3.9) == []
+    assert nav.on_estimate(np.array([5.0, 5.0]), 4.0) == [MissionItemReached(1), _set_current(2)]
+    nav.on_message(MissionCurrent(2, 4, NOT_STARTED, 0), 4.1)
+    assert goals[-1] == pytest.approx((home_n, home_e), abs=0.02)
+    out = nav.on_estimate(np.array([home_n, home_e]), 5.0)
+    assert out == [MissionItemReached(2), _set_current(3)]
+    nav.on_message(MissionCurrent(3, 4, NOT_STARTED, 0), 5.1)
+    assert nav.on_estimate(np.array([-5.0, 6.0]), 6.0) == []
+    assert nav.on_estimate(np.array([-5.0, 6.0]), 1e6) == []  # held for ever
+    assert nav.reached == [1, 2]

@@ -20,12 +20,16 @@ The protocol (https://mavlink.io/en/services/mission.html), for ``mission_type``
 
 As ArduPilot: item 0 is home (not validated on upload, returned as the current home on
 download, never flown); ``MISSION_CURRENT.total`` is the number of items after it.  Accepted
-items: MAV_CMD_NAV_WAYPOINT in MAV_FRAME_GLOBAL(_INT) or GLOBAL_RELATIVE_ALT(_INT), positions
+items: MAV_CMD_NAV_WAYPOINT (and NAV_LOITER_TIME, param1 s, and NAV_LOITER_UNLIM, held for
+ever, each within the default radius; any other param non-finite is INVALID_PARAMn) in
+MAV_FRAME_GLOBAL(_INT) or GLOBAL_RELATIVE_ALT(_INT), positions
 relative to home; param1 hold time (s, >= 0), param2 acceptance radius (m, >= 0; 0 means
 ``default_radius_m``).  Rejections: another command MAV_MISSION_UNSUPPORTED, another frame
 MAV_MISSION_UNSUPPORTED_FRAME, latitude (north) outside the area MAV_MISSION_INVALID_PARAM5_X,
 longitude (east) MAV_MISSION_INVALID_PARAM6_Y, a bad hold or radius INVALID_PARAM1 / PARAM2.
 The altitude (z) is not checked: the Pilot is 2-D and depth is the vehicle's depth hold.
+MAV_CMD_NAV_RETURN_TO_LAUNCH (any frame, finite params) flies to home (``Sub::do_RTL``) and is
+reached within the default radius (``verify_RTL``).
 
 MAV_CMD_DO_CHANGE_SPEED items are accepted too (any frame; a non-finite param is
 MAV_MISSION_INVALID_PARAMn, ``AP_Mission::sanity_check_params``), as ArduSub takes them and as
@@ -77,7 +81,11 @@ from simbridge.errors import SimbridgeError
 __all__ = ["MissionState", "Waypoint", "MissionStore", "MissionSettings"]
 
 _MISSION = MAV.MAV_MISSION_TYPE_MISSION
-_FLOWN_COMMANDS = frozenset({MAV.MAV_CMD_NAV_WAYPOINT})
+_FLOWN_COMMANDS = frozenset(
+    {MAV.MAV_CMD_NAV_WAYPOINT, MAV.MAV_CMD_NAV_LOITER_TIME, MAV.MAV_CMD_NAV_LOITER_UNLIM}
+)
+#: Navigation commands without a position of their own (RTL flies to home).
+_HOME_COMMANDS = frozenset({MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH})
 #: The "do" commands kept (``Sub::start_command``'s); their params are only checked finite.
 _DO_COMMANDS = frozenset({MAV.MAV_CMD_DO_CHANGE_SPEED})
 #: WPNAV_WP_SPEED_MIN (AC_WPNav.h, 20 cm/s): ``set_speed_xy`` ignores a slower speed.
@@ -317,7 +325,7 @@ class MissionStore:
             return MAV.MAV_MISSION_ACCEPTED, ""
         if self.nav_guided and item.command == MAV.MAV_CMD_NAV_GUIDED_ENABLE:
             return MAV.MAV_MISSION_ACCEPTED, ""  # no position: nothing to check
-        if item.command in _DO_COMMANDS:
+        if item.command in _DO_COMMANDS or item.command in _HOME_COMMANDS:
             for i, value in enumerate(item.params[:4]):
                 if not math.isfinite(value):
                     code = getattr(MAV, f"MAV_MISSION_INVALID_PARAM{i + 1}")
@@ -327,10 +335,17 @@ class MissionStore:
             return MAV.MAV_MISSION_UNSUPPORTED, f"command {item.command} unsupported"
         if item.frame not in GLOBAL_FRAMES:
             return MAV.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {item.frame} unsupported"
+        if item.command != MAV.MAV_CMD_NAV_WAYPOINT:  # sanity_check_params: no NaN, no inf
+            for i, value in enumerate(item.params[:4]):
+                if not math.isfinite(value):
+                    code = getattr(MAV, f"MAV_MISSION_INVALID_PARAM{i + 1}")
+                    return code, f"param{i + 1} {value}"
         hold, radius = item.params[0], item.params[1]
-        if not (math.isfinite(hold) and hold >= 0):
+        unlimited = item.command == MAV.MAV_CMD_NAV_LOITER_UNLIM  # param1 is not a hold time
+        if not unlimited and not (math.isfinite(hold) and hold >= 0):
             return MAV.MAV_MISSION_INVALID_PARAM1, f"hold {hold} s"
-        if not (math.isfinite(radius) and radius >= 0):
+        waypoint = item.command == MAV.MAV_CMD_NAV_WAYPOINT  # param2: the acceptance radius
+        if waypoint and not (math.isfinite(radius) and radius >= 0):
             return MAV.MAV_MISSION_INVALID_PARAM2, f"radius {radius} m"
         north, east = self._local(item)
         axis = self.area.outside_axis(north, east)
@@ -339,6 +354,25 @@ class MissionStore:
         if axis == "east":
             return MAV.MAV_MISSION_INVALID_PARAM6_Y, f"east {east:.1f} m outside area"
         return MAV.MAV_MISSION_ACCEPTED, ""
+
+    def _waypoint(self, item: MissionItemInt, default_radius_m: float) -> Waypoint:
+        """Where a navigation item goes and how long it holds there: NAV_WAYPOINT its param1
+        (s) within its param2 (m, 0: the default); NAV_LOITER_TIME param1 s, NAV_LOITER_UNLIM
+        for ever (``verify_loiter_unlimited`` is false), NAV_RETURN_TO_LAUNCH home
+        (``do_RTL``), each within the default radius (``wp_nav.reached_wp_destination``)."""
+        command, p = item.command, item.params
+        waypoint = command == MAV.MAV_CMD_NAV_WAYPOINT
+        positional_radius = waypoint or command == MAV.MAV_CMD_NAV_GUIDED_ENABLE
+        radius = float(p[1]) if positional_radius and p[1] > 0 else default_radius_m
+        if command in _HOME_COMMANDS:
+            return Waypoint(item.seq, 0.0, 0.0, hold_s=0.0, acceptance_radius_m=radius)
+        if command == MAV.MAV_CMD_NAV_LOITER_UNLIM:
+            hold = math.inf
+        elif command in (MAV.MAV_CMD_NAV_WAYPOINT, MAV.MAV_CMD_NAV_LOITER_TIME):
+            hold = float(p[0])
+        else:
+            hold = 0.0  # NAV_GUIDED_ENABLE: the companion's until it ends
+        return Waypoint(item.seq, *self._local(item), hold_s=hold, acceptance_radius_m=radius)
 
     def _local(self, item: MissionItemInt) -> tuple[float, float]:
         return global_to_local_m(item.x * 1e-7, item.y * 1e-7, self.home_deg)
@@ -370,14 +404,7 @@ class MissionStore:
         self.items = items
         default = self.settings.default_radius_m
         self.waypoints = {
-            it.seq: Waypoint(
-                it.seq,
-                *self._local(it),
-                hold_s=float(it.params[0]) if it.command == MAV.MAV_CMD_NAV_WAYPOINT else 0.0,
-                acceptance_radius_m=float(it.params[1]) if it.params[1] > 0 else default,
-            )
-            for it in items[1:]
-            if is_nav_command(it.command)
+            it.seq: self._waypoint(it, default) for it in items[1:] if is_nav_command(it.command)
         }
         self.current = 0
         self.speed_m_s = None

@@ -213,3 +213,26 @@ def test_setting_a_do_item_current_moves_to_the_next_navigation_item():
     assert store.speed_m_s == 0.5
     (warning,) = store.set_current(4, auto=False)  # no navigation item at or after it
     assert isinstance(warning, StatusText) and store.current == 3
+
+
+def test_loiter_and_rtl_items_are_kept_as_ardusub_flies_them():
+    """NAV_LOITER_TIME holds param1 s, NAV_LOITER_UNLIM for ever, both at their position within
+    the default radius; NAV_RETURN_TO_LAUNCH (any frame) goes home; a non-finite param of
+    either is INVALID_PARAMn (sanity_check_params), as a LOITER_TURNS is still UNSUPPORTED."""
+    store = _store()
+    items = [
+        _item(0),
+        _item(1, 5, 5, hold=3.0, radius=7.0, command=MAV.MAV_CMD_NAV_LOITER_TIME),
+        _item(2, -5, 6, command=MAV.MAV_CMD_NAV_LOITER_UNLIM),
+        _do(3, MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH),
+    ]
+    assert _upload(store, items) == [MissionAck(*GCS, MAV.MAV_MISSION_ACCEPTED, 0)]
+    loiter, forever, rtl = store.waypoint(1), store.waypoint(2), store.waypoint(3)
+    assert (loiter.hold_s, loiter.acceptance_radius_m) == (3.0, 1.0)  # param2 is not a radius
+    assert forever.hold_s == float("inf")
+    assert (rtl.north_m, rtl.east_m, rtl.hold_s) == (0.0, 0.0, 0.0)
+    assert store.last_nav() == 3
+    bad = _do(1, MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH, float("nan"))
+    assert _upload(_store(), [items[0], bad])[0] == MissionAck(
+        *GCS, MAV.MAV_MISSION_INVALID_PARAM1, 0
+    )

@@ -40,6 +40,8 @@ class PymavlinkGcs:
         self.reached: list[int] = []  # from the vehicle (its own AUTO)
         self.companion_reached: list[int] = []  # from the companion flying it in GUIDED
         self.current: list[int] = []
+        #: (seq, the vehicle time of the last LOCAL_POSITION_NED) at each change of current item
+        self.current_t: list[tuple[int, float]] = []
         self.texts: list[str] = []
 
     def recv(self, timeout_s: float = 0.1):
@@ -58,6 +60,7 @@ class PymavlinkGcs:
         elif kind == "MISSION_CURRENT":
             if not self.current or self.current[-1] != m.seq:
                 self.current.append(m.seq)
+                self.current_t.append((m.seq, self.positions[-1][0] if self.positions else 0.0))
         elif kind == "STATUSTEXT":
             self.texts.append(m.text)
         return m
@@ -247,25 +250,30 @@ def _leg_speed_m_s(gcs: PymavlinkGcs, a: tuple[float, float], b: tuple[float, fl
 
 
 @pytest.mark.parametrize("route", ["guided", "auto"])
-def test_a_change_speed_item_slows_the_next_leg_on_either_route(procs, tmp_path, route):
-    """home, item 1, DO_CHANGE_SPEED 0.4 m/s (param2, ground speed), items 3 and 4: as on
-    ArduSub the "do" item is never current (MISSION_CURRENT 1, 3, 4), the mission completes,
-    and the legs after it are flown at about 0.4 m/s, by the companion (guided) or by the
-    vehicle's waypoint navigator (auto); without it both default to 1 m/s (WPNAV_SPEED, the
+def test_change_speed_loiter_and_rtl_items_on_either_route(procs, tmp_path, route):
+    """home, item 1, DO_CHANGE_SPEED 0.6 m/s (param2, ground speed), NAV_LOITER_TIME 2 s,
+    NAV_RETURN_TO_LAUNCH: as on ArduSub the "do" item is never current (MISSION_CURRENT 1, 3,
+    4), the loiter holds 2 s, RTL ends at home and completes the mission, and the legs after
+    the speed item are flown at about 0.6 m/s, by the companion (guided) or by the vehicle's
+    waypoint navigator (auto); without it both default to 1 m/s (WPNAV_SPEED, the
     companion's ``navigation.legs.speed_m_s``)."""
     gcs_port = free_udp_port()
     gcs = PymavlinkGcs(gcs_port)
-    wps = [(5.0, 5.0), (-5.0, 6.0), (-4.0, -6.0)]
+    wps = [(4.0, 4.0), (-2.0, 5.0), (0.0, 0.0)]  # the last is home: RTL
     try:
         comp, vehicle = _start_pair(procs, gcs_port, tmp_path, 6000)
         gcs.wait_for(lambda m: m.get_type() == "HEARTBEAT", 20, "the vehicle", procs)
         gcs.wait_for(lambda m: m.get_type() == "GPS_GLOBAL_ORIGIN", 10, "the origin", procs)
         speed = gcs.conn.mav.mission_item_int_encode(
             1, 1, 2, MAV.MAV_FRAME_MISSION, MAV.MAV_CMD_DO_CHANGE_SPEED, 0, 1,
-            1.0, 0.4, -1.0, 0.0, 0, 0, 0.0,
+            1.0, 0.6, -1.0, 0.0, 0, 0, 0.0,
         )  # fmt: skip
-        items = [gcs.item(0, 0.0, 0.0), gcs.item(1, *wps[0]), speed, gcs.item(3, *wps[1]),
-                 gcs.item(4, *wps[2])]  # fmt: skip
+        loiter = gcs.item(3, *wps[1], hold=2.0, command=MAV.MAV_CMD_NAV_LOITER_TIME)
+        rtl = gcs.conn.mav.mission_item_int_encode(
+            1, 1, 4, MAV.MAV_FRAME_MISSION, MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0, 1,
+            0.0, 0.0, 0.0, 0.0, 0, 0, 0.0,
+        )  # fmt: skip
+        items = [gcs.item(0, 0.0, 0.0), gcs.item(1, *wps[0]), speed, loiter, rtl]
         assert gcs.upload(items, procs) == MAV.MAV_MISSION_ACCEPTED
         _fly(gcs, procs, vehicle, route)
     finally:
@@ -281,11 +289,18 @@ def test_a_change_speed_item_slows_the_next_leg_on_either_route(procs, tmp_path,
         assert gcs.reached == [4]
     else:
         assert gcs.reached == [1, 2, 3, 4], procs.text()  # the "do" item reported too
-    # both legs after it: the speed holds until the next DO_CHANGE_SPEED (measured 0.43 / 0.41
-    # m/s by the companion, 0.38 / 0.40 by the vehicle's AUTO)
+    # both legs after it: the speed holds until the next DO_CHANGE_SPEED (measured 0.61 / 0.55
+    # m/s by the companion, 0.57 / 0.63 by the vehicle's AUTO)
     for a, b in ((wps[0], wps[1]), (wps[1], wps[2])):
         slow = _leg_speed_m_s(gcs, a, b)
-        assert 0.25 < slow < 0.5, (a, b, slow, procs.text())
+        assert 0.45 < slow < 0.75, (a, b, slow, procs.text())
+    # NAV_LOITER_TIME's 2 s: from its radius to the next item (measured 2.1 s by the
+    # companion, 4.3 s by AUTO, which stops on the point first)
+    arrived = next(t for t, x, y in gcs.positions if math.dist((x, y), wps[1]) <= 1.0)
+    left = next(t for seq, t in gcs.current_t if seq == 4)
+    assert left - arrived >= 1.9, (left, arrived, procs.text())
+    _t, x, y = gcs.positions[-1]
+    assert math.hypot(x, y) <= 1.0, procs.text()  # RTL: home
 
 
 @pytest.fixture
