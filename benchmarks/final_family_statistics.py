@@ -73,7 +73,7 @@ def main() -> int:
         "observations": [["partial", "kf"]], "plants": None,
     }  # fmt: skip
     experiment = load_experiment(args.experiment, overrides=overrides)
-    tasks = [t for t in expand(experiment) if str(getattr(t.model, "value", t.model)) == "TFDE"]
+    tasks = [t for t in expand(experiment) if t.model == "TFDE"]
     t0 = time.perf_counter()
     with Pool(args.workers) as pool:
         results = pool.map(last_estimate, tasks, chunksize=1)

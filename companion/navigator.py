@@ -73,22 +73,18 @@ from companion.mavlink.messages import (
     MissionItemReached,
     global_to_local_m,
 )
-from companion.mavlink.mission import DownloadState, MissionDownload
+from companion.mavlink.mission import DownloadState, MissionDownload, is_nav_command
 
 __all__ = ["MissionWaypoint", "MissionNavigator", "MODE_AUTO"]
 
 _COMPLETE = MAV.MISSION_STATE_COMPLETE
-#: WPNAV_WP_SPEED_MIN (AC_WPNav.h, 20 cm/s): a slower DO_CHANGE_SPEED changes nothing.
+#: WPNAV_WP_SPEED_MIN (AC_WPNav.h, 20 cm/s): a slower DO_CHANGE_SPEED changes nothing (the
+#: vehicle's side is simbridge.sim.ardusub.wpnav.WpNavParams.SPEED_MIN_M_S).
 WP_SPEED_MIN_M_S = 0.2
 
 
 #: The navigation commands flown at an item's position (NAV_RETURN_TO_LAUNCH: to home).
 _FLOWN = (MAV.MAV_CMD_NAV_WAYPOINT, MAV.MAV_CMD_NAV_LOITER_TIME, MAV.MAV_CMD_NAV_LOITER_UNLIM)
-
-
-def is_nav_command(command: int) -> bool:
-    """``AP_Mission::is_nav_cmd``: a navigation command (id <= MAV_CMD_NAV_LAST)."""
-    return command <= MAV.MAV_CMD_NAV_LAST
 
 
 

@@ -25,9 +25,15 @@ from companion.mavlink.messages import (
     MissionRequestList,
 )
 
-__all__ = ["DownloadState", "MissionDownload"]
+__all__ = ["DownloadState", "MissionDownload", "is_nav_command"]
 
 _MISSION = MAV.MAV_MISSION_TYPE_MISSION
+
+
+def is_nav_command(command: int) -> bool:
+    """``AP_Mission::is_nav_cmd``: a navigation command (id <= MAV_CMD_NAV_LAST), not a "do"
+    or condition command, which a mission runs on its way to the next navigation item."""
+    return command <= MAV.MAV_CMD_NAV_LAST
 
 
 class DownloadState(enum.Enum):

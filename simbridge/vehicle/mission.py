@@ -75,8 +75,10 @@ from companion.mavlink.messages import (
     StatusText,
     global_to_local_m,
 )
+from companion.mavlink.mission import is_nav_command
 from companion.nav.navigation import AreaConfig
 from simbridge.errors import SimbridgeError
+from simbridge.sim.ardusub.wpnav import WpNavParams
 
 __all__ = ["MissionState", "Waypoint", "MissionStore", "MissionSettings"]
 
@@ -88,13 +90,15 @@ _FLOWN_COMMANDS = frozenset(
 _HOME_COMMANDS = frozenset({MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH})
 #: The "do" commands kept (``Sub::start_command``'s); their params are only checked finite.
 _DO_COMMANDS = frozenset({MAV.MAV_CMD_DO_CHANGE_SPEED})
-#: WPNAV_WP_SPEED_MIN (AC_WPNav.h, 20 cm/s): ``set_speed_xy`` ignores a slower speed.
-WP_SPEED_MIN_M_S = 0.2
 
 
-def is_nav_command(command: int) -> bool:
-    """``AP_Mission::is_nav_cmd``: a navigation command (id <= MAV_CMD_NAV_LAST)."""
-    return command <= MAV.MAV_CMD_NAV_LAST
+def _nonfinite_param(item: MissionItemInt) -> tuple[int, str] | None:
+    """``AP_Mission::sanity_check_params`` for a command without NaN-able params: the first
+    non-finite param1-4 as ``(MAV_MISSION_INVALID_PARAMn, reason)``, else None."""
+    for i, value in enumerate(item.params[:4]):
+        if not math.isfinite(value):
+            return getattr(MAV, f"MAV_MISSION_INVALID_PARAM{i + 1}"), f"param{i + 1} {value}"
+    return None
 
 
 class MissionState(enum.IntEnum):
@@ -210,8 +214,9 @@ class MissionStore:
             item = self.items[i]
             if is_nav_command(item.command):
                 continue
-            if item.command == MAV.MAV_CMD_DO_CHANGE_SPEED and item.params[1] >= WP_SPEED_MIN_M_S:
-                self.speed_m_s = float(item.params[1])
+            speed = item.params[1]  # set_speed_xy ignores one under WPNAV_WP_SPEED_MIN
+            if item.command == MAV.MAV_CMD_DO_CHANGE_SPEED and speed >= WpNavParams.SPEED_MIN_M_S:
+                self.speed_m_s = float(speed)
             ran.append(i)
         return ran
 
@@ -326,20 +331,14 @@ class MissionStore:
         if self.nav_guided and item.command == MAV.MAV_CMD_NAV_GUIDED_ENABLE:
             return MAV.MAV_MISSION_ACCEPTED, ""  # no position: nothing to check
         if item.command in _DO_COMMANDS or item.command in _HOME_COMMANDS:
-            for i, value in enumerate(item.params[:4]):
-                if not math.isfinite(value):
-                    code = getattr(MAV, f"MAV_MISSION_INVALID_PARAM{i + 1}")
-                    return code, f"param{i + 1} {value}"
-            return MAV.MAV_MISSION_ACCEPTED, ""
+            return _nonfinite_param(item) or (MAV.MAV_MISSION_ACCEPTED, "")
         if item.command not in _FLOWN_COMMANDS:
             return MAV.MAV_MISSION_UNSUPPORTED, f"command {item.command} unsupported"
         if item.frame not in GLOBAL_FRAMES:
             return MAV.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {item.frame} unsupported"
-        if item.command != MAV.MAV_CMD_NAV_WAYPOINT:  # sanity_check_params: no NaN, no inf
-            for i, value in enumerate(item.params[:4]):
-                if not math.isfinite(value):
-                    code = getattr(MAV, f"MAV_MISSION_INVALID_PARAM{i + 1}")
-                    return code, f"param{i + 1} {value}"
+        bad = None if item.command == MAV.MAV_CMD_NAV_WAYPOINT else _nonfinite_param(item)
+        if bad is not None:
+            return bad
         hold, radius = item.params[0], item.params[1]
         unlimited = item.command == MAV.MAV_CMD_NAV_LOITER_UNLIM  # param1 is not a hold time
         if not unlimited and not (math.isfinite(hold) and hold >= 0):

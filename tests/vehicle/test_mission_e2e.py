@@ -178,6 +178,21 @@ def _fly(gcs: PymavlinkGcs, procs: Procs, vehicle, route: str) -> None:
     assert vehicle.poll() == 0, procs.text()
 
 
+def _drain_and_close(gcs: PymavlinkGcs) -> None:
+    """Read what the vehicle sent last (its positions, reports), then close the port."""
+    while gcs.recv(0.05) is not None:
+        pass
+    gcs.close()
+
+
+def _completed(procs: Procs, comp, tmp: Path) -> dict:
+    """The vehicle's summary, its mission complete; the companion stopped cleanly."""
+    summary = json.loads((tmp / "vehicle.json").read_text())
+    assert summary["end_reason"] == "mission_complete", procs.text()
+    assert procs.stop(comp) == 0
+    return summary
+
+
 @pytest.mark.parametrize("route", ["guided", "auto"])
 def test_a_pymavlink_ground_station_uploads_and_the_mission_is_flown_in_a_current(
     procs, tmp_path, route
@@ -202,13 +217,9 @@ def test_a_pymavlink_ground_station_uploads_and_the_mission_is_flown_in_a_curren
         assert got == pytest.approx([v for _n, _e, r, h in WAYPOINTS for v in (h, r)])
         _fly(gcs, procs, vehicle, route)
     finally:
-        while gcs.recv(0.05) is not None:
-            pass
-        gcs.close()
+        _drain_and_close(gcs)
 
-    summary = json.loads((tmp_path / "vehicle.json").read_text())
-    assert summary["end_reason"] == "mission_complete", procs.text()
-    assert procs.stop(comp) == 0
+    summary = _completed(procs, comp, tmp_path)
     companion = json.loads((tmp_path / "companion.json").read_text())
     if route == "guided":  # items 1, 2 by the companion; the last one closed by AUTO
         assert gcs.companion_reached == [1, 2], procs.text()
@@ -277,12 +288,8 @@ def test_change_speed_loiter_and_rtl_items_on_either_route(procs, tmp_path, rout
         assert gcs.upload(items, procs) == MAV.MAV_MISSION_ACCEPTED
         _fly(gcs, procs, vehicle, route)
     finally:
-        while gcs.recv(0.05) is not None:
-            pass
-        gcs.close()
-    summary = json.loads((tmp_path / "vehicle.json").read_text())
-    assert summary["end_reason"] == "mission_complete", procs.text()
-    assert procs.stop(comp) == 0
+        _drain_and_close(gcs)
+    _completed(procs, comp, tmp_path)
     assert [s for s in gcs.current if s > 0] == [1, 3, 4], procs.text()
     if route == "guided":
         assert gcs.companion_reached == [1, 3], procs.text()
