@@ -342,6 +342,14 @@ def test_rejections_over_the_wire_keep_the_previous_mission(idle_vehicle, procs)
     assert gcs.upload(east, procs) == MAV.MAV_MISSION_INVALID_PARAM6_Y
     unsupported = good[:2] + [gcs.item(2, 1.0, 1.0, command=MAV.MAV_CMD_NAV_LOITER_TURNS)]
     assert gcs.upload(unsupported, procs) == MAV.MAV_MISSION_UNSUPPORTED
+    # sanity_check_params: a "do" or loiter item's non-finite param names itself
+    speed = gcs.conn.mav.mission_item_int_encode(
+        1, 1, 2, MAV.MAV_FRAME_MISSION, MAV.MAV_CMD_DO_CHANGE_SPEED, 0, 1,
+        1.0, float("inf"), -1.0, 0.0, 0, 0, 0.0,
+    )  # fmt: skip
+    assert gcs.upload(good[:2] + [speed], procs) == MAV.MAV_MISSION_INVALID_PARAM2
+    loiter = gcs.item(2, 1.0, 1.0, hold=float("nan"), command=MAV.MAV_CMD_NAV_LOITER_TIME)
+    assert gcs.upload(good[:2] + [loiter], procs) == MAV.MAV_MISSION_INVALID_PARAM1
     assert _count(gcs, procs) == 4  # nothing of those was kept
 
     t0 = time.monotonic()
