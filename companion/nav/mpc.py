@@ -323,8 +323,8 @@ class PreparedModel:
 
     a: np.ndarray  # (4, 4)
     b: np.ndarray  # (4, 2)
-    solver: Any  # piqp.SparseSolver, set up
-    b_vec: np.ndarray  # the equality right-hand side the solver was set up with
+    solver: Any  # piqp.SparseSolver, set up (or refilled) with this model's equality matrix
+    b_vec: np.ndarray  # the equality right-hand side (every solve rewrites it)
     owner: int  # id() of the controller that made it (the QP's sizes and weights are its own)
     c: np.ndarray | None = None  # the cost vector the solver was set up with (the goal's)
 
@@ -345,6 +345,8 @@ class MpcController:
         self._a: np.ndarray | None = None
         self._b: np.ndarray | None = None
         self._solver: piqp.SparseSolver | None = None
+        # the solver the last install replaced, with the cost vector it has (prepare_model)
+        self._spare: tuple[piqp.SparseSolver, np.ndarray | None] | None = None
         self._condensed: _Condensed | None = None
         self._prev_plan: np.ndarray | None = None
         self._last_state0: np.ndarray | None = None
@@ -421,15 +423,27 @@ class MpcController:
         self.install(self.prepare_model(a, b))
 
     def prepare_model(self, a: np.ndarray, b: np.ndarray) -> PreparedModel:
-        """Everything :meth:`set_model` builds, without touching this controller: the QP's
-        equality matrix and a fresh PIQP solver set up on it (the condensed form is built by
+        """Everything :meth:`set_model` builds, without touching the solver in use: the QP's
+        equality matrix, and a PIQP solver holding it (the condensed form is built by
         :meth:`export_qp` when asked for: the loop never needs it).  It reads only what the
         constructor fixed, so an identification worker thread can prepare the next model while
         the control thread solves with the current one; :meth:`install` then swaps it in at the
-        cost of a few assignments."""
+        cost of a few assignments.
+
+        The solvers are double-buffered: the one the last :meth:`install` replaced is the
+        spare, and the next model only refills its equality matrix (``update(A=...)``, the
+        pattern is the same for every model): 0.2 ms against 1.4 ms for a fresh solver's
+        setup and first solve (``benchmarks/loop_parts.py``), all of it holding the GIL in
+        the worker.  A fresh solver is set up when there is no spare (the first model, or two
+        prepares before one install)."""
         a = _checked("a", a, (N_STATE, N_STATE))
         b = _checked("b", b, (N_STATE, N_INPUT))
         aeq = self._dynamics_matrix(a, b)
+        spare, self._spare = self._spare, None  # taken, or None: one reader of it at a time
+        if spare is not None:
+            solver, c = spare
+            solver.update(A=aeq)
+            return PreparedModel(a, b, solver, np.zeros(self._n_eq), id(self), c)
         solver = piqp.SparseSolver()
         s = solver.settings
         st = self.settings
@@ -451,9 +465,12 @@ class MpcController:
         return PreparedModel(a, b, solver, b_vec, id(self), c)
 
     def install(self, prepared: PreparedModel) -> None:
-        """Use a model made by this controller's :meth:`prepare_model`."""
+        """Use a model made by this controller's :meth:`prepare_model`; the solver it replaces
+        becomes the spare that the next :meth:`prepare_model` refills."""
         if prepared.owner != id(self):
             raise MpcNotReady("install: the prepared model belongs to another controller")
+        if self._solver is not None and self._solver is not prepared.solver:
+            self._spare = (self._solver, self._solver_c)
         self._a, self._b = prepared.a, prepared.b
         self._b_vec = prepared.b_vec
         self._solver = prepared.solver

@@ -297,6 +297,52 @@ def test_set_model_rebuild_many_times():
     np.testing.assert_allclose(fresh.solve(states[0]).plan_u, reference[2, 0], rtol=0, atol=1e-12)
 
 
+def test_prepare_refills_the_spare_solver_and_answers_as_a_fresh_one():
+    """Double-buffered solvers: the one an install replaced is refilled by the next prepare
+    (its equality matrix only), even across a goal change and a per-stage reference, and every
+    answer is a fresh controller's to the solver's tolerance (not bit for bit: another path
+    through PIQP's setup)."""
+    rng = np.random.default_rng(11)
+    models = [paper_matrices()] + [perturbed_model(rng) for _ in range(3)]
+    states = random_states(rng, 2)
+    ctrl = MpcController()
+    ctrl.set_model(*models[0])
+    first = ctrl._solver
+    seen = {id(first)}
+    for cycle in range(8):
+        a, b = models[(cycle + 1) % len(models)]
+        if cycle == 3:
+            ctrl.set_goal((2.0, -1.5))
+        if cycle == 5:  # a reference solve leaves the current solver with its own c
+            ctrl.solve(states[0], reference=np.tile([1.0, 1.0, 0.0, 0.0], (SETTINGS.horizon, 1)))
+        prepared = ctrl.prepare_model(a, b)
+        ctrl.install(prepared)
+        seen.add(id(ctrl._solver))
+        fresh = MpcController()
+        if cycle >= 3:
+            fresh.set_goal((2.0, -1.5))
+        fresh.set_model(a, b)
+        for s0 in states:
+            got, want = ctrl.solve(s0), fresh.solve(s0)
+            assert got.status == want.status == MpcStatus.SOLVED
+            np.testing.assert_allclose(got.plan_u, want.plan_u, rtol=0, atol=1e-6)
+            check_against_daqp(ctrl, s0)
+    assert len(seen) == 2  # two solvers, alternating: no setup after the second model
+
+
+def test_two_prepares_before_an_install_each_get_their_own_solver():
+    ctrl = controller()
+    one = ctrl.prepare_model(*paper_matrices(0.1, 0.4))
+    two = ctrl.prepare_model(*paper_matrices(0.1, 0.6))
+    assert one.solver is not two.solver is not ctrl._solver
+    ctrl.install(two)
+    np.testing.assert_allclose(
+        ctrl.solve(np.array([2.0, 1.0, 0.0, 0.0])).plan_u,
+        controller(*paper_matrices(0.1, 0.6)).solve(np.array([2.0, 1.0, 0.0, 0.0])).plan_u,
+        rtol=0, atol=1e-6,
+    )  # fmt: skip
+
+
 def test_solve_before_model_raises():
     ctrl = MpcController()
     assert not ctrl.has_model
