@@ -85,6 +85,19 @@ TYPE_MASK_ACCEL = 0x0C3F
 TYPE_MASK_VELOCITY = 0x0DC7
 _FLOWN_MODES = (MODE_GUIDED,)  # in AUTO ArduSub flies its own mission: we stand by
 #: A refusal of these results ends the handshake at once (no point resending the command).
+#: Streams the vehicle sends that neither the runner nor the navigator reads: the companion's
+#: link drops them undecoded, with every message we have no dataclass for (``skip_unmodelled``).
+#: ArduSub streams ATTITUDE, GLOBAL_POSITION_INT and SYS_STATUS; simbridge's vehicle adds
+#: ODOMETRY and SIM_STATE (truth): two of the four frames of a lockstep step.
+UNREAD_IDS = frozenset(
+    {
+        MAV.MAVLINK_MSG_ID_ODOMETRY,
+        MAV.MAVLINK_MSG_ID_SIM_STATE,
+        MAV.MAVLINK_MSG_ID_ATTITUDE,
+        MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        MAV.MAVLINK_MSG_ID_SYS_STATUS,
+    }
+)
 _REFUSALS = (MAV.MAV_RESULT_DENIED, MAV.MAV_RESULT_FAILED, MAV.MAV_RESULT_UNSUPPORTED)
 
 

@@ -41,8 +41,10 @@ from typing import Any
 from companion.errors import ConfigError
 from companion.mavlink.messages import (
     MAV,
+    MODELLED_IDS,
     Message,
     decode,
+    frame_id_and_end,
     pack_frame,
     unpack_frame,
 )
@@ -137,6 +139,7 @@ class LinkCounters:
     rejected_setpoint: int = 0  # filled in by the vehicle: invalid setpoints it refused
     sent: int = 0
     forwarded: int = 0  # frames routed on to the other destinations (the vehicle's routing)
+    skipped: int = 0  # frames of an id the application never reads, dropped undecoded
     #: exceptions raised by our own code while handling a frame that parsed (bugs, not input)
     handler_errors: int = 0
 
@@ -188,6 +191,12 @@ class MavlinkLink:
     ``accept_system_ids`` None accepts every system (a ground station sniffing); a set keeps
     only those.  ``signing_key`` turns on signing of everything we send and rejects anything
     received that is not correctly signed with a fresh timestamp.
+
+    ``skip_ids`` are message ids the application never reads, and ``skip_unmodelled`` adds
+    every id :mod:`companion.mavlink.messages` has no dataclass for: their frames are dropped
+    with their CRC checked but their fields never unpacked, and counted in ``skipped`` (an
+    autopilot streams many messages a companion does not use; unpacking one costs about as
+    much as the one it does).  A skipped frame is not forwarded: a routing link skips nothing.
     """
 
     transport: Transport
@@ -198,6 +207,8 @@ class MavlinkLink:
     accept_system_ids: Collection[int] | None = None
     clock: Any = time.monotonic
     counters: LinkCounters = field(default_factory=LinkCounters)
+    skip_ids: Collection[int] = ()
+    skip_unmodelled: bool = False
 
     def __post_init__(self) -> None:
         for name, value in (("system_id", self.system_id), ("component_id", self.component_id)):
@@ -205,6 +216,8 @@ class MavlinkLink:
                 raise ConfigError(f"{name}: expected 1..255, got {value}")
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ConfigError(f"signing key: expected 32 bytes, got {len(self.signing_key)}")
+        self._skip = frozenset(int(i) for i in self.skip_ids)
+        self._keep = MODELLED_IDS - self._skip if self.skip_unmodelled else None
         self._mav = _Mavlink2(None, srcSystem=self.system_id, srcComponent=self.component_id)
         self._mav.robust_parsing = True
         if self.signing_key is not None:
@@ -247,6 +260,11 @@ class MavlinkLink:
             # parser; from the first frame it does not take on, pymavlink parses the rest
             start = 0
             while start < len(data):
+                end = self._skippable(data, start)
+                if end:
+                    self.counters.skipped += 1
+                    start = end
+                    continue
                 got = unpack_frame(data, start)
                 if got is None:
                     break
@@ -272,6 +290,19 @@ class MavlinkLink:
                 self._accept(m, address, now, out)
             except Exception:  # noqa: BLE001 - counted and logged: a bug must not stop the link
                 self._handler_error(m)
+
+    def _skipped(self, msg_id: int) -> bool:
+        return msg_id not in self._keep if self._keep is not None else msg_id in self._skip
+
+    def _skippable(self, data: bytes, start: int) -> int:
+        """The end of the frame at ``data[start:]`` if it is a well-formed unsigned MAVLink 2
+        frame of a skipped id (its CRC checked), else 0."""
+        if self._keep is None and not self._skip:
+            return 0
+        got = frame_id_and_end(data, start)
+        if got is None or not self._skipped(got[0]):
+            return 0
+        return got[1]
 
     def _handler_error(self, m: Any) -> None:
         c = self.counters
@@ -305,6 +336,9 @@ class MavlinkLink:
             return
         if kind.startswith("UNKNOWN"):
             c.unknown_id += 1
+            return
+        if (self._keep is not None or self._skip) and self._skipped(m.get_msgId()):
+            c.skipped += 1
             return
         header = m.get_header()
         sysid, compid = header.srcSystem, header.srcComponent

@@ -589,6 +589,8 @@ _DECODERS: dict[int, Callable[[Any], Message]] = {
     getattr(MAV, f"MAVLINK_MSG_ID_{c.wire.upper()}"): c.decode for c in _CODECS
 }
 _ENCODERS: dict[type, _Codec] = {c.kind: c for c in _CODECS if c.kind is not None}
+#: The message ids :func:`decode` turns into one of our dataclasses (any other is :class:`Other`).
+MODELLED_IDS: frozenset[int] = frozenset(_DECODERS)
 
 
 def decode(m: Any) -> Message:
@@ -722,6 +724,24 @@ def pack_frame(mav: Any, msg: Message) -> bytes:
 
 
 _CODEC_WIRE: dict[type, _WireType | None] = {}
+
+
+def frame_id_and_end(data: bytes, start: int) -> tuple[int, int] | None:
+    """``(msg id, offset after the frame)`` of the unsigned MAVLink 2 frame at ``data[start:]``
+    when its CRC is right, without unpacking its fields; None as :func:`unpack_frame` would."""
+    if len(data) - start < 12:
+        return None
+    magic, plen, incompat, _, _, _, _, low, high = _HEADER.unpack_from(data, start)
+    end = start + 12 + plen
+    if magic != 253 or incompat or end > len(data):
+        return None
+    mid = low | high << 16
+    wt = _WIRE.get(mid) or _wire(mid)
+    if wt is None:
+        return None
+    if _crc16(data[start + 1 : end - 2] + wt.crc_tail) != data[end - 2] | data[end - 1] << 8:
+        return None
+    return mid, end
 
 
 def unpack_frame(data: bytes, start: int) -> tuple[Any, int] | None:

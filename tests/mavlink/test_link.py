@@ -196,6 +196,80 @@ def test_unmodelled_messages_become_other():
     assert got.message == Other("PARAM_REQUEST_LIST", 21)
 
 
+def _skipping_pair(**kw):
+    a, b = MemoryTransport.pair()
+    vehicle = MavlinkLink(a, 1, 1)
+    companion = MavlinkLink(b, 1, 191, **kw)
+    return vehicle, companion, a, b
+
+
+def test_skipped_ids_and_unmodelled_frames_are_dropped_undecoded_and_counted(monkeypatch):
+    """The companion's link: ODOMETRY and SIM_STATE (ids it never reads) and PARAM_REQUEST_LIST
+    (no dataclass) are dropped without unpacking their fields; what follows them in the same
+    datagram still arrives, and the pymavlink path (a MAVLink 1 frame) skips the same way."""
+    import companion.mavlink.link as link_mod
+
+    vehicle, companion, a, b = _skipping_pair(
+        skip_ids={MAV.MAVLINK_MSG_ID_ODOMETRY, MAV.MAVLINK_MSG_ID_SIM_STATE}, skip_unmodelled=True
+    )
+    unpacked: list[int] = []
+    real = link_mod.unpack_frame
+
+    def counting(data, start):
+        got = real(data, start)
+        if got is not None:
+            unpacked.append(got[0].get_msgId())
+        return got
+
+    monkeypatch.setattr(link_mod, "unpack_frame", counting)
+    vehicle.send(
+        Odometry(300_000, (1.1, -2.2, 0.0), (0.3, -0.4, 0.0)),
+        LocalPositionNed(300, 1.1, -2.2, 0.0, 0.3, -0.4, 0.0),
+        SimState(1.0, 2.0, 0.1, 0.2),
+        PositionTargetLocalNed(300, 1, 0x0C3F, accel_m_s2=(1.5, -2.0, 0.0)),
+    )
+    got = [i.message for i in companion.recv()]
+    assert [type(m) for m in got] == [LocalPositionNed, PositionTargetLocalNed]
+    assert unpacked == [MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                        MAV.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED]  # fmt: skip
+    assert companion.counters.skipped == 2 and companion.counters.received == 2
+
+    gcs = MavlinkLink(MemoryTransport(), 255, 190)
+    mav = gcs._mav
+    b.inject(bytes(mav.param_request_list_encode(1, 1).pack(mav)))
+    v1 = mavlink1_frame(mav, mav.sim_state_encode(*([0.0] * 21)))
+    b.inject(v1)
+    assert companion.recv() == []
+    assert companion.counters.skipped == 4 and companion.counters.bad_data == 0
+
+
+def test_a_skipped_frame_with_a_bad_crc_is_bad_data_not_skipped():
+    vehicle, companion, a, b = _skipping_pair(skip_ids={MAV.MAVLINK_MSG_ID_ODOMETRY})
+    vehicle.send(Odometry(300_000, (1.1, -2.2, 0.0), (0.3, -0.4, 0.0)))
+    b.inbox.clear()
+    frame = bytearray(a.sent[-1])
+    frame[12] ^= 0xFF
+    b.inject(bytes(frame))
+    assert companion.recv() == []
+    assert companion.counters.bad_data == 1 and companion.counters.skipped == 0
+
+
+def test_without_skips_every_modelled_frame_is_decoded():
+    vehicle, companion, _, _ = _skipping_pair()
+    vehicle.send(Odometry(300_000, (1.1, -2.2, 0.0), (0.3, -0.4, 0.0)), SimState(1.0, 2.0, 0.1, 0.2))
+    assert [type(i.message) for i in companion.recv()] == [Odometry, SimState]
+    assert companion.counters.skipped == 0
+
+
+def mavlink1_frame(mav, msg) -> bytes:
+    """``msg`` packed as a MAVLink 1 frame (pymavlink's parser path, not the fast one)."""
+    from pymavlink.dialects.v20 import ardupilotmega as dialect
+
+    v1 = dialect.MAVLink(None, srcSystem=mav.srcSystem, srcComponent=mav.srcComponent)
+    v1.WIRE_PROTOCOL_VERSION = "1.0"
+    return bytes(msg.pack(v1, force_mavlink1=True))
+
+
 # --------------------------------------------------------------------------- signing
 
 
