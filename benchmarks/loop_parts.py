@@ -9,8 +9,10 @@ Prints:
 * PIQP and the GIL: how fast a Python thread counts while the main thread is idle and while it
   solves back to back (PIQP's binding does not release the GIL in ``solve``, so the thread
   executor's worker stops for every solve);
-* the identification worker's ``MpcController.prepare_model`` (the next model's QP: equality
-  matrix, PIQP setup and first solve), thread CPU time p50 over ``--prepares`` calls: all of it
+* the identification worker's ``MpcController.prepare_model`` (the next model's QP), thread CPU
+  time p50 over ``--prepares`` calls, both ways: a fresh solver (equality matrix, PIQP setup and
+  first solve: the first model, or no spare) and the spare refilled (equality matrix and
+  ``update(A=)``: every model after the second, the solvers being double-buffered): all of it
   holds the GIL;
 * the MAVLink side of a step: encoding the vehicle's four messages of a step
   (LOCAL_POSITION_NED, ODOMETRY, SIM_STATE, the setpoint echo) and parsing that datagram in the
@@ -157,17 +159,24 @@ def codec(repeat: int) -> dict[str, float]:
     return out
 
 
-def prepare_cpu(n: int) -> float:
-    """``prepare_model`` on the paper's model, thread CPU time p50 in µs."""
+def prepare_cpu(n: int) -> tuple[float, float]:
+    """``prepare_model`` on the paper's model, thread CPU time p50 in µs: ``(fresh, refill)``.
+    Fresh: prepared and never installed, so there is no spare; refill: each one installed, so
+    the next refills the solver it replaced."""
     ctrl = _controller()
     a, b = paper_matrices(0.1, 0.5)
-    ctrl.prepare_model(a, b)
-    times = []
+    fresh, refill = [], []
     for _ in range(n):
         t0 = time.thread_time()
         ctrl.prepare_model(a, b)
-        times.append(time.thread_time() - t0)
-    return 1e6 * float(np.median(times))
+        fresh.append(time.thread_time() - t0)
+    ctrl.install(ctrl.prepare_model(a, b))
+    for _ in range(n):
+        t0 = time.thread_time()
+        prepared = ctrl.prepare_model(a, b)
+        refill.append(time.thread_time() - t0)
+        ctrl.install(prepared)
+    return 1e6 * float(np.median(fresh)), 1e6 * float(np.median(refill))
 
 
 def main() -> int:
@@ -182,7 +191,9 @@ def main() -> int:
     idle, busy, solves = gil_share()
     print(f"a counting thread: {idle:.3g}/s with the main thread idle, {busy:.3g}/s while it "
           f"solves back to back ({solves} solves): {100 * busy / idle:.0f} %")
-    print(f"prepare_model (the worker's next QP), CPU p50 {prepare_cpu(args.prepares):.0f} us")
+    fresh, refill = prepare_cpu(args.prepares)
+    print(f"prepare_model (the worker's next QP), CPU p50: a fresh solver {fresh:.0f} us, "
+          f"the spare refilled {refill:.0f} us")
     print("MAVLink, in-process (MemoryTransport):")
     for name, us in codec(args.repeat).items():
         print(f"  {name:40s} {us:6.0f} us")

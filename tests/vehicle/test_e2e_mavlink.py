@@ -371,4 +371,6 @@ def test_with_signing_an_attack_changes_nothing_and_is_counted(procs, gcs, tmp_p
     assert cl["bad_data"] > 0 and cl["rejected_unsigned"] > 0 and cl["rejected_replay"] > 0
     assert cl["handler_errors"] == 0
     assert cl["ignored_foreign"] > 0
+    # the vehicle's ODOMETRY and SIM_STATE, signed, dropped undecoded (runner.UNREAD_IDS)
+    assert cl["skipped"] >= 2 * ref.steps
     assert c["bad_observations"] == 0 and c["steps"] == ref.steps
