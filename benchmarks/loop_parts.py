@@ -15,8 +15,9 @@ Prints:
   ``update(A=)``: every model after the second, the solvers being double-buffered): all of it
   holds the GIL;
 * the MAVLink side of a step: encoding the vehicle's four messages of a step
-  (LOCAL_POSITION_NED, ODOMETRY, SIM_STATE, the setpoint echo) and parsing that datagram in the
-  companion's link, against LOCAL_POSITION_NED alone (``MemoryTransport``, no sockets).
+  (LOCAL_POSITION_NED, ODOMETRY, SIM_STATE, the setpoint echo) and parsing that datagram in a
+  link that decodes everything and in the companion's (which skips ODOMETRY and SIM_STATE),
+  against LOCAL_POSITION_NED alone (``MemoryTransport``, no sockets).
 
 Sets ``OPENBLAS_NUM_THREADS=OMP_NUM_THREADS=1`` unless already set.
 """
@@ -46,6 +47,7 @@ from companion.mavlink.messages import (  # noqa: E402
 from companion.mavlink.transport import MemoryTransport  # noqa: E402
 from companion.nav.model import paper_matrices  # noqa: E402
 from companion.nav.mpc import MpcController  # noqa: E402
+from companion.runner import UNREAD_IDS  # noqa: E402
 
 _BUILDS = (
     ("piqp_python_avx512", "avx512f"),
@@ -129,6 +131,10 @@ def codec(repeat: int) -> dict[str, float]:
     vehicle_end, companion_end = MemoryTransport.pair()
     vehicle = MavlinkLink(vehicle_end, system_id=1, component_id=1)
     companion = MavlinkLink(companion_end, system_id=255, component_id=190)
+    skipping_end, skipping_in = MemoryTransport.pair()
+    skipping = MavlinkLink(  # the companion's own link (companion.cli): unread ids undecoded
+        skipping_in, system_id=1, component_id=191, skip_ids=UNREAD_IDS, skip_unmodelled=True
+    )
     cov = (0.01,) + (0.0,) * 20
     step = [
         LocalPositionNed(100, 1.0, 2.0, 0.0, 0.1, 0.2, 0.0),
@@ -142,6 +148,10 @@ def codec(repeat: int) -> dict[str, float]:
         companion_end.inject(datagram, "vehicle")
         companion.recv(0.0)
 
+    def parse_four_skipping() -> None:
+        skipping_in.inject(datagram, "vehicle")
+        skipping.recv(0.0)
+
     def one() -> None:
         companion_end.inject(vehicle.encode(step[0]), "vehicle")
         companion.recv(0.0)
@@ -152,10 +162,12 @@ def codec(repeat: int) -> dict[str, float]:
     out = {
         "encode the 4 messages": per_call(lambda: vehicle.encode(*step)),
         "parse the 4-message datagram": per_call(parse_four),
+        "the same, ODOMETRY and SIM_STATE skipped": per_call(parse_four_skipping),
         "encode + parse LOCAL_POSITION_NED alone": per_call(one),
     }
     c = companion.counters
     assert c.bad_data == 0 and c.handler_errors == 0, c.as_dict()
+    assert skipping.counters.skipped > 0 and skipping.counters.bad_data == 0
     return out
 
 
