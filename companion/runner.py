@@ -76,6 +76,7 @@ __all__ = [
     "percentiles_us",
     "TYPE_MASK_ACCEL",
     "TYPE_MASK_VELOCITY",
+    "UNREAD_IDS",
     "MODE_GUIDED",
     "MODE_MANUAL",
 ]
@@ -84,7 +85,6 @@ __all__ = [
 TYPE_MASK_ACCEL = 0x0C3F
 TYPE_MASK_VELOCITY = 0x0DC7
 _FLOWN_MODES = (MODE_GUIDED,)  # in AUTO ArduSub flies its own mission: we stand by
-#: A refusal of these results ends the handshake at once (no point resending the command).
 #: Streams the vehicle sends that neither the runner nor the navigator reads: the companion's
 #: link drops them undecoded, with every message we have no dataclass for (``skip_unmodelled``).
 #: ArduSub streams ATTITUDE, GLOBAL_POSITION_INT and SYS_STATUS; simbridge's vehicle adds
@@ -98,6 +98,7 @@ UNREAD_IDS = frozenset(
         MAV.MAVLINK_MSG_ID_SYS_STATUS,
     }
 )
+#: A refusal of these results ends the handshake at once (no point resending the command).
 _REFUSALS = (MAV.MAV_RESULT_DENIED, MAV.MAV_RESULT_FAILED, MAV.MAV_RESULT_UNSUPPORTED)
 
 

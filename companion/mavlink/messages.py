@@ -71,6 +71,8 @@ __all__ = [
     "encode",
     "pack_frame",
     "unpack_frame",
+    "frame_id_and_end",
+    "MODELLED_IDS",
 ]
 
 #: ArduSub's custom modes (HEARTBEAT.custom_mode, DO_SET_MODE param2).
