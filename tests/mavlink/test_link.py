@@ -256,7 +256,9 @@ def test_a_skipped_frame_with_a_bad_crc_is_bad_data_not_skipped():
 
 def test_without_skips_every_modelled_frame_is_decoded():
     vehicle, companion, _, _ = _skipping_pair()
-    vehicle.send(Odometry(300_000, (1.1, -2.2, 0.0), (0.3, -0.4, 0.0)), SimState(1.0, 2.0, 0.1, 0.2))
+    vehicle.send(
+        Odometry(300_000, (1.1, -2.2, 0.0), (0.3, -0.4, 0.0)), SimState(1.0, 2.0, 0.1, 0.2)
+    )
     assert [type(i.message) for i in companion.recv()] == [Odometry, SimState]
     assert companion.counters.skipped == 0
 
