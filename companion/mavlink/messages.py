@@ -751,19 +751,13 @@ def unpack_frame(data: bytes, start: int) -> tuple[Any, int] | None:
     pymavlink's parser returns for it) and the offset after it; None when the bytes there are
     anything else (another prefix, flags, a short or bad frame, an unknown id): pymavlink's
     parser then says what they are."""
-    if len(data) - start < 12:
+    got = frame_id_and_end(data, start)
+    if got is None:
         return None
-    magic, plen, incompat, compat, seq, sysid, compid, low, high = _HEADER.unpack_from(data, start)
-    end = start + 12 + plen
-    if magic != 253 or incompat or end > len(data):
-        return None
-    mid = low | high << 16
-    wt = _WIRE.get(mid) or _wire(mid)
-    if wt is None:
-        return None
+    mid, end = got
+    _, plen, _, compat, seq, sysid, compid, _, _ = _HEADER.unpack_from(data, start)
+    wt = _WIRE[mid]
     crc = data[end - 2] | data[end - 1] << 8
-    if _crc16(data[start + 1 : end - 2] + wt.crc_tail) != crc:
-        return None
     try:
         m = wt.cls(*wt.fields(data[start + 10 : end - 2]))
     except Exception:  # noqa: BLE001 - pymavlink's parser reports it
