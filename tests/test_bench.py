@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -26,9 +27,17 @@ def test_bench_json_keys(capsys):
 
 
 def test_bench_loop_json_has_the_step_breakdown(capsys):
-    """One real lockstep pair over UDP loopback: steps/s and where a step goes."""
-    assert simbridge_main(["bench-loop", "--json", "--seeds", "1"]) == 0
+    """One real lockstep pair over UDP loopback: steps/s and where a step goes; with
+    ``--baseline-k`` a second pair runs model K on the same seed, for the ratio to K's step."""
+    assert simbridge_main(["bench-loop", "--json", "--seeds", "1", "--baseline-k"]) == 0
     out = json.loads(capsys.readouterr().out)
+    k = out["baseline_k"]
+    assert k["steps"] == k["runs"][0]["steps"] > 0 and k["runs"][0]["seed"] == 0
+    assert k["runs"][0]["update_wait_s_total"] == 0.0  # K runs no identification
+    assert out["step_over_k_step"] == pytest.approx(out["step_us"] / k["step_us"])
+    assert out["step_over_pilot_p50"] == pytest.approx(
+        out["step_us"] / out["pilot_step_us_p50_median"]
+    )
     assert out["episodes"] == 1 and out["steps"] == out["runs"][0]["steps"] > 0
     assert out["deadline_misses"] == 0 and out["executor"] == "thread"
     assert out["step_us"] == pytest.approx(1e6 / out["steps_per_s"])
@@ -36,3 +45,21 @@ def test_bench_loop_json_has_the_step_breakdown(capsys):
     assert out["pilot_step_us_p50_median"] < out["answer_latency_us_p50_median"]
     assert out["solve_bound_steps_per_s"] == 1e6 / out["mpc_solve_us_p50_median"]
     assert out["update_wait_us_per_step"] >= 0.0
+
+
+def test_bench_loop_baseline_k_config_errors_name_the_file(tmp_path):
+    from simbridge.errors import SimbridgeError
+    from simbridge.vehicle.cli import _k_config
+
+    with pytest.raises(SimbridgeError, match="missing.yaml: cannot read it"):
+        _k_config(str(tmp_path / "missing.yaml"), tmp_path)
+    listed = tmp_path / "list.yaml"
+    listed.write_text("- model\n- TFDE\n")
+    with pytest.raises(SimbridgeError, match="list.yaml: expected a mapping, got list"):
+        _k_config(str(listed), tmp_path)
+    own = tmp_path / "own.yaml"
+    own.write_text("model: TFDE\nmpc: {horizon: 12}\n")
+    import yaml
+
+    data = yaml.safe_load(Path(_k_config(str(own), tmp_path)).read_text())
+    assert data == {"model": "K", "mpc": {"horizon": 12}}

@@ -545,37 +545,75 @@ def _add_bench(sub: Any) -> None:
         "ArduSub's inner controllers, which cost the vehicle about 0.7-1 ms of Python a step; "
         "docs/performance.md)",
     )
+    p.add_argument(
+        "--baseline-k",
+        action="store_true",
+        help="also run model K (the same config otherwise, no identification) on the same "
+        "seeds, interleaved, and print the step against K's measured in the same run",
+    )
     p.add_argument("--json", action="store_true")
 
 
+def _bench_row(args: argparse.Namespace, seed: int, workdir: Path, config: str | None) -> dict:
+    res = run_pair(
+        scenario=args.scenario,
+        seed=seed,
+        workdir=workdir,
+        log_dir=args.log_dir,
+        config=config,
+        extra_companion=["--executor", args.executor] if args.executor else None,
+        extra_vehicle=["--autopilot", args.autopilot],
+    )
+    v, c = res["vehicle"], res["companion"]
+    return {
+        "seed": seed,
+        "steps": v["steps"],
+        "reached": v["reached"],
+        "steps_per_s": v["steps_per_s"],
+        "latency_us": c["latency_us"],
+        "mpc_solve_us": c["mpc_solve_us"],
+        "pilot_step_us": c["pilot_step_us"],
+        "deadline_misses": c["deadline_misses"],
+        "answer_latency_us": v["answer_latency_us"],
+        "update_wait_s_total": c["update_wait_s_total"],
+    }
+
+
+def _k_config(config: str | None, tmp: Path) -> str:
+    """A copy of the companion config ``config`` (None: the built-in one) with ``model: K``."""
+    import yaml
+
+    data: dict[str, Any] = {}
+    if config is not None:
+        try:
+            data = yaml.safe_load(Path(config).read_text(encoding="utf-8")) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            what = f"--config {config}: cannot read it for --baseline-k: {exc}"
+            raise SimbridgeError(what) from None
+        if not isinstance(data, dict):
+            kind = type(data).__name__
+            raise SimbridgeError(f"--config {config}: expected a mapping, got {kind}")
+    data["model"] = "K"
+    path = tmp / "baseline-k.yaml"
+    path.write_text(yaml.safe_dump(data), encoding="utf-8")
+    return str(path)
+
+
+def _step_us(rows: list[dict[str, Any]]) -> float | None:
+    steps = sum(r["steps"] for r in rows)
+    wall = sum(r["steps"] / r["steps_per_s"] for r in rows if r["steps_per_s"])
+    return 1e6 * wall / steps if steps and wall else None
+
+
 def _bench(args: argparse.Namespace) -> int:
-    rows = []
+    rows: list[dict[str, Any]] = []
+    k_rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="simbridge-bench-") as tmp:
+        k_config = _k_config(args.config, Path(tmp)) if args.baseline_k else None
         for seed in range(args.seeds):
-            res = run_pair(
-                scenario=args.scenario,
-                seed=seed,
-                workdir=Path(tmp) / str(seed),
-                log_dir=args.log_dir,
-                config=args.config,
-                extra_companion=["--executor", args.executor] if args.executor else None,
-                extra_vehicle=["--autopilot", args.autopilot],
-            )
-            v, c = res["vehicle"], res["companion"]
-            rows.append(
-                {
-                    "seed": seed,
-                    "steps": v["steps"],
-                    "reached": v["reached"],
-                    "steps_per_s": v["steps_per_s"],
-                    "latency_us": c["latency_us"],
-                    "mpc_solve_us": c["mpc_solve_us"],
-                    "pilot_step_us": c["pilot_step_us"],
-                    "deadline_misses": c["deadline_misses"],
-                    "answer_latency_us": v["answer_latency_us"],
-                    "update_wait_s_total": c["update_wait_s_total"],
-                }
-            )
+            rows.append(_bench_row(args, seed, Path(tmp) / str(seed), args.config))
+            if k_config is not None:
+                k_rows.append(_bench_row(args, seed, Path(tmp) / f"k{seed}", k_config))
     steps = sum(r["steps"] for r in rows)
     wall = sum(r["steps"] / r["steps_per_s"] for r in rows if r["steps_per_s"])
     mpc_p50 = _median_of(rows, "mpc_solve_us")
@@ -600,6 +638,22 @@ def _bench(args: argparse.Namespace) -> int:
         "solve_bound_steps_per_s": 1e6 / mpc_p50 if mpc_p50 else None,
         "runs": rows,
     }
+    pilot_p50 = result["pilot_step_us_p50_median"]
+    result["step_over_pilot_p50"] = (
+        result["step_us"] / pilot_p50 if result["step_us"] and pilot_p50 else None
+    )
+    if k_rows:
+        k_step, k_pilot = _step_us(k_rows), _median_of(k_rows, "pilot_step_us")
+        result["baseline_k"] = {
+            "steps": sum(r["steps"] for r in k_rows),
+            "step_us": k_step,
+            "pilot_step_us_p50_median": k_pilot,
+            "step_over_pilot_p50": k_step / k_pilot if k_step and k_pilot else None,
+            "runs": k_rows,
+        }
+        result["step_over_k_step"] = (
+            result["step_us"] / k_step if result["step_us"] and k_step else None
+        )
     if args.json:
         print(json.dumps(result))
     else:
@@ -625,7 +679,16 @@ def _bench(args: argparse.Namespace) -> int:
                 f"{_us(result['pilot_step_us_p50_median'])} (p50), of which the MPC solve "
                 f"{_us(result['mpc_solve_us_p50_median'])} (p50: alone it allows at most "
                 f"{'-' if bound is None else f'{bound:.0f}'} steps/s); waits for due updates "
-                f"{_us(result['update_wait_us_per_step'])} a step"
+                f"{_us(result['update_wait_us_per_step'])} a step; the step over Pilot.step's "
+                f"p50: {result['step_over_pilot_p50']:.2f}"
+            )
+        k = result.get("baseline_k")
+        if k and k["step_us"]:
+            print(
+                f"model K on the same seeds, interleaved: a step {_us(k['step_us'])}, Pilot.step "
+                f"{_us(k['pilot_step_us_p50_median'])} (p50), the step over it "
+                f"{k['step_over_pilot_p50']:.2f}; this config's step over K's "
+                f"{result['step_over_k_step']:.2f}"
             )
     return 0
 
