@@ -196,7 +196,7 @@ class ArduSubVehicle(Vehicle):
             self._out.append(self.mission.current_message(auto=True))
             self._start_item(self.mission.current)
         if self.settings.lockstep and self.started and mode in _SELF_FLOWN:
-            self._next_step_s = now + self.dt_s  # the vehicle flies itself: time runs
+            self._next_step_s = now + self._tick_s  # the vehicle flies itself: time runs
         elif self.settings.lockstep:
             self._next_step_s = math.inf
         return True
@@ -277,9 +277,16 @@ class ArduSubVehicle(Vehicle):
         if self.profile.takes_setpoints() and self._latest_t_ms != self.t_ms:
             self.missing_setpoints += 1
         self._advance(now, None)
-        self._next_step_s += self.dt_s
-        if now - self._next_step_s > self.dt_s:
-            self._next_step_s = now + self.dt_s
+        period = self._tick_s
+        self._next_step_s += period
+        if now - self._next_step_s > period:
+            self._next_step_s = now + period
+
+    @property
+    def _tick_s(self) -> float:
+        """Wall seconds between the steps this vehicle times itself: dt in real time, and in
+        lockstep's self-flown modes dt / ``settings.speedup``."""
+        return self.dt_s / self.settings.speedup if self.settings.lockstep else self.dt_s
 
     def _timers(self, now: float) -> None:
         super()._timers(now)

@@ -140,9 +140,14 @@ class VehicleSettings:
     actuator_limit_m_s2: float = ACTUATOR_LIMIT_M_S2
     max_accel_setpoint_m_s2: float = 20.0  # beyond: rejected; up to it: saturated
     max_velocity_setpoint_m_s: float = 10.0
+    #: lockstep, in the modes the vehicle flies itself (ArduSub's AUTO and POSHOLD), where no
+    #: setpoint paces it: a step every dt / speedup of wall time (1: real time; ArduPilot's
+    #: SITL ``--speedup``, for those modes only; vehicle time, ``time_boot_ms``, is unchanged)
+    speedup: float = 1.0
 
     def __post_init__(self) -> None:
         for name in (
+            "speedup",
             "setpoint_timeout_s",
             "heartbeat_timeout_s",
             "heartbeat_period_s",

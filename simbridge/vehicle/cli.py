@@ -98,6 +98,13 @@ def _add_run(sub: Any) -> None:
         help="s to keep answering after the episode ends (default 0.3)",
     )
     p.add_argument(
+        "--speedup",
+        type=float,
+        default=1.0,
+        help="lockstep: in the modes the vehicle flies itself (AUTO, POSHOLD), where no "
+        "setpoint paces it, run SPEEDUP times faster than the wall clock (default 1)",
+    )
+    p.add_argument(
         "--until",
         choices=["reached", "mission", "never"],
         default="reached",
@@ -192,6 +199,7 @@ def _run(args: argparse.Namespace) -> int:
         heartbeat_timeout_s=args.heartbeat_timeout,
         gcs_system_id=args.gcs_sysid,
         linger_s=args.linger,
+        speedup=args.speedup,
     )
     endpoints = [parse_endpoint(o) for o in (args.out or ["udpout:127.0.0.1:14550"])]
     if any(e.kind != "udpout" for e in endpoints):

@@ -131,6 +131,12 @@ def _mission(gcs: PymavlinkGcs):
     ]
 
 
+#: AUTO's legs (and the last item's hold) are timed by the vehicle itself, in real time even in
+#: lockstep; --speedup runs them this many times faster (time_boot_ms, which the speeds and
+#: the loiter's 2 s below are measured in, is vehicle time and unchanged)
+SPEEDUP = 5
+
+
 def _vehicle(procs: Procs, companion_port: int, gcs_port: int, tmp: Path, *extra: str):
     return procs.start(
         "vehicle",
@@ -149,8 +155,9 @@ def _start_pair(procs: Procs, gcs_port: int, tmp: Path, max_steps: int):
         "--summary-json", str(tmp / "companion.json"),
     )  # fmt: skip
     vehicle = _vehicle(
-        procs, companion_port, gcs_port, tmp, "--until", "mission", "--max-steps", str(max_steps)
-    )
+        procs, companion_port, gcs_port, tmp, "--until", "mission", "--max-steps", str(max_steps),
+        "--speedup", str(SPEEDUP),
+    )  # fmt: skip
     return comp, vehicle
 
 

@@ -28,6 +28,7 @@ from companion.mavlink.messages import (
 )
 from companion.mavlink.transport import MemoryTransport
 from companion.runner import LinkSettings, Runner, RunnerState, SetpointMode, exploration_rng
+from simbridge.errors import SimbridgeError
 from simbridge.sim.scenario import episode_streams, load_scenario, parse_scenario
 from simbridge.vehicle.autopilot import MODE_GUIDED, EpisodeStepper, Vehicle, VehicleSettings
 
@@ -669,3 +670,28 @@ def test_the_companion_says_so_when_positions_stop_while_it_is_in_control():
     loop.vehicle._step_every[MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED] = 1
     assert loop.run(3.0, until=lambda: r.steps >= steps + 5)
     assert r.not_following == 1  # counted once per silence
+
+
+@pytest.mark.parametrize("lockstep, speedup, expected_s", [(True, 5.0, 0.02), (True, 1.0, 0.1),
+                                                           (False, 5.0, 0.1)])  # fmt: skip
+def test_speedup_shortens_the_self_flown_lockstep_tick_only(lockstep, speedup, expected_s):
+    """``simbridge run --speedup``: in lockstep the modes ArduSub flies itself step every
+    dt / speedup of wall time; real time keeps dt (its failsafes are wall-clock)."""
+    from simbridge.sim.profiles import ArduSubProfile
+    from simbridge.vehicle.ardusub import ArduSubVehicle
+
+    sc = scenario(max_steps=100)
+    vehicle = ArduSubVehicle(
+        MavlinkLink(MemoryTransport("vehicle"), 1, 1, clock=FakeClock()),
+        EpisodeStepper(sc, noise_rng=episode_streams(0).noise),
+        profile=ArduSubProfile(sc.dt_s, accel_limit_m_s2=2.0),
+        settings=VehicleSettings(lockstep=lockstep, speedup=speedup),
+        clock=FakeClock(),
+    )
+    assert vehicle._tick_s == pytest.approx(expected_s)
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, math.inf, math.nan])
+def test_speedup_must_be_a_positive_number(bad):
+    with pytest.raises(SimbridgeError, match="speedup: expected a positive number"):
+        VehicleSettings(speedup=bad)
