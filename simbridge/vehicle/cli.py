@@ -623,7 +623,7 @@ def _bench(args: argparse.Namespace) -> int:
             if k_config is not None:
                 k_rows.append(_bench_row(args, seed, Path(tmp) / f"k{seed}", k_config))
     steps = sum(r["steps"] for r in rows)
-    wall = sum(r["steps"] / r["steps_per_s"] for r in rows if r["steps_per_s"])
+    step_us = _step_us(rows)
     mpc_p50 = _median_of(rows, "mpc_solve_us")
     result = {
         "scenario": args.scenario,
@@ -631,12 +631,12 @@ def _bench(args: argparse.Namespace) -> int:
         "autopilot": args.autopilot,
         "episodes": len(rows),
         "steps": steps,
-        "steps_per_s": steps / wall if wall else None,
+        "steps_per_s": 1e6 / step_us if step_us else None,
         "latency_p50_us_median": float(np.median([r["latency_us"]["p50"] for r in rows])),
         "latency_p99_us_worst": float(max(r["latency_us"]["p99"] for r in rows)),
         "deadline_misses": sum(r["deadline_misses"] for r in rows),
         # where a step goes: the vehicle's wait for the answer, the companion's parts of it
-        "step_us": 1e6 * wall / steps if steps else None,
+        "step_us": step_us,
         "answer_latency_us_p50_median": _median_of(rows, "answer_latency_us"),
         "pilot_step_us_p50_median": _median_of(rows, "pilot_step_us"),
         "mpc_solve_us_p50_median": mpc_p50,
