@@ -70,8 +70,10 @@ def proc_sample(pid: int | None) -> tuple[float, float] | None:
     return rss_kb / 1024.0, cpu
 
 
-def thread_cpu(pid: int | None) -> dict[int, float]:
-    """CPU seconds (``utime + stime``) of each thread of ``pid``, by thread id."""
+def thread_cpu(pid: int | None, names: dict[int, str] | None = None) -> dict[int, float]:
+    """CPU seconds (``utime + stime``) of each thread of ``pid``, by thread id; ``names``, if
+    given, gets each thread's OS name (``comm``: the companion names its threads,
+    ``companion.osthread``)."""
     out: dict[int, float] = {}
     if pid is None:
         return out
@@ -81,11 +83,15 @@ def thread_cpu(pid: int | None) -> dict[int, float]:
         return out
     for task in tasks:
         try:
-            with open(f"/proc/{pid}/task/{task}/stat", encoding="ascii") as f:
-                fields = f.read().rsplit(")", 1)[1].split()
+            with open(f"/proc/{pid}/task/{task}/stat", encoding="utf-8", errors="replace") as f:
+                text = f.read()
         except (FileNotFoundError, ProcessLookupError, PermissionError):
             continue
+        head, tail = text.rsplit(")", 1)
+        fields = tail.split()
         out[int(task)] = (int(fields[11]) + int(fields[12])) / _TICK
+        if names is not None:
+            names[int(task)] = head.split("(", 1)[1]
     return out
 
 
@@ -130,6 +136,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         *vlog, "--summary-json", str(vjson),
     ]  # fmt: skip
     samples: list[dict[str, Any]] = []
+    thread_names: dict[int, str] = {}  # tid -> the OS name (companion.osthread)
     t_first: float | None = None
     setpoints = 0
     with open(work / "companion.log", "wb") as cout, open(work / "vehicle.log", "wb") as vout:
@@ -159,7 +166,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     pids["companion_writer"] = _writer(comp.pid)
                     pids["vehicle_writer"] = _writer(veh.pid)
                     samples.append(
-                        {"t": now, "threads": thread_cpu(comp.pid)}
+                        {"t": now, "threads": thread_cpu(comp.pid, thread_names)}
                         | {k: proc_sample(pids.get(k)) for k in PROCESSES}
                     )
                     next_sample = now + args.sample_s
@@ -205,15 +212,17 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         out["rss_mb"][k] = {"median": statistics.median(rss), "max": max(rss)}
         out["cpu_percent"][k] = 100.0 * (got[-1][1] - got[0][1]) / (t_of[-1] - t_of[0])
 
-    # each companion thread's share over the window (thread ids: the main thread's is the
-    # companion's pid; `py-spy dump --pid PID` names the others)
+    # each companion thread's share over the window, by its OS name (the main thread: "main";
+    # a name twice, or none: with its thread id)
     out["companion_threads_cpu_percent"] = {}
     if len(steady) >= 2:
         first, last = steady[0], steady[-1]
         span = last["t"] - first["t"]
         for tid, cpu_s in sorted(last["threads"].items()):  # a thread started since: from 0
             if span > 0:
-                name = "main" if tid == comp.pid else str(tid)
+                name = "main" if tid == comp.pid else thread_names.get(tid) or str(tid)
+                if name in out["companion_threads_cpu_percent"]:
+                    name = f"{name} {tid}"
                 share = 100.0 * (cpu_s - first["threads"].get(tid, 0.0)) / span
                 out["companion_threads_cpu_percent"][name] = share
 
@@ -269,7 +278,7 @@ def format_result(r: dict[str, Any]) -> str:
         lines.append(
             "  companion threads : "
             + ", ".join(f"{k} {v:.2f} %" for k, v in threads.items())
-            + " (CPU of one core; thread ids: 'py-spy dump --pid' names them)"
+            + " (CPU of one core, by thread)"
         )
     if "companion" in r:
         lines.append(f"  companion summary : {json.dumps(r['companion'])}")

@@ -64,6 +64,7 @@ from typing import Any
 
 from companion.errors import RecorderError
 from companion.log.engine import Engine, describe_error, write_frame
+from companion.osthread import name_os_thread
 
 __all__ = [
     "McapJsonLog",
@@ -428,6 +429,7 @@ class McapJsonLog:
         record, and the converter runs with its code and data in the caches (about half the
         CPU a record, measured at 10 Hz: docs/performance.md).  What a crash can lose is
         unchanged: the items of the chunk not yet flushed, about the last second."""
+        name_os_thread(threading.current_thread().name)
         engine = self._engine
         assert engine is not None
         try:
@@ -517,6 +519,7 @@ class McapJsonLog:
 
     def _read_status(self) -> None:
         """The child's ``written N`` / ``failed ...`` lines; EOF before ``stop`` means it died."""
+        name_os_thread(threading.current_thread().name)
         child = self._child
         assert child is not None and child.stdout is not None
         try:
@@ -537,6 +540,7 @@ class McapJsonLog:
             self._on_failure(self._child_death())
 
     def _run_feeder(self) -> None:
+        name_os_thread(threading.current_thread().name)
         child = self._child
         assert child is not None and child.stdin is not None
         fd = child.stdin.fileno()

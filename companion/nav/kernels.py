@@ -34,6 +34,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from companion.osthread import name_os_thread
+
 __all__ = ["KernelGate", "compile_in_child", "COMPILE_CHILD_CODE"]
 
 #: What the compiling child runs: the same warm-up the parent then loads from the cache.
@@ -199,6 +201,7 @@ class KernelGate:
         }
 
     def _prepare(self) -> None:
+        name_os_thread("kernel-compile")
         try:
             if self.cold is None:
                 try:

@@ -62,6 +62,7 @@ from companion.nav.identification import LeastSquaresResult, least_squares_ab
 from companion.nav.joint import joint_fit
 from companion.nav.model import DisturbanceKind, disturbance_state, field_accel, paper_matrices
 from companion.nav.trajectory import TrajectoryEstimate, fit_trajectory
+from companion.osthread import name_os_thread
 
 __all__ = [
     "IdentificationSnapshot",
@@ -496,7 +497,12 @@ class ThreadExecutor:
     def __init__(self, *, wait: bool, identify_fn: IdentifyFn = identify) -> None:
         self.wait = wait
         self.identify_fn = identify_fn
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="identification")
+        self._pool = ThreadPoolExecutor(
+            max_workers=1,
+            thread_name_prefix="identification",
+            initializer=name_os_thread,
+            initargs=("identification",),
+        )
         # Start the worker now: a pool starts its thread at the first submit, and the caller
         # then waits for the new thread to come up while it holds the GIL in the update's
         # Python (3.5-5.4 ms of the first update's control step in lockstep, bench-loop logs)
@@ -568,7 +574,12 @@ class ProcessExecutor:
         self._proc: Any = None
         self._sent_config: PilotConfig | None = None
         self._closed = False
-        self._receiver = ThreadPoolExecutor(max_workers=1, thread_name_prefix="identification")
+        self._receiver = ThreadPoolExecutor(
+            max_workers=1,
+            thread_name_prefix="identification",
+            initializer=name_os_thread,
+            initargs=("ident-receiver",),
+        )
         self._start()
 
     def _start(self) -> None:
