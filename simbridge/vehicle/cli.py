@@ -176,6 +176,11 @@ def _run(args: argparse.Namespace) -> int:
     from simbridge.vehicle.autopilot import EpisodeStepper, Vehicle, VehicleSettings
     from simbridge.vehicle.mission import MissionStore
 
+    if args.speedup != 1.0 and not args.lockstep:
+        raise SimbridgeError(
+            f"--speedup {args.speedup:g}: only with --lockstep (in real time the vehicle's "
+            "failsafes and the companion run on the wall clock)"
+        )
     spec = load_scenario(args.scenario)
     noise = observation_noise(spec, args.observation)
     streams = episode_streams(args.seed)

@@ -695,3 +695,10 @@ def test_speedup_shortens_the_self_flown_lockstep_tick_only(lockstep, speedup, e
 def test_speedup_must_be_a_positive_number(bad):
     with pytest.raises(SimbridgeError, match="speedup: expected a positive number"):
         VehicleSettings(speedup=bad)
+
+
+def test_speedup_without_lockstep_is_refused_before_anything_starts(capsys):
+    from simbridge.cli import main as simbridge_main
+
+    assert simbridge_main(["run", "--speedup", "3", "--no-log"]) != 0
+    assert "--speedup 3: only with --lockstep" in capsys.readouterr().err
