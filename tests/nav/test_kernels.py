@@ -72,7 +72,9 @@ def test_a_failed_child_compile_falls_back_to_compiling_in_process():
     assert gate.wait(10.0)
     assert calls == ["load"]
     assert "no compiler here" in (gate.status()["error"] or "")
-    assert said.lines[0][0] == "warning" and "in this process" in said.lines[0][1]
+    # the gate's thread says it; the waiting thread may say that it waits first (a race)
+    warnings = [text for level, text in said.lines if level == "warning"]
+    assert len(warnings) == 1 and "in this process" in warnings[0], said.lines
 
 
 def test_an_unneeded_gate_is_ready_at_once():
