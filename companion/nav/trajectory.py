@@ -408,6 +408,8 @@ class _Window:
         self.lengths_i64 = np.asarray(self.lengths, dtype=np.int64)
         self.offsets_i64 = np.asarray(self.offsets, dtype=np.int64)
         self.pos = np.vstack([obs[:, :2] for obs, _ in segments])
+        # the observed positions' extent (2,) each: every family's bounds and θ grid use it
+        self.pos_min, self.pos_max = self.pos.min(axis=0), self.pos.max(axis=0)
         self.live = np.ones(self.pos.shape[0], dtype=bool)
         self.live[np.cumsum(self.lengths) - 1] = False
         self.u_all = np.vstack([np.vstack([u, np.zeros((1, N_INPUT))]) for _, u in segments]).T
@@ -465,6 +467,7 @@ class _Problem:
         self._lengths = win.lengths_i64
         self._offsets = win.offsets_i64
         self._pos = win.pos
+        self._pos_min, self._pos_max = win.pos_min, win.pos_max
         self._live = win.live
         u_all = win.u_all
         w = np.zeros((n_b + n_field, 2, self._pos.shape[0]))
@@ -619,7 +622,7 @@ class _Problem:
         lo = [0.5] * self.n_a
         hi = [1.0] * self.n_a
         if self.n_theta:
-            pmin, pmax = self._pos.min(axis=0), self._pos.max(axis=0)
+            pmin, pmax = self._pos_min, self._pos_max
             d = opts.max_distance_m
             if self.kind is K.SWIRL:
                 lo += [pmin[0] - d, pmin[1] - d]
@@ -648,16 +651,19 @@ class _Problem:
 
     def grid(self) -> np.ndarray:
         """Candidate θ ``(G, 2)`` on a coarse grid around the window's positions."""
-        pmin, pmax = self._pos.min(axis=0) - 5.0, self._pos.max(axis=0) + 5.0
+        pmin, pmax = self._pos_min - 5.0, self._pos_max + 5.0
         if self.kind is K.SWIRL:
-            xs, ys = np.linspace(pmin[0], pmax[0], 9), np.linspace(pmin[1], pmax[1], 9)
-            gx, gy = np.meshgrid(xs, ys, indexing="ij")
-            return np.column_stack([gx.ravel(), gy.ravel()])
-        coord = 1 if self.kind is K.HCURRENT else 0
-        centres = np.linspace(pmin[coord], pmax[coord], 13)
-        widths = np.array([1.0, 2.5, 5.0, 10.0])
-        gc, gw = np.meshgrid(centres, widths, indexing="ij")
-        return np.column_stack([gc.ravel(), gw.ravel()])
+            first = np.linspace(pmin[0], pmax[0], 9)
+            second = np.linspace(pmin[1], pmax[1], 9)
+        else:
+            coord = 1 if self.kind is K.HCURRENT else 0
+            first = np.linspace(pmin[coord], pmax[coord], 13)
+            second = np.array([1.0, 2.5, 5.0, 10.0])
+        # every (first, second) pair, first-major (meshgrid's "ij" order), C-contiguous
+        out = np.empty((first.size * second.size, 2))
+        out[:, 0] = np.repeat(first, second.size)
+        out[:, 1] = np.tile(second, first.size)
+        return out
 
     def refine_grid(
         self,
