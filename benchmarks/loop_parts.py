@@ -47,7 +47,7 @@ from companion.mavlink.messages import (  # noqa: E402
 from companion.mavlink.transport import MemoryTransport  # noqa: E402
 from companion.nav.model import paper_matrices  # noqa: E402
 from companion.nav.mpc import MpcController  # noqa: E402
-from companion.runner import UNREAD_IDS  # noqa: E402
+from companion.runner import companion_link  # noqa: E402
 
 _BUILDS = (
     ("piqp_python_avx512", "avx512f"),
@@ -132,9 +132,7 @@ def codec(repeat: int) -> dict[str, float]:
     vehicle = MavlinkLink(vehicle_end, system_id=1, component_id=1)
     companion = MavlinkLink(companion_end, system_id=255, component_id=190)
     skipping_end, skipping_in = MemoryTransport.pair()
-    skipping = MavlinkLink(  # the companion's own link (companion.cli): unread ids undecoded
-        skipping_in, system_id=1, component_id=191, skip_ids=UNREAD_IDS, skip_unmodelled=True
-    )
+    skipping = companion_link(skipping_in)  # the companion's own: unread ids undecoded
     cov = (0.01,) + (0.0,) * 20
     step = [
         LocalPositionNed(100, 1.0, 2.0, 0.0, 0.1, 0.2, 0.0),

@@ -181,11 +181,17 @@ def _run(args: argparse.Namespace) -> int:
     # As early as the config allows: the kernels load (or compile) while the rest starts.
     kernels = _kernel_gate(config, args)
 
-    from companion.mavlink.link import MavlinkLink, load_signing_key
+    from companion.mavlink.link import load_signing_key
     from companion.mavlink.transport import SerialTransport, open_transport, parse_endpoint
     from companion.nav.pilot import Pilot
     from companion.nav.updates import make_executor
-    from companion.runner import UNREAD_IDS, LinkSettings, Runner, SetpointMode, exploration_rng
+    from companion.runner import (
+        LinkSettings,
+        Runner,
+        SetpointMode,
+        companion_link,
+        exploration_rng,
+    )
 
     settings = LinkSettings(
         heartbeat_period_s=args.heartbeat_period,
@@ -209,10 +215,7 @@ def _run(args: argparse.Namespace) -> int:
         endpoint = parse_endpoint(args.udp or "127.0.0.1:14550", default_kind="udpin")
         transport = open_transport([endpoint])
         where = str(endpoint)
-    link = MavlinkLink(
-        transport, system_id=1, component_id=191, signing_key=key, signing_link_id=1,
-        skip_ids=UNREAD_IDS, skip_unmodelled=True,
-    )  # fmt: skip
+    link = companion_link(transport, signing_key=key)
     executor = make_executor(args.executor, wait=args.lockstep)
     pilot = Pilot(
         config, rng=exploration_rng(args.seed), executor=executor, kernels=kernels

@@ -77,6 +77,7 @@ __all__ = [
     "TYPE_MASK_ACCEL",
     "TYPE_MASK_VELOCITY",
     "UNREAD_IDS",
+    "companion_link",
     "MODE_GUIDED",
     "MODE_MANUAL",
 ]
@@ -98,6 +99,18 @@ UNREAD_IDS = frozenset(
         MAV.MAVLINK_MSG_ID_SYS_STATUS,
     }
 )
+
+
+def companion_link(transport: Any, *, signing_key: bytes | None = None) -> MavlinkLink:
+    """The companion's link: system 1, component 191 (MAV_COMP_ID_ONBOARD_COMPUTER), signing
+    link id 1 when signed, and the frames of :data:`UNREAD_IDS` and of every unmodelled id
+    dropped undecoded."""
+    return MavlinkLink(
+        transport, system_id=1, component_id=191, signing_key=signing_key, signing_link_id=1,
+        skip_ids=UNREAD_IDS, skip_unmodelled=True,
+    )  # fmt: skip
+
+
 #: A refusal of these results ends the handshake at once (no point resending the command).
 _REFUSALS = (MAV.MAV_RESULT_DENIED, MAV.MAV_RESULT_FAILED, MAV.MAV_RESULT_UNSUPPORTED)
 

@@ -40,10 +40,12 @@ from typing import Any
 
 from companion.errors import ConfigError
 from companion.mavlink.messages import (
+    DIALECT_IDS,
     MAV,
     MODELLED_IDS,
     Message,
     decode,
+    frame_id,
     frame_id_and_end,
     pack_frame,
     unpack_frame,
@@ -216,8 +218,8 @@ class MavlinkLink:
                 raise ConfigError(f"{name}: expected 1..255, got {value}")
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ConfigError(f"signing key: expected 32 bytes, got {len(self.signing_key)}")
-        self._skip = frozenset(int(i) for i in self.skip_ids)
-        self._keep = MODELLED_IDS - self._skip if self.skip_unmodelled else None
+        unmodelled = DIALECT_IDS - MODELLED_IDS if self.skip_unmodelled else frozenset()
+        self._skipped = frozenset(int(i) for i in self.skip_ids) | unmodelled
         self._mav = _Mavlink2(None, srcSystem=self.system_id, srcComponent=self.component_id)
         self._mav.robust_parsing = True
         if self.signing_key is not None:
@@ -291,18 +293,14 @@ class MavlinkLink:
             except Exception:  # noqa: BLE001 - counted and logged: a bug must not stop the link
                 self._handler_error(m)
 
-    def _skipped(self, msg_id: int) -> bool:
-        return msg_id not in self._keep if self._keep is not None else msg_id in self._skip
-
     def _skippable(self, data: bytes, start: int) -> int:
         """The end of the frame at ``data[start:]`` if it is a well-formed unsigned MAVLink 2
-        frame of a skipped id (its CRC checked), else 0."""
-        if self._keep is None and not self._skip:
+        frame of a skipped id (its CRC checked), else 0.  The id is read from the header first:
+        a frame we keep has its CRC checked once, when it is unpacked."""
+        if not self._skipped or frame_id(data, start) not in self._skipped:
             return 0
         got = frame_id_and_end(data, start)
-        if got is None or not self._skipped(got[0]):
-            return 0
-        return got[1]
+        return 0 if got is None else got[1]
 
     def _handler_error(self, m: Any) -> None:
         c = self.counters
@@ -337,7 +335,7 @@ class MavlinkLink:
         if kind.startswith("UNKNOWN"):
             c.unknown_id += 1
             return
-        if (self._keep is not None or self._skip) and self._skipped(m.get_msgId()):
+        if m.get_msgId() in self._skipped:
             c.skipped += 1
             return
         header = m.get_header()

@@ -71,8 +71,10 @@ __all__ = [
     "encode",
     "pack_frame",
     "unpack_frame",
+    "frame_id",
     "frame_id_and_end",
     "MODELLED_IDS",
+    "DIALECT_IDS",
 ]
 
 #: ArduSub's custom modes (HEARTBEAT.custom_mode, DO_SET_MODE param2).
@@ -593,6 +595,8 @@ _DECODERS: dict[int, Callable[[Any], Message]] = {
 _ENCODERS: dict[type, _Codec] = {c.kind: c for c in _CODECS if c.kind is not None}
 #: The message ids :func:`decode` turns into one of our dataclasses (any other is :class:`Other`).
 MODELLED_IDS: frozenset[int] = frozenset(_DECODERS)
+#: Every message id of the dialect (the ids pymavlink's parser knows).
+DIALECT_IDS: frozenset[int] = frozenset(mavlink2.mavlink_map)
 
 
 def decode(m: Any) -> Message:
@@ -726,6 +730,14 @@ def pack_frame(mav: Any, msg: Message) -> bytes:
 
 
 _CODEC_WIRE: dict[type, _WireType | None] = {}
+
+
+def frame_id(data: bytes, start: int) -> int | None:
+    """The message id that the MAVLink 2 frame at ``data[start:]`` claims in its header,
+    nothing checked (None when fewer than a header's bytes are left)."""
+    if len(data) - start < 12:
+        return None
+    return data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
 
 
 def frame_id_and_end(data: bytes, start: int) -> tuple[int, int] | None:

@@ -141,8 +141,10 @@ class VehicleSettings:
     max_accel_setpoint_m_s2: float = 20.0  # beyond: rejected; up to it: saturated
     max_velocity_setpoint_m_s: float = 10.0
     #: lockstep, in the modes the vehicle flies itself (ArduSub's AUTO and POSHOLD), where no
-    #: setpoint paces it: a step every dt / speedup of wall time (1: real time; ArduPilot's
-    #: SITL ``--speedup``, for those modes only; vehicle time, ``time_boot_ms``, is unchanged)
+    #: setpoint paces it: a step every dt / speedup of wall time (1: real time).  ArduPilot's
+    #: SITL has the same option for all of its simulated time (``--speedup SPEEDUP``,
+    #: ``libraries/AP_HAL_SITL/SITL_cmdline.cpp``, handed to ``sitl_model->set_speedup``);
+    #: here it acts in those modes only, and vehicle time, ``time_boot_ms``, is unchanged
     speedup: float = 1.0
 
     def __post_init__(self) -> None:

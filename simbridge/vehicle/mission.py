@@ -220,8 +220,6 @@ class MissionStore:
             ran.append(i)
         return ran
 
-
-
     def current_message(self, *, auto: bool) -> MissionCurrent:
         total = self.total if self.items else 65535  # UINT16_MAX: no mission on the vehicle
         return MissionCurrent(self.current, total, int(self.state), 1 if auto else 0)
