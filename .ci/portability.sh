@@ -45,7 +45,7 @@ PY
     export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 PYTHONUNBUFFERED=1
     cd "$work/repo"
     python3 -m pip install -q -e '.[test]'
-    python3 -c 'import numpy; numpy.show_runtime()' 2>&1 | head -12
+    python3 -c 'import numpy; numpy.show_runtime()' 2>&1 | sed -n 1,12p
     python3 -c 'import piqp, sys; print("PIQP build:", [m for m in sys.modules if m.startswith("piqp.piqp_python")])'
     python3 -m pytest -p no:cacheprovider -q -rfE --durations=40
     ;;
@@ -74,7 +74,7 @@ aarch64)
         . /opt/portability-venv/bin/activate
         python3 -c "import platform, sys; print(platform.machine(), sys.version.split()[0])"
         python3 -m pip install -q -e ".[test]"
-        python3 -c "import numpy; numpy.show_runtime()" 2>&1 | head -12
+        python3 -c "import numpy; numpy.show_runtime()" 2>&1 | sed -n 1,12p
         companion warm-up
         python3 -m pytest -p no:cacheprovider -q -rfE --durations=40'
     ;;

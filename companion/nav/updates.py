@@ -63,6 +63,7 @@ from companion.nav.joint import joint_fit
 from companion.nav.model import DisturbanceKind, disturbance_state, field_accel, paper_matrices
 from companion.nav.trajectory import TrajectoryEstimate, fit_trajectory
 from companion.osthread import name_os_thread
+from companion.shutdown import exit_now
 
 __all__ = [
     "IdentificationSnapshot",
@@ -523,6 +524,17 @@ class ThreadExecutor:
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
+def _process_main(conn: Any, identify_fn: IdentifyFn) -> None:
+    """The child's entry point: the loop, then out without the interpreter's teardown
+    (:func:`companion.shutdown.exit_now`).  With numba loaded that teardown took 0.5-0.75 s
+    of the parent's ``shutdown`` on this 2-core machine at load 2.5, and more than its 2 s
+    grace (then SIGTERM) at nice 10 beside two other jobs; it frees nothing the operating
+    system does not free anyway."""
+    _process_worker(conn, identify_fn)
+    conn.close()
+    exit_now(0)
+
+
 def _process_worker(conn: Any, identify_fn: IdentifyFn) -> None:
     """The child's loop: (config or None, snapshot) in, UpdateOutcome out; None stops it.
     It first loads the compiled kernels and says so (``_READY``): a lockstep run that waited
@@ -585,7 +597,7 @@ class ProcessExecutor:
     def _start(self) -> None:
         parent, child = self._ctx.Pipe(duplex=True)
         proc = self._ctx.Process(
-            target=_process_worker,
+            target=_process_main,
             args=(child, self.identify_fn),
             name="companion-identification",
             daemon=True,
