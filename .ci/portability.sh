@@ -17,6 +17,7 @@
 #                                  Runs `companion warm-up` before the tests (emulated, the
 #                                  kernels' compile takes minutes).
 #
+# PYTEST_ARGS (default empty: the whole suite) is passed to pytest, e.g. a subset of the tests.
 # Output: the suite's summary line and its 40 slowest tests; exit status pytest's.
 set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
@@ -47,7 +48,8 @@ PY
     python3 -m pip install -q -e '.[test]'
     python3 -c 'import numpy; numpy.show_runtime()' 2>&1 | sed -n 1,12p
     python3 -c 'import piqp, sys; print("PIQP build:", [m for m in sys.modules if m.startswith("piqp.piqp_python")])'
-    python3 -m pytest -p no:cacheprovider -q -rfE --durations=40
+    # shellcheck disable=SC2086
+    python3 -m pytest -p no:cacheprovider -q -rfE --durations=40 ${PYTEST_ARGS:-}
     ;;
 aarch64)
     root="${ARM_ROOT:-/srv/arm64-bookworm}"
@@ -67,7 +69,9 @@ aarch64)
     mkdir -p "$root/work"
     git clone -q "$repo" "$root/work/repo"
     chroot "$root" /usr/bin/env -i PATH=/usr/bin:/bin HOME=/root QEMU_CPU=cortex-a72 \
-        OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 PYTHONUNBUFFERED=1 /bin/bash -euc '
+        PIP_CERT=/etc/ssl/certs/ca-certificates.crt \
+        OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 PYTHONUNBUFFERED=1 PYTEST_ARGS="${PYTEST_ARGS:-}" \
+        /bin/bash -euc '
         cd /work/repo
         rm -rf /opt/portability-venv
         python3 -m venv /opt/portability-venv
@@ -76,7 +80,7 @@ aarch64)
         python3 -m pip install -q -e ".[test]"
         python3 -c "import numpy; numpy.show_runtime()" 2>&1 | sed -n 1,12p
         companion warm-up
-        python3 -m pytest -p no:cacheprovider -q -rfE --durations=40'
+        python3 -m pytest -p no:cacheprovider -q -rfE --durations=40 $PYTEST_ARGS'
     ;;
 *)
     echo "usage: $0 x86-64-v2 | aarch64" >&2
