@@ -442,7 +442,10 @@ class _HelperRun:
             self.lines.append("<eof>")
             self._cond.notify_all()
 
-    def wait_for_step(self, step: int, timeout_s: float = 60.0) -> int:
+    def wait_for_step(self, step: int, timeout_s: float = 300.0) -> int:
+        """The helper's ``recorded N`` for some N >= ``step``.  ``timeout_s`` only bounds a
+        helper that never gets there: four start at once, and under qemu's emulated
+        Cortex-A72 (.ci/portability.sh aarch64) none had printed a line after 60 s."""
         with self._cond:
             ok = self._cond.wait_for(lambda: self.last >= step or "<eof>" in self.lines, timeout_s)
             if not ok or self.last < step:
