@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The README's test command on CPUs other than the one at hand, each from a fresh clone of HEAD
-# with a fresh virtualenv.  A maintainers' tool: .ci/run does not call it (the aarch64 run takes
-# hours under emulation).  The README's "Platforms" table quotes its runs.
+# with a fresh virtualenv.  A maintainers' tool: .ci/run does not call it (the aarch64 suite took
+# about an hour under emulation here).  The README's "Platforms" table quotes its runs.
 #
 #   .ci/portability.sh x86-64-v2   on an x86-64 machine: numpy, numba and PIQP held to
 #                                  x86-64-v2 (no AVX2, no FMA): NPY_DISABLE_CPU_FEATURES=X86_V3,

@@ -234,17 +234,21 @@ class KernelGate:
         finally:
             self.cold = bool(self.cold)
             self._checked.set()
-            if self.cold and self.error is None and self.say is not None:
-                # said before the gate opens, so that it comes before anything a waiting
-                # caller says once it is open ("handshake done: GUIDED and armed", ...)
-                self.say(
-                    "info",
-                    f"kernels compiled and loaded in {time.perf_counter() - self._t0:.1f} s; "
-                    "identification starts (the next run loads them from the cache)",
-                )
-            with self._lock:
-                now = time.perf_counter()
-                self.ready_after_s = now - self._t0
-                if self._hold_t0 is not None:
-                    self.waited_s += now - self._hold_t0
-                self._ready.set()
+            try:
+                if self.cold and self.error is None and self.say is not None:
+                    # said before the gate opens, so that it comes before anything a waiting
+                    # caller says once it is open ("handshake done: GUIDED and armed", ...)
+                    self.say(
+                        "info",
+                        f"kernels compiled and loaded in {time.perf_counter() - self._t0:.1f} "
+                        "s; identification starts (the next run loads them from the cache)",
+                    )
+            except OSError:  # a closed stdout: nothing can be said, the kernels are ready
+                pass
+            finally:  # the gate opens whatever saying so did
+                with self._lock:
+                    now = time.perf_counter()
+                    self.ready_after_s = now - self._t0
+                    if self._hold_t0 is not None:
+                        self.waited_s += now - self._hold_t0
+                    self._ready.set()

@@ -43,6 +43,26 @@ def test_a_cold_gate_compiles_then_loads_and_announces_once():
     assert any("kernels compiled and loaded" in text for _, text in said.lines)
 
 
+def test_the_ready_line_comes_before_the_gate_opens_and_a_failing_say_still_opens_it():
+    """The line is said before the gate opens (a waiting caller's own lines come after it);
+    a say that raises (a closed stdout) does not keep the gate shut."""
+    seen: list[bool] = []
+    gate: KernelGate | None = None
+
+    def say(level: str, text: str) -> None:
+        if "kernels compiled and loaded" in text:
+            assert gate is not None
+            seen.append(gate.ready())
+            raise BrokenPipeError("stdout closed")
+
+    gate = KernelGate(
+        check_fn=lambda: True, compile_fn=lambda: None, load_fn=lambda: None, say=say
+    )
+    gate.start()
+    assert gate.wait(10.0) and gate.ready()
+    assert seen == [False]
+
+
 def test_a_warm_gate_only_loads_and_says_nothing():
     calls: list[str] = []
     said = _Said()
