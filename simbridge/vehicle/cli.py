@@ -612,6 +612,15 @@ def _k_config(config: str | None, tmp: Path) -> str:
     return str(path)
 
 
+def _ratio(num: float | None, den: float | None) -> float | None:
+    """``num / den``, or None when either is missing or zero (a run with no steps)."""
+    return num / den if num and den else None
+
+
+def _fmt_ratio(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f}"
+
+
 def _step_us(rows: list[dict[str, Any]]) -> float | None:
     steps = sum(r["steps"] for r in rows)
     wall = sum(r["steps"] / r["steps_per_s"] for r in rows if r["steps_per_s"])
@@ -651,22 +660,17 @@ def _bench(args: argparse.Namespace) -> int:
         "solve_bound_steps_per_s": 1e6 / mpc_p50 if mpc_p50 else None,
         "runs": rows,
     }
-    pilot_p50 = result["pilot_step_us_p50_median"]
-    result["step_over_pilot_p50"] = (
-        result["step_us"] / pilot_p50 if result["step_us"] and pilot_p50 else None
-    )
+    result["step_over_pilot_p50"] = _ratio(step_us, result["pilot_step_us_p50_median"])
     if k_rows:
         k_step, k_pilot = _step_us(k_rows), _median_of(k_rows, "pilot_step_us")
         result["baseline_k"] = {
             "steps": sum(r["steps"] for r in k_rows),
             "step_us": k_step,
             "pilot_step_us_p50_median": k_pilot,
-            "step_over_pilot_p50": k_step / k_pilot if k_step and k_pilot else None,
+            "step_over_pilot_p50": _ratio(k_step, k_pilot),
             "runs": k_rows,
         }
-        result["step_over_k_step"] = (
-            result["step_us"] / k_step if result["step_us"] and k_step else None
-        )
+        result["step_over_k_step"] = _ratio(step_us, k_step)
     if args.json:
         print(json.dumps(result))
     else:
@@ -693,15 +697,15 @@ def _bench(args: argparse.Namespace) -> int:
                 f"{_us(result['mpc_solve_us_p50_median'])} (p50: alone it allows at most "
                 f"{'-' if bound is None else f'{bound:.0f}'} steps/s); waits for due updates "
                 f"{_us(result['update_wait_us_per_step'])} a step; the step over Pilot.step's "
-                f"p50: {result['step_over_pilot_p50']:.2f}"
+                f"p50: {_fmt_ratio(result['step_over_pilot_p50'])}"
             )
         k = result.get("baseline_k")
         if k and k["step_us"]:
             print(
                 f"model K on the same seeds, interleaved: a step {_us(k['step_us'])}, Pilot.step "
                 f"{_us(k['pilot_step_us_p50_median'])} (p50), the step over it "
-                f"{k['step_over_pilot_p50']:.2f}; this config's step over K's "
-                f"{result['step_over_k_step']:.2f}"
+                f"{_fmt_ratio(k['step_over_pilot_p50'])}; this config's step over K's "
+                f"{_fmt_ratio(result['step_over_k_step'])}"
             )
     return 0
 
