@@ -49,6 +49,7 @@ __all__ = [
     "levenberg_marquardt",
     "grid_gains",
     "refine_grid",
+    "ar_log_likelihood_at",
     "warm_up",
     "is_warm",
     "release_compiler_pages",
@@ -618,6 +619,78 @@ def refine_grid(
     return best_eta, best_rss, best_beta, best_it, iterations
 
 
+@numba.jit(**_JIT)
+def ar_log_likelihood_at(
+    residual: np.ndarray, lengths: np.ndarray, order: int, floor2: float
+) -> float:
+    """:func:`companion.nav.trajectory.ar_log_likelihood` compiled: ``-Σ_blocks n_b
+    log(max(σ̂_b², floor2))`` of the residual ``(Σ 4 L_j,)`` in the fit's row layout, the
+    AR(``order``) coefficients of each block (0: positions, 1: velocities) by least squares
+    on the lagged values of every run longer than ``order``.  The regression is solved by
+    Gram-Schmidt with one re-orthogonalisation, as :func:`project_qr`; a lag column whose
+    orthogonal part is at most ``eps·n`` of its norm is dropped (numpy's ``lstsq`` cut-off,
+    ``rcond=None``, on R's diagonal instead of the singular values)."""
+    total = 0.0
+    for kind in range(2):
+        n = 0
+        for j in range(lengths.shape[0]):
+            if lengths[j] > order:
+                n += 2 * (lengths[j] - order)
+        if n == 0:
+            continue
+        y = np.empty(n)
+        xt = np.empty((order, n))
+        i = 0
+        offset = 0
+        for j in range(lengths.shape[0]):
+            m = lengths[j]
+            if m > order:
+                for block in range(2 * kind, 2 * kind + 2):
+                    start = offset + block * m
+                    for t in range(start + order, start + m):
+                        y[i] = residual[t]
+                        for lag in range(order):
+                            xt[lag, i] = residual[t - 1 - lag]
+                        i += 1
+            offset += 4 * m
+        cut = 2.220446049250313e-16 * max(n, order)
+        q = np.zeros((order, n))
+        kept = 0
+        for c in range(order):
+            v = q[kept]
+            norm0 = 0.0
+            for k in range(n):
+                v[k] = xt[c, k]
+                norm0 += v[k] * v[k]
+            for _pass in range(2):
+                for p in range(kept):
+                    h = 0.0
+                    for k in range(n):
+                        h += q[p, k] * v[k]
+                    for k in range(n):
+                        v[k] -= h * q[p, k]
+            norm2 = 0.0
+            for k in range(n):
+                norm2 += v[k] * v[k]
+            if not (norm2 > 0.0 and norm2 > cut * cut * norm0):
+                continue  # dependent (or zero): not a column of the fit
+            norm = math.sqrt(norm2)
+            for k in range(n):
+                v[k] /= norm
+            kept += 1
+        for p in range(kept):
+            h = 0.0
+            for k in range(n):
+                h += q[p, k] * y[k]
+            for k in range(n):
+                y[k] -= h * q[p, k]
+        ss = 0.0
+        for k in range(n):
+            ss += y[k] * y[k]
+        total -= n * math.log(max(ss / n, floor2))
+    return total
+
+
 _warm = False
 
 #: What a cold cache costs, for the companion's one line: measured with ``companion warm-up``
@@ -758,6 +831,7 @@ def warm_up() -> float:
         eta, 1, _SWIRL, 0.1, lengths, offsets, inputs, pos, 1, y, 1e-10
     )
     jacobian_at(eta, beta, ct, qt, 1, _SWIRL, 0.1, lengths, offsets, pos, 1)
+    ar_log_likelihood_at(y, lengths, 2, 1e-12)
     for n_a in (1, 2):
         eta = np.array([0.9] * n_a + [0.5, 0.5])
         levenberg_marquardt(

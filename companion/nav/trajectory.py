@@ -63,7 +63,6 @@ matrix; split up, a change of that layout would have to be made in several files
 from __future__ import annotations
 
 import enum
-import functools
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -1088,38 +1087,13 @@ def ar_log_likelihood(
     field that bends along it with hundreds of independent observations.  An AR(2) per block
     can represent that wander (a position residual integrates a velocity residual), so a field
     wins only by what the innovations, not the raw residual, lose."""
-    r = np.asarray(residual, dtype=float)
-    total = 0.0
-    for target, lagged in _ar_rows(tuple(int(n) for n in lengths), order):
-        y = r[target]
-        if order:
-            x = r[lagged]
-            y = y - x @ np.linalg.lstsq(x, y, rcond=None)[0]
-        total -= y.size * math.log(max(float(y @ y) / y.size, floor_m**2))
-    return total
-
-
-@functools.lru_cache(maxsize=64)
-def _ar_rows(lengths: tuple[int, ...], order: int) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
-    """For :func:`ar_log_likelihood`: per block kind (positions, velocities) that has a run
-    longer than ``order``, the residual's row indices of the targets ``(n,)`` and of their
-    lags ``1..order`` ``(n, order)`` (every run of every segment, conditional on its first
-    ``order`` values).  Cached per layout: the arrays are shared, read only."""
-    rows: dict[int, list[np.ndarray]] = {0: [], 1: []}
-    offset = 0
-    for n in lengths:
-        if n > order:
-            for block in range(4):
-                start = offset + block * n
-                rows[0 if block < 2 else 1].append(np.arange(start + order, start + n))
-        offset += 4 * n
-    out = []
-    for kind in (0, 1):
-        if rows[kind]:
-            target = np.concatenate(rows[kind])
-            lags = target[:, None] - np.arange(1, order + 1)[None, :]
-            out.append((target, lags))
-    return tuple(out)
+    r = np.ascontiguousarray(residual, dtype=float)
+    n_rows = np.asarray(lengths, dtype=np.int64)
+    if r.shape != (4 * int(n_rows.sum()),):
+        raise ValueError(f"ar_log_likelihood: residual {r.shape} does not fit lengths {lengths}")
+    # compiled (companion.nav.filters): in numpy its gathers and two lstsq calls held the GIL
+    # for some 30 % of an update's Python time (docs/performance.md, session 14)
+    return float(filters.ar_log_likelihood_at(r, n_rows, int(order), float(floor_m) ** 2))
 
 
 def select_family(fits: list[TrajectoryFit], opts: TrajectoryOptions) -> TrajectoryFit:

@@ -203,3 +203,57 @@ def test_refine_grid_equals_ranking_and_refining_candidate_by_candidate(warm_sta
     np.testing.assert_array_equal(beta, ref[2])
     assert best_it == ref[3] and total >= best_it > 0
     np.testing.assert_allclose(eta[1:], [1.0, -2.0], atol=0.3)
+
+
+def _ar_reference(residual: np.ndarray, lengths: list[int], order: int, floor2: float) -> float:
+    """The numpy original of ``ar_log_likelihood_at`` (gathers and ``lstsq``, to 2026-12-21)."""
+    total = 0.0
+    for kind in (0, 1):
+        targets, offset = [], 0
+        for n in lengths:
+            if n > order:
+                for block in (2 * kind, 2 * kind + 1):
+                    targets.append(np.arange(offset + block * n + order, offset + (block + 1) * n))
+            offset += 4 * n
+        if not targets:
+            continue
+        target = np.concatenate(targets)
+        y = residual[target]
+        if order:
+            x = residual[target[:, None] - np.arange(1, order + 1)[None, :]]
+            y = y - x @ np.linalg.lstsq(x, y, rcond=None)[0]
+        total -= y.size * np.log(max(float(y @ y) / y.size, floor2))
+    return float(total)
+
+
+def _wander(n_rows: int, rng: np.random.Generator) -> np.ndarray:
+    e = rng.standard_normal(n_rows)
+    x = np.zeros(n_rows)
+    for t in range(2, n_rows):
+        x[t] = 1.9 * x[t - 1] - 0.92 * x[t - 2] + e[t]  # slow: its lags are nearly collinear
+    return x
+
+
+@pytest.mark.parametrize("order", [0, 1, 2, 3])
+@pytest.mark.parametrize("lengths", [(40,), (23, 17, 3), (2, 60), (1,)])
+def test_the_ar_likelihood_matches_lstsq(order, lengths):
+    """White and slowly wandering residuals, several segments (one too short for its runs)."""
+    rng = np.random.default_rng(11)
+    rows = 4 * sum(lengths)
+    for r in (rng.standard_normal(rows), 1e-3 * _wander(rows, rng)):
+        got = filters.ar_log_likelihood_at(r, np.asarray(lengths, dtype=np.int64), order, 1e-12)
+        want = _ar_reference(r, list(lengths), order, 1e-12)
+        # the same least squares by another factorisation: both within a few eps of the exact
+        # residual sum of squares, and the log takes its relative error; × n rows for the sum
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-9)
+
+
+def test_the_ar_likelihood_of_a_zero_or_constant_residual_is_the_floor():
+    """Every lag column zero (dropped, not divided by) or every target predicted exactly: the
+    innovation variance is the floor, as numpy's minimum-norm lstsq gives."""
+    lengths = np.array([10], dtype=np.int64)
+    n_fit = 2 * (10 - 2) * 2  # positions and velocities, two axes each
+    for r in (np.zeros(40), np.ones(40)):
+        got = filters.ar_log_likelihood_at(r, lengths, 2, 1e-12)
+        assert got == pytest.approx(-n_fit * np.log(1e-12), rel=1e-12)
+        assert _ar_reference(r, [10], 2, 1e-12) == pytest.approx(got, rel=1e-9)
