@@ -620,6 +620,22 @@ def refine_grid(
 
 
 @numba.jit(**_JIT)
+def _remove_projections(q: np.ndarray, kept: int, v: np.ndarray) -> float:
+    """``v`` less its projections on the orthonormal rows ``q[:kept]``, in place (one
+    Gram-Schmidt pass); returns ``|v|^2`` after."""
+    for p in range(kept):
+        h = 0.0
+        for k in range(v.shape[0]):
+            h += q[p, k] * v[k]
+        for k in range(v.shape[0]):
+            v[k] -= h * q[p, k]
+    norm2 = 0.0
+    for k in range(v.shape[0]):
+        norm2 += v[k] * v[k]
+    return norm2
+
+
+@numba.jit(**_JIT)
 def ar_log_likelihood_at(
     residual: np.ndarray, lengths: np.ndarray, order: int, floor2: float
 ) -> float:
@@ -658,35 +674,15 @@ def ar_log_likelihood_at(
         kept = 0
         for c in range(order):
             v = q[kept]
-            norm0 = 0.0
-            for k in range(n):
-                v[k] = xt[c, k]
-                norm0 += v[k] * v[k]
-            for _pass in range(2):
-                for p in range(kept):
-                    h = 0.0
-                    for k in range(n):
-                        h += q[p, k] * v[k]
-                    for k in range(n):
-                        v[k] -= h * q[p, k]
-            norm2 = 0.0
-            for k in range(n):
-                norm2 += v[k] * v[k]
+            v[:] = xt[c]
+            norm0 = _remove_projections(q, 0, v)  # nothing removed: |column|^2
+            _remove_projections(q, kept, v)
+            norm2 = _remove_projections(q, kept, v)  # twice is enough
             if not (norm2 > 0.0 and norm2 > cut * cut * norm0):
                 continue  # dependent (or zero): not a column of the fit
-            norm = math.sqrt(norm2)
-            for k in range(n):
-                v[k] /= norm
+            v /= math.sqrt(norm2)
             kept += 1
-        for p in range(kept):
-            h = 0.0
-            for k in range(n):
-                h += q[p, k] * y[k]
-            for k in range(n):
-                y[k] -= h * q[p, k]
-        ss = 0.0
-        for k in range(n):
-            ss += y[k] * y[k]
+        ss = _remove_projections(q, kept, y)
         total -= n * math.log(max(ss / n, floor2))
     return total
 
