@@ -36,6 +36,8 @@ from typing import Any
 
 import numpy as np
 
+from simbridge.argtypes import non_negative_float, positive_float, positive_int
+
 __all__ = ["HoldResult", "hold_run", "register"]
 
 FIELDS = ("none", "swirl", "hcurrent", "vcurrent", "constant")
@@ -357,7 +359,9 @@ def register(sub: Any, handlers: dict) -> None:
     p = sub.add_parser(
         "bench-hold", help="station keeping: RMS and max hold error per field, model, observation"
     )
-    p.add_argument("--seeds", type=int, default=3, help="runs per cell, seeds 0..N-1 (default 3)")
+    p.add_argument(
+        "--seeds", type=positive_int, default=3, help="runs per cell, seeds 0..N-1 (default 3)"
+    )
     p.add_argument("--fields", nargs="+", default=list(FIELDS), choices=FIELDS)
     p.add_argument(
         "--models", nargs="+", default=None,
@@ -379,7 +383,9 @@ def register(sub: Any, handlers: dict) -> None:
         ".yaml (default models then include ardusub-poshold, default autopilot ardusub)",
     )
     p.add_argument("--observations", nargs="+", default=list(OBSERVATIONS), choices=OBSERVATIONS)
-    p.add_argument("--settle", type=float, default=15.0, help="s after reaching, not measured")
-    p.add_argument("--window", type=float, default=15.0, help="s measured (default 15)")
+    p.add_argument(
+        "--settle", type=non_negative_float, default=15.0, help="s after reaching, not measured"
+    )
+    p.add_argument("--window", type=positive_float, default=15.0, help="s measured (default 15)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     handlers["bench-hold"] = _bench_hold

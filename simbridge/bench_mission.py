@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from simbridge.argtypes import non_negative_int, positive_int
 from simbridge.bench_hold import FIELDS, VARYING, ratio_table
 
 __all__ = ["MissionResult", "mission_run", "cross_track_m", "register", "DEFAULT_MISSION"]
@@ -367,9 +368,9 @@ def register(sub: Any, handlers: dict) -> None:
         help="a waypoint mission: the companion against ArduSub's own AUTO (completion, time, "
         "cross-track error, speed)",
     )
-    p.add_argument("--seeds", type=int, default=3, help="runs per cell (default 3)")
+    p.add_argument("--seeds", type=positive_int, default=3, help="runs per cell (default 3)")
     p.add_argument(
-        "--first-seed", type=int, default=0,
+        "--first-seed", type=non_negative_int, default=0,
         help="the seeds are first-seed .. first-seed + seeds - 1 (default 0); keep the seeds "
         "a setting was tuned on apart from the ones reported",
     )  # fmt: skip

@@ -10,17 +10,9 @@ import os
 import sys
 from collections.abc import Callable
 
+from simbridge.argtypes import positive_int
+
 __all__ = ["register", "sweep_main"]
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
 
 
 def register(
@@ -49,13 +41,13 @@ def register(
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument(
         "--episodes",
-        type=_positive_int,
+        type=positive_int,
         default=None,
         help="initial states per disturbance (default: the file's, 100 in paper.yaml)",
     )
     p.add_argument(
         "--workers",
-        type=_positive_int,
+        type=positive_int,
         default=None,
         help=f"local worker processes (default: number of cores, {os.cpu_count()})",
     )

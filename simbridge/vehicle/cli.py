@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from simbridge.argtypes import non_negative_int, positive_float, positive_int
 from simbridge.errors import SimbridgeError
 
 __all__ = ["register", "free_udp_port", "run_pair", "format_run"]
@@ -391,7 +392,8 @@ def run_pair(
         *key,
         *(["--config", config] if config else []),
         *(["--lockstep"] if lockstep else []),  # wait for updates: the run stays deterministic
-        *(["--goal", f"{target[0]!r},{target[1]!r}"] if target != (0.0, 0.0) else []),
+        # "--goal=N,E": a negative north would read as a flag after a separate "--goal"
+        *([f"--goal={target[0]!r},{target[1]!r}"] if target != (0.0, 0.0) else []),
         *(extra_companion or []),
     ]
     vcmd = [
@@ -437,7 +439,12 @@ def run_pair(
                 threading.Thread(target=_tee, args=(veh.stdout, vout, watch, over), daemon=True)
             )
             tees[-1].start()
-            over.wait(timeout_s)
+            deadline = time.monotonic() + timeout_s
+            # a companion that exits (a bad flag, a bad config) ends the wait: the vehicle
+            # alone would linger until the timeout for a peer that never comes
+            while not over.wait(0.2):
+                if comp.poll() is not None or time.monotonic() >= deadline:
+                    break
         finally:
             _stop(comp)
             if veh is not None:
@@ -452,11 +459,32 @@ def run_pair(
         "vehicle_log": str(workdir / "vehicle.log"),
         "companion_log": str(workdir / "companion.log"),
     }
+    procs = {"companion": comp, "vehicle": veh}
+    summaries = {"vehicle": vjson, "companion": cjson}
+    # the side that failed by itself (an exit code > 0, not our SIGTERM) is the one to show
+    order = sorted(procs, key=lambda n: not (procs[n] is not None and procs[n].returncode > 0))
+    for name in order:
+        if not summaries[name].is_file():
+            proc = procs[name]
+            code = "" if proc is None or proc.returncode is None else f", exit {proc.returncode}"
+            log = Path(out[name + "_log"])
+            raise SimbridgeError(
+                f"the {name} wrote no summary{code}; the end of its output "
+                f"({log}):\n{_tail(log)}"
+            )
     for name, path in (("vehicle", vjson), ("companion", cjson)):
-        if not path.is_file():
-            raise SimbridgeError(f"the {name} wrote no summary; see {out[name + '_log']}")
         out[name] = json.loads(path.read_text(encoding="utf-8"))
     return out
+
+
+def _tail(path: Path, lines: int = 8) -> str:
+    """The last ``lines`` lines of a child's log, indented (the log itself may be in a
+    temporary directory that is gone by the time the user reads the error)."""
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as exc:
+        return f"  (cannot read it: {exc})"
+    return "\n".join("  " + line for line in text.rstrip().splitlines()[-lines:]) or "  (empty)"
 
 
 def _add_demo(sub: Any) -> None:
@@ -464,10 +492,12 @@ def _add_demo(sub: Any) -> None:
     p.add_argument(
         "--scenario", default="default", help="scenario name or YAML file (default: embedded swirl)"
     )
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--config", default=None, help="companion YAML (default: built-in)")
     p.add_argument("--log-dir", default="logs", help="MCAP logs of both sides (default logs/)")
-    p.add_argument("--timeout", type=float, default=300.0, help="give up after this many s")
+    p.add_argument(
+        "--timeout", type=positive_float, default=300.0, help="give up after this many s"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -541,7 +571,9 @@ def _us(value: float | None) -> str:
 def _add_bench(sub: Any) -> None:
     p = sub.add_parser("bench-loop", help="lockstep steps/s and companion latency over UDP")
     p.add_argument("--scenario", default="default")
-    p.add_argument("--seeds", type=int, default=3, help="episodes, seeds 0..N-1 (default 3)")
+    p.add_argument(
+        "--seeds", type=positive_int, default=3, help="episodes, seeds 0..N-1 (default 3)"
+    )
     p.add_argument("--config", default=None, help="companion YAML (default: built-in, TFDE)")
     p.add_argument("--log-dir", default=None, help="also write MCAP logs (default: no logs)")
     p.add_argument(

@@ -1,0 +1,55 @@
+"""simbridge.vehicle.cli.run_pair (what ``simbridge demo`` and ``bench-loop`` run): the
+companion and the vehicle as real processes on loopback, and what a user sees when one fails."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+
+from simbridge.errors import SimbridgeError
+from simbridge.vehicle.cli import run_pair
+
+
+def test_a_target_with_a_negative_north_reaches_the_companion(tmp_path: Path):
+    """The goal goes over as ``--goal=N,E``: after a separate ``--goal``, "-3.0,2.0" would read
+    as a flag and the companion would refuse its command line."""
+    scenario = tmp_path / "negative-north.yaml"
+    scenario.write_text(
+        "disturbance: {type: none}\ninitial_state: [5.0, 5.0, 0.0, 0.0]\ntarget: [-3.0, 2.0]\n",
+        encoding="utf-8",
+    )
+    res = run_pair(scenario=str(scenario), seed=0, workdir=tmp_path / "run", timeout_s=120.0)
+    assert res["vehicle"]["reached"], Path(res["companion_log"]).read_text()
+    assert res["companion"]["steps"] > 0
+
+
+def test_a_companion_that_refuses_its_config_ends_the_run_with_its_own_error(tmp_path: Path):
+    """The wait ends when the companion exits (not at the timeout), and the error quotes the
+    end of its output: the log's directory may be gone when the user reads it."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("model: 3\n", encoding="utf-8")
+    timeout_s = 120.0
+    t0 = time.monotonic()
+    with pytest.raises(SimbridgeError) as err:
+        run_pair(
+            scenario="default", seed=0, workdir=tmp_path / "run", config=str(bad),
+            timeout_s=timeout_s,
+        )  # fmt: skip
+    waited = time.monotonic() - t0
+    text = str(err.value)
+    assert "the companion wrote no summary, exit 2" in text
+    assert "model: expected one of" in text  # the companion's own line, quoted
+    assert waited < timeout_s / 2  # it did not sit out the timeout
+
+
+def test_a_vehicle_that_refuses_its_arguments_is_the_one_reported(tmp_path: Path):
+    """The companion, stopped by us while it waited, exits on SIGTERM without a summary; the
+    vehicle, which failed by itself (exit 2), is the one the error names."""
+    with pytest.raises(SimbridgeError, match=r"the vehicle wrote no summary, exit 2") as err:
+        run_pair(
+            scenario="default", seed=0, workdir=tmp_path / "run", timeout_s=120.0,
+            extra_vehicle=["--autopilot", "nonsense"],
+        )  # fmt: skip
+    assert "--autopilot" in str(err.value)
