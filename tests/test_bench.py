@@ -50,10 +50,11 @@ def test_bench_loop_json_has_the_step_breakdown(capsys):
 
 
 def test_bench_loop_baseline_k_config_errors_name_the_file(tmp_path):
+    from companion.errors import ConfigError
     from simbridge.errors import SimbridgeError
     from simbridge.vehicle.cli import _k_config
 
-    with pytest.raises(SimbridgeError, match="missing.yaml: cannot read it"):
+    with pytest.raises(ConfigError, match="missing.yaml: cannot read"):  # read_yaml's own
         _k_config(str(tmp_path / "missing.yaml"), tmp_path)
     listed = tmp_path / "list.yaml"
     listed.write_text("- model\n- TFDE\n")

@@ -422,9 +422,53 @@ def load_mapping(cls: type, data: Any, *, source: str) -> Any:
         raise ConfigError(f"{source}: {exc}") from None
 
 
+_LOADER: Any = None
+
+
+def _loader() -> Any:
+    """PyYAML's SafeLoader with two changes for hand-written configs: a number in exponent form
+    without a dot (``1e-2``, which YAML 1.1 reads as a string) is a float, as YAML 1.2 and
+    Python read it; and a key given twice in one mapping is an error naming it (PyYAML keeps
+    the last one without a word)."""
+    global _LOADER
+    if _LOADER is not None:
+        return _LOADER
+    import re
+
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+            if isinstance(node, yaml.MappingNode):
+                seen: dict[Any, Any] = {}
+                for key_node, _value in node.value:
+                    key = self.construct_object(key_node, deep=True)
+                    try:
+                        first = seen.setdefault(key, key_node)
+                    except TypeError:  # an unhashable key: PyYAML's own error follows
+                        continue
+                    if first is not key_node:
+                        line = first.start_mark.line + 1
+                        raise yaml.constructor.ConstructorError(
+                            "while constructing a mapping", node.start_mark,
+                            f"found the key {key!r} twice (first on line {line})",
+                            key_node.start_mark,
+                        )  # fmt: skip
+            return super().construct_mapping(node, deep=deep)
+
+    Loader.add_implicit_resolver(
+        "tag:yaml.org,2002:float",
+        re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+        list("-+0123456789"),
+    )
+    _LOADER = Loader
+    return Loader
+
+
 def read_yaml(path: str | Path) -> Any:
-    """Parse a YAML file; a missing or unreadable file, text that is not UTF-8 and invalid YAML
-    are a ConfigError naming the file."""
+    """Parse a YAML file (:func:`_loader`: ``1e-2`` is a number, a repeated key an error); a
+    missing or unreadable file, text that is not UTF-8 and invalid YAML are a ConfigError
+    naming the file."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -435,7 +479,7 @@ def read_yaml(path: str | Path) -> Any:
     import yaml  # here: the companion on its built-in defaults reads no YAML
 
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_loader())  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: invalid YAML: {exc}") from None
     except (ValueError, AttributeError) as exc:

@@ -628,13 +628,11 @@ def _k_config(config: str | None, tmp: Path) -> str:
     """A copy of the companion config ``config`` (None: the built-in one) with ``model: K``."""
     import yaml
 
+    from companion.nav.config import read_yaml
+
     data: dict[str, Any] = {}
     if config is not None:
-        try:
-            data = yaml.safe_load(Path(config).read_text(encoding="utf-8")) or {}
-        except (OSError, yaml.YAMLError) as exc:
-            what = f"--config {config}: cannot read it for --baseline-k: {exc}"
-            raise SimbridgeError(what) from None
+        data = read_yaml(config) or {}  # a ConfigError names the file
         if not isinstance(data, dict):
             kind = type(data).__name__
             raise SimbridgeError(f"--config {config}: expected a mapping, got {kind}")

@@ -13,6 +13,7 @@ from companion.nav.config import (
     StateEstimatorKind,
     load_mapping,
     load_pilot_config,
+    read_yaml,
 )
 
 REPO = Path(__file__).resolve().parents[2]
@@ -120,3 +121,31 @@ def test_fuzz_findings_are_config_errors_naming_file_and_key(tmp_path, data, nee
         load_pilot_config(path)
     assert str(path) in str(exc.value)
     assert needle in str(exc.value)
+
+
+@pytest.mark.parametrize(
+    ("text", "value"),
+    [("1e-2", 0.01), ("-2E+4", -20000.0), ("1.5e3", 1500.0), ("12", 12), ("0.5", 0.5),
+     ("1e", "1e"), ("e5", "e5")],
+)  # fmt: skip
+def test_read_yaml_reads_an_exponent_without_a_dot_as_a_number(tmp_path, text, value):
+    """YAML 1.1 (PyYAML) reads ``1e-2`` as a string, so ``noise_std: 1e-2`` was refused as
+    "expected a finite number, got '1e-2'"; YAML 1.2 and Python read a number."""
+    path = tmp_path / "c.yaml"
+    path.write_text(f"x: {text}\n", encoding="utf-8")
+    got = read_yaml(path)["x"]
+    assert got == value and type(got) is type(value)
+
+
+def test_a_number_in_exponent_form_reaches_the_config(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("mpc: {time_budget_s: 5e-2}\n", encoding="utf-8")
+    assert load_pilot_config(path).mpc.time_budget_s == 0.05
+
+
+def test_read_yaml_refuses_a_key_given_twice_and_names_it(tmp_path):
+    path = tmp_path / "twice.yaml"
+    path.write_text("model: TFDE\nmpc:\n  horizon: 20\n  horizon: 12\n", encoding="utf-8")
+    pattern = r"(?s)twice.yaml: .*the key 'horizon' twice \(first on line 3\)"
+    with pytest.raises(ConfigError, match=pattern):
+        read_yaml(path)
