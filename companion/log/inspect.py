@@ -55,6 +55,8 @@ from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
+from companion.errors import CompanionError
+
 __all__ = [
     "LogData", "read_log", "summarize", "format_summary", "plot", "main", "build_parser",
     "SUMMARY_FIELDS", "PLOT_FIELDS",
@@ -89,8 +91,9 @@ PLOT_FIELDS: dict[str, tuple[str, ...] | None] = {
 Fields = Mapping[str, "tuple[str, ...] | None"]
 
 
-class InspectError(Exception):
-    """The file cannot be read as MCAP at all."""
+class InspectError(CompanionError):
+    """The file cannot be read as MCAP at all, is not the kind of log asked for, or the plot
+    cannot be written."""
 
 
 @dataclass
@@ -276,20 +279,52 @@ def _by_step(items: list[tuple[int, dict[str, Any]]]) -> dict[int, tuple[int, di
     return out
 
 
-def _stage_cost(s_next: list[float], u: list[float]) -> float:
-    return float(Q_DIAG @ np.square(s_next) + R_DIAG @ np.square(u))
+def _stage_cost(s_next: list[float], u: list[float], target_ne_m: tuple[float, float]) -> float:
+    """The paper's stage cost (eq. 8) of the error from the target state (target, zero speed),
+    as simbridge's episode cost is (``simbridge.sim.physics.stage_cost``)."""
+    err = np.asarray(s_next, dtype=float) - (target_ne_m[0], target_ne_m[1], 0.0, 0.0)
+    return float(Q_DIAG @ np.square(err) + R_DIAG @ np.square(u))
 
 
 def _pair_cost(
-    states: dict[int, list[float]], commands: dict[int, list[float]]
+    states: dict[int, list[float]],
+    commands: dict[int, list[float]],
+    target_ne_m: tuple[float, float],
 ) -> tuple[float, int]:
     cost, pairs = 0.0, 0
     for n, u in commands.items():
         s_next = states.get(n + 1)
         if s_next is not None:
-            cost += _stage_cost(s_next, u)
+            cost += _stage_cost(s_next, u, target_ne_m)
             pairs += 1
     return cost, pairs
+
+
+def _target(log: LogData, truth: LogData | None) -> tuple[float, float]:
+    """Where the run was going: the truth log's ``target_ne_m`` (the scenario's), else the
+    companion's ``goal_ne_m`` (its ``--goal``), else the origin (logs written before either)."""
+    for data, key in ((truth, "target_ne_m"), (log, "goal_ne_m")):
+        text = None if data is None else data.metadata.get("run", {}).get(key)
+        if text:
+            try:
+                north, east = (float(v) for v in str(text).split(","))
+            except ValueError:
+                continue
+            if math.isfinite(north) and math.isfinite(east):
+                return north, east
+    return 0.0, 0.0
+
+
+def _role(data: LogData) -> str | None:
+    """Whose log it is: "companion" or "simbridge" (its ``run`` metadata, else its topics)."""
+    role = data.metadata.get("run", {}).get("role")
+    if role in ("companion", "simbridge"):
+        return str(role)
+    if any(t.startswith("/companion/") for t in data.counts):
+        return "companion"
+    if any(t.startswith("/simbridge/") for t in data.counts):
+        return "simbridge"
+    return None
 
 
 def _reach_radius(*logs: LogData | None) -> float:
@@ -318,6 +353,7 @@ def summarize(log: LogData, truth: LogData | None = None) -> dict[str, Any]:
     steps = sorted(timing or commands)
     times = [timing[n][0] if n in timing else commands[n][0] for n in steps]
     radius = _reach_radius(log, truth)
+    target = _target(log, truth)
 
     out: dict[str, Any] = {
         "file": str(log.path),
@@ -332,6 +368,7 @@ def summarize(log: LogData, truth: LogData | None = None) -> dict[str, Any]:
         "start_time_ns": times[0] if times else None,
         "phases": dict(Counter(m["phase"] for _, m in commands.values())),
         "reach_radius_m": radius,
+        "target_ne_m": list(target),
     }
 
     # reached
@@ -340,7 +377,7 @@ def summarize(log: LogData, truth: LogData | None = None) -> dict[str, Any]:
     out["final_estimate_distance_m"] = None if final_est is None else final_est["distance_m"]
     truth_summary: dict[str, Any] | None = None
     if truth is not None:
-        truth_summary = _summarize_truth(truth, estimates, radius)
+        truth_summary = _summarize_truth(truth, estimates, radius, target)
         out["reached"] = truth_summary["reached"]
         out["reached_source"] = "truth"
     elif any(_REACHED.search(str(e.get("message", ""))) for e in events):
@@ -359,6 +396,7 @@ def summarize(log: LogData, truth: LogData | None = None) -> dict[str, Any]:
         cost, pairs = _pair_cost(
             {n: _state(m) for n, (_, m) in estimates.items()},
             {n: [m["ax_m_s2"], m["ay_m_s2"]] for n, (_, m) in commands.items()},
+            target,
         )
         out["cost"] = cost if pairs else None
         out["cost_source"] = "estimate"
@@ -422,13 +460,20 @@ def summarize(log: LogData, truth: LogData | None = None) -> dict[str, Any]:
 
 
 def _summarize_truth(
-    truth: LogData, estimates: dict[int, tuple[int, dict[str, Any]]], radius: float
+    truth: LogData,
+    estimates: dict[int, tuple[int, dict[str, Any]]],
+    radius: float,
+    target_ne_m: tuple[float, float],
 ) -> dict[str, Any]:
     records = _by_step(truth.topic("/simbridge/truth"))
     states = {n: _state(m) for n, (_, m) in records.items()}
     applied = {n: [m["command_ax_m_s2"], m["command_ay_m_s2"]] for n, (_, m) in records.items()}
-    cost, pairs = _pair_cost(states, applied)
-    final = records[max(records)][1] if records else None
+    cost, pairs = _pair_cost(states, applied, target_ne_m)
+    last = records[max(records)][1] if records else None
+    final_distance = (
+        None if last is None
+        else math.hypot(last["x_m"] - target_ne_m[0], last["y_m"] - target_ne_m[1])
+    )  # fmt: skip
     # estimate error, aligned by log time (both logs share the vehicle's time base)
     truth_times = sorted((t, n) for n, (t, _) in records.items())
     keys = [t for t, _ in truth_times]
@@ -448,8 +493,8 @@ def _summarize_truth(
         "finished": truth.finished,
         "read_error": truth.read_error,
         "steps": len(records),
-        "reached": None if final is None else bool(final["distance_m"] < radius),
-        "final_distance_m": None if final is None else final["distance_m"],
+        "reached": None if final_distance is None else bool(final_distance < radius),
+        "final_distance_m": final_distance,
         "cost": cost if pairs else None,
         "cost_transitions": pairs,
         "matched_estimates": len(errors),
@@ -487,7 +532,8 @@ def format_summary(s: dict[str, Any]) -> str:
     if s["reached_source"] == "estimate":
         where = f"last estimate {s['final_estimate_distance_m']:.2f} m from the target"
     elif s["reached_source"] == "truth":
-        where = f"true final distance {s['truth']['final_distance_m']:.2f} m"
+        final = s["truth"]["final_distance_m"]
+        where = "no truth records" if final is None else f"true final distance {final:.2f} m"
     else:
         where = s["reached_source"] or "no data"
     lines.append(f"  reached          : {reached} ({where}; radius {s['reach_radius_m']:g} m)")
@@ -565,8 +611,10 @@ def plot(log: LogData, out_path: str | Path, truth: LogData | None = None) -> Pa
         ax.plot([m["x_m"] for _, (_, m) in truth_rows], [m["y_m"] for _, (_, m) in truth_rows],
                 "-", color="tab:orange", label="truth")
     radius = _reach_radius(log, truth)
+    tx, ty = _target(log, truth)
     circle = np.linspace(0, 2 * np.pi, 100)
-    ax.plot(radius * np.cos(circle), radius * np.sin(circle), "g-", lw=1, label="target")
+    ax.plot(tx + radius * np.cos(circle), ty + radius * np.sin(circle), "g-", lw=1,
+            label="target")
     ax.set(xlabel="x (m, north)", ylabel="y (m, east)", title="trajectory")
     ax.set_aspect("equal", adjustable="datalim")
     ax.legend(loc="best", fontsize=8)
@@ -606,9 +654,13 @@ def plot(log: LogData, out_path: str | Path, truth: LogData | None = None) -> Pa
     fig.suptitle(Path(log.path).name)
     fig.tight_layout()
     out = Path(out_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, dpi=100)
+    except (OSError, ValueError) as exc:  # a file where a folder should be; '.txt'
+        raise InspectError(f"--plot {out_path}: cannot write the plot: {exc}") from None
+    finally:
+        plt.close(fig)
     return out
 
 
@@ -644,12 +696,18 @@ def main(argv: list[str]) -> int:
     try:
         log = read_log(args.log, fields)
         truth = read_log(args.truth, fields) if args.truth else None
+        if _role(log) == "simbridge":
+            raise InspectError(f"{args.log}: this is simbridge's truth log; give the companion's "
+                               "log first and this one as --truth")
+        if truth is not None and _role(truth) == "companion":
+            raise InspectError(f"--truth {args.truth}: this is a companion log, not simbridge's "
+                               "truth log (simbridge-<time>.mcap)")
+        summary = summarize(log, truth)
+        if args.plot:
+            summary["plot"] = str(plot(log, args.plot, truth))
     except (InspectError, OSError) as exc:
         print(f"companion inspect: {exc}", file=sys.stderr)
         return 1
-    summary = summarize(log, truth)
-    if args.plot:
-        summary["plot"] = str(plot(log, args.plot, truth))
     if args.json:
         print(json.dumps(_json_safe(summary), allow_nan=False))
     else:

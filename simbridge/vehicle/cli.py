@@ -159,6 +159,7 @@ def _truth_recorder(
         attachments=attachments,
         disturbance=scenario.disturbance,
         reach_radius_m=scenario.reach_radius_m,
+        target_ne_m=scenario.target_ne_m,
     )
     return recorder, path
 
@@ -226,6 +227,7 @@ def _run(args: argparse.Namespace) -> int:
         "mode": "lockstep" if args.lockstep else "realtime",
         "epoch_unix_us": str(epoch_us),
         "reach_radius_m": str(scenario.reach_radius_m),
+        "target_ne_m": ",".join(f"{v!r}" for v in scenario.target_ne_m),
         "outputs": ", ".join(map(str, endpoints)),
         "signing": "on" if key else "off",
         "until": args.until,

@@ -90,6 +90,7 @@ class TruthRecorder(McapJsonLog):
         attachments: dict[str, bytes],
         disturbance: Disturbance | None = None,
         reach_radius_m: float = 1.0,
+        target_ne_m: tuple[float, float] = (0.0, 0.0),
         writer: str = "process",
         queue_size: int = DEFAULT_QUEUE_SIZE,
         flush_interval_s: float = 1.0,
@@ -105,7 +106,11 @@ class TruthRecorder(McapJsonLog):
             attachments=attachments,
             node_name="simbridge",
             converter="simbridge.vehicle.truthlog:TruthConverter",
-            converter_kwargs={"field": field, "reach_radius_m": float(reach_radius_m)},
+            converter_kwargs={
+                "field": field,
+                "reach_radius_m": float(reach_radius_m),
+                "target_ne_m": (float(target_ne_m[0]), float(target_ne_m[1])),
+            },
             writer=writer,
             queue_size=queue_size,
             flush_interval_s=flush_interval_s,
@@ -146,10 +151,15 @@ class TruthConverter:
     TRAJECTORY_MAX_POSES = 500
 
     def __init__(
-        self, *, field: tuple[str, tuple[float, ...]] | None = None, reach_radius_m: float = 1.0
+        self,
+        *,
+        field: tuple[str, tuple[float, ...]] | None = None,
+        reach_radius_m: float = 1.0,
+        target_ne_m: tuple[float, float] = (0.0, 0.0),
     ) -> None:
         self.field = None if field is None else Disturbance(DisturbanceKind(field[0]), field[1])
         self.reach_radius_m = float(reach_radius_m)
+        self.target_ne_m = (float(target_ne_m[0]), float(target_ne_m[1]))
         self._track = PoseTrack(
             child_frame_id="auv_truth",
             pose_topic="/simbridge/pose",
@@ -168,8 +178,9 @@ class TruthConverter:
             meta = {"kind": d.kind.value, "params": json.dumps(d.as_dict())}
             arrows = field_arrows(d.kind, d.params, color=color(1.0, 0.55, 0.1))
             scene = field_scene(
-                t, "true_field", arrows=arrows, metadata=meta, reach_radius_m=self.reach_radius_m
-            )
+                t, "true_field", arrows=arrows, metadata=meta,
+                reach_radius_m=self.reach_radius_m, target_ne_m=self.target_ne_m,
+            )  # fmt: skip
             out.append(("/simbridge/field", t, scene))
         out.append(
             (
@@ -181,7 +192,7 @@ class TruthConverter:
                     "y_m": y,
                     "vx_m_s": vx,
                     "vy_m_s": vy,
-                    "distance_m": math.hypot(x, y),
+                    "distance_m": math.hypot(x - self.target_ne_m[0], y - self.target_ne_m[1]),
                     "field_ax_m_s2": field[0],
                     "field_ay_m_s2": field[1],
                     "command_ax_m_s2": command[0],

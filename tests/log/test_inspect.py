@@ -172,3 +172,81 @@ def test_errors(tmp_path, capsys):
     bad.write_bytes(b"not an mcap file at all")
     assert main([str(bad)]) == 1
     assert "not an MCAP file" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def target_run(tmp_path_factory):
+    """The same, to a target off the origin: the truth log records it (``target_ne_m``), the
+    companion log its goal (``goal_ne_m``)."""
+    import dataclasses
+
+    base = load_scenario("swirl").resolve(episode_streams(4))
+    scenario = dataclasses.replace(base, target_ne_m=(2.5, -1.5))
+    result = run_episode(scenario, PilotConfig(model=ModelKind.T), seed=4, keep_records=True)
+    folder = tmp_path_factory.mktemp("target")
+    log_path, truth_path = folder / "companion.mcap", folder / "simbridge.mcap"
+    rec = McapRecorder(log_path, metadata={"reach_radius_m": "1.0", "goal_ne_m": "2.5,-1.5"},
+                       attachments={}, writer="thread")
+    truth = TruthRecorder(truth_path, metadata={"role": "simbridge", "target_ne_m": "2.5,-1.5"},
+                          attachments={}, disturbance=scenario.disturbance,
+                          target_ne_m=(2.5, -1.5), writer="thread")
+    for n, r in enumerate(result.records):
+        t_ns = EPOCH_NS + n * DT_NS
+        rec.record_step(r, log_time_ns=t_ns)
+        truth.record(n, log_time_ns=t_ns, state=result.states[n],
+                     field_accel=scenario.disturbance.accel(result.states[n][:2]),
+                     command=result.commands[n], noise=result.observations[n] - result.states[n])
+    n = len(result.records)
+    truth.record(n, log_time_ns=EPOCH_NS + n * DT_NS, state=result.states[n],
+                 field_accel=np.zeros(2), command=np.zeros(2), noise=np.zeros(4))
+    rec.close()
+    truth.close()
+    return result, log_path, truth_path
+
+
+def test_a_target_off_the_origin_is_the_reference_of_the_cost_and_the_distance(target_run):
+    result, log_path, truth_path = target_run
+    assert result.reached
+    s = summarize(read_log(log_path), read_log(truth_path))
+    assert s["target_ne_m"] == [2.5, -1.5]
+    assert s["cost"] == pytest.approx(result.cost, rel=1e-12)  # the episode's, to the target
+    final = result.states[-1]
+    assert s["truth"]["final_distance_m"] == pytest.approx(np.hypot(final[0] - 2.5, final[1] + 1.5))
+    assert s["reached"] is True
+    # without the truth: the estimate's cost, to the companion's goal
+    alone = summarize(read_log(log_path))
+    records, goal_state = result.records, np.array([2.5, -1.5, 0.0, 0.0])
+    expected = sum(
+        stage_cost(records[k + 1].state_estimate, records[k].command, goal_state)
+        for k in range(len(records) - 1)
+    )
+    assert alone["cost"] == pytest.approx(expected)
+
+
+def test_the_logs_given_the_wrong_way_round_are_refused(run, capsys, tmp_path):
+    _, log_path, truth_path = run
+    truth_named = tmp_path / "simbridge.mcap"  # the fixture's truth log has no role metadata
+    truth_named.write_bytes(truth_path.read_bytes())
+    assert main([str(truth_named)]) == 1
+    assert "simbridge's truth log" in capsys.readouterr().err
+    assert main([str(log_path), "--truth", str(log_path)]) == 1
+    assert "is a companion log" in capsys.readouterr().err
+
+
+def test_a_plot_that_cannot_be_written_is_an_error_naming_it(run, capsys, tmp_path):
+    _, log_path, _ = run
+    blocker = tmp_path / "afile"
+    blocker.write_text("")
+    assert main([str(log_path), "--plot", str(blocker / "x.png")]) == 1
+    assert "--plot" in capsys.readouterr().err
+    assert main([str(log_path), "--plot", str(tmp_path / "out.txt")]) == 1
+    assert "cannot write the plot" in capsys.readouterr().err
+
+
+def test_a_truth_log_without_records_reports_no_distance(run, capsys, tmp_path):
+    """A truth log cut before its first record: the summary says so instead of failing."""
+    _, log_path, truth_path = run
+    empty = tmp_path / "empty-truth.mcap"
+    TruthRecorder(empty, metadata={"role": "simbridge"}, attachments={}, writer="thread").close()
+    assert main([str(log_path), "--truth", str(empty)]) == 0
+    assert "no truth records" in capsys.readouterr().out
