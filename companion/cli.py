@@ -168,8 +168,11 @@ def _recorder(
 def _run(args: argparse.Namespace) -> int:
     from companion.nav.config import load_pilot_config
     from companion.nav.navigation import NavigationConfig, parse_goal
+    from companion.outputs import check_output_file
 
     logging.basicConfig(level=logging.WARNING, format="companion: %(levelname)s: %(message)s")
+    if args.summary_json:
+        check_output_file(args.summary_json, "--summary-json")  # now, not after the run
     config = load_pilot_config(args.config)
     if args.goal is not None:
         goal = parse_goal(args.goal)
@@ -290,7 +293,11 @@ def _run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     if args.summary_json:
-        Path(args.summary_json).write_text(json.dumps(summary, indent=1), encoding="utf-8")
+        from companion.outputs import write_or_say
+
+        text = json.dumps(summary, indent=1)
+        if not write_or_say(Path(args.summary_json), text, "--summary-json", "companion"):
+            return code or 1
     return code
 
 

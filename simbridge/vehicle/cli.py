@@ -173,10 +173,14 @@ def _run(args: argparse.Namespace) -> int:
     from companion.mavlink.messages import SIM_ORIGIN_DEG
     from companion.mavlink.transport import open_transport, parse_endpoint
     from companion.nav.config import load_pilot_config
+    from companion.outputs import check_output_file, write_or_say
     from simbridge.sim.episode import Until
     from simbridge.sim.scenario import episode_streams, load_scenario, observation_noise
     from simbridge.vehicle.autopilot import EpisodeStepper, Vehicle, VehicleSettings
     from simbridge.vehicle.mission import MissionStore
+
+    if args.summary_json:
+        check_output_file(args.summary_json, "--summary-json")  # now, not after the episode
 
     if args.speedup != 1.0 and not args.lockstep:
         raise SimbridgeError(
@@ -266,13 +270,16 @@ def _run(args: argparse.Namespace) -> int:
         "noise_std": scenario.noise_std,
         "log_file": str(log_path) if log_path else None,
     }
+    written = True
     if args.summary_json:
-        Path(args.summary_json).write_text(json.dumps(summary), encoding="utf-8")
+        written = write_or_say(
+            Path(args.summary_json), json.dumps(summary), "--summary-json", "simbridge run"
+        )
     if args.json:
         print(json.dumps({k: v for k, v in summary.items() if k not in ("states", "commands")}))
     else:
         print(format_run(summary), flush=True)
-    return 0
+    return 0 if written else 1
 
 
 def format_run(s: dict[str, Any]) -> str:
