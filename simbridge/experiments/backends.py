@@ -163,7 +163,7 @@ def _run_dask(
         ) from None
     try:
         client = Client(address, timeout="10s")
-    except (OSError, TimeoutError) as exc:
+    except (OSError, TimeoutError, ValueError) as exc:  # ValueError: no port, a bad scheme
         raise ExperimentError(f"--scheduler {address}: cannot connect: {exc}") from None
     try:
         client.run(_limit_threads)

@@ -23,7 +23,7 @@ from typing import Any
 
 from simbridge.errors import ExperimentError
 from simbridge.experiments.spec import Experiment, load_experiment
-from simbridge.experiments.sweep import SweepResult, code_fingerprint, run_sweep
+from simbridge.experiments.sweep import SweepResult, code_fingerprint, make_out_dir, run_sweep
 from simbridge.experiments.tasks import expand, read_rows, row_key, write_rows
 
 __all__ = ["INDEX_NAME", "experiment_files", "run_all"]
@@ -71,7 +71,7 @@ def run_all(
         exp = load_experiment(f)
         experiments.append(exp.with_episodes(episodes) if episodes is not None else exp)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    make_out_dir(out)
     index_path = out / INDEX_NAME
     code = code_fingerprint()
     if index_path.exists() and resume:

@@ -99,6 +99,16 @@ def code_fingerprint(root: Path | None = None) -> str:
     return h.hexdigest()[:16]
 
 
+def make_out_dir(out: Path) -> None:
+    """``--out``: the folder, made if need be; an ExperimentError naming it when it cannot be
+    (a file of that name, no permission)."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        what = "is a file, not a folder" if out.is_file() else f"cannot be made: {exc.strerror}"
+        raise ExperimentError(f"--out {out}: {what}") from None
+
+
 def _state_path(out_dir: Path) -> Path:
     return out_dir / "sweep.json"
 
@@ -123,7 +133,7 @@ def run_sweep(
     workers = workers if workers is not None else (os.cpu_count() or 1)
     if workers < 1:
         raise ExperimentError(f"--workers: expected an integer >= 1, got {workers}")
-    out.mkdir(parents=True, exist_ok=True)
+    make_out_dir(out)
     csv_path = out / "episodes.csv"
     state_path = _state_path(out)
     fingerprint = experiment.fingerprint()

@@ -502,3 +502,17 @@ def test_the_code_fingerprint_changes_with_a_simulation_module(tmp_path):
     assert code_fingerprint(tmp_path) == before
     (tmp_path / "simbridge/sim/plants/b.py").write_text("x = 2\n")
     assert code_fingerprint(tmp_path) != before
+
+
+def test_an_out_that_is_a_file_is_refused_naming_it(tmp_path):
+    from simbridge.errors import ExperimentError
+    from simbridge.experiments.sweep import make_out_dir
+
+    blocker = tmp_path / "afile"
+    blocker.write_text("")
+    with pytest.raises(ExperimentError, match=r"--out .*afile: is a file, not a folder"):
+        make_out_dir(blocker)
+    with pytest.raises(ExperimentError, match=r"--out .*cannot be made"):
+        make_out_dir(blocker / "below")
+    make_out_dir(tmp_path / "new" / "deeper")
+    assert (tmp_path / "new" / "deeper").is_dir()
