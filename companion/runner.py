@@ -224,6 +224,38 @@ def percentiles_us(seconds: list[float]) -> dict[str, float | None]:
     }
 
 
+class PeriodCheck:
+    """Is the vehicle's position period our ``dt_s``?  The model is identified and predicts
+    per step of ``dt_s``; a vehicle whose LOCAL_POSITION_NED comes every 200 ms (a simulator
+    stepping at 0.2 s, a stream rate set elsewhere) makes every estimate wrong by that factor.
+    :meth:`add` takes the vehicle-time interval between consecutive observations and, once
+    ``count`` intervals are in, returns a warning if their median is off by more than
+    ``tolerance`` (relative), at most once."""
+
+    def __init__(self, dt_s: float, *, count: int = 20, tolerance: float = 0.2) -> None:
+        self.dt_ms = dt_s * 1000.0
+        self.count = count
+        self.tolerance = tolerance
+        self._intervals_ms: list[int] = []
+        self.said = False
+
+    def add(self, interval_ms: int) -> str | None:
+        if self.said or len(self._intervals_ms) >= self.count or interval_ms <= 0:
+            return None
+        self._intervals_ms.append(interval_ms)
+        if len(self._intervals_ms) < self.count:
+            return None
+        median = float(np.median(self._intervals_ms))
+        if abs(median - self.dt_ms) <= self.tolerance * self.dt_ms:
+            return None
+        self.said = True
+        return (
+            f"the vehicle's position comes every {median:.0f} ms (median of {self.count}), but "
+            f"dt_s is {self.dt_ms / 1000:g} s: the model's time step is wrong; set dt_s in the "
+            "companion's config to the vehicle's period"
+        )
+
+
 class FollowCheck:
     """Does the vehicle follow our setpoints?  Decided ``window_s`` (vehicle time) after
     control starts, and again every ``window_s`` while it does not.
@@ -237,6 +269,9 @@ class FollowCheck:
     is undecided, else the reason (``"no echo"`` with ``needs_echo``, else ``"no
     response"``) once per transition to not following.
     """
+
+    #: the regression decides on at least this many windows of ``lag_steps``
+    MIN_WINDOWS = 4
 
     def __init__(
         self, window_s: float, dt_s: float, *, needs_echo: bool = False, lag_steps: int = 4
@@ -263,8 +298,8 @@ class FollowCheck:
             self._start_ms = t_ms
         self._v.append(np.array(velocity_m_s, dtype=float))
         self._u.append(np.array(command, dtype=float))
-        if t_ms - self._start_ms < self.window_ms:
-            return None
+        if t_ms - self._start_ms < self.window_ms or len(self._v) <= self.MIN_WINDOWS * self.lag:
+            return None  # (a longer dt_s gives fewer samples a window: wait for enough)
         responds = not self.needs_echo and self._responds()
         was = self.following
         self._start_ms, self._v, self._u = t_ms, [], []
@@ -361,6 +396,7 @@ class Runner:
             self.dt_s,
             needs_echo=self.settings.setpoint_mode is SetpointMode.ACCEL,
         )
+        self._period = PeriodCheck(self.dt_s)
         # statistics
         self.steps = 0
         self.setpoints_sent = 0
@@ -594,6 +630,8 @@ class Runner:
         if self.navigator is not None:
             estimate = np.asarray(record.state_estimate, dtype=float)[:2]
             self.link.send(*self.navigator.on_estimate(estimate, t_ms / 1000.0))
+        if self._last_t_ms is not None and (warning := self._period.add(t_ms - self._last_t_ms)):
+            self.say("warning", warning)
         self._last_t_ms = t_ms
         self._cached_setpoint = setpoint
         self._check_following(t_ms, obs, np.asarray(command, dtype=float))

@@ -36,3 +36,16 @@ def test_acceleration_setpoints_need_an_echo():
     assert _drive(echoed, 0.0) == [] and echoed.following is True
     echoed.restart()
     assert echoed.following is None
+
+
+def test_period_check_warns_once_when_the_vehicle_steps_at_another_period():
+    from companion.runner import PeriodCheck
+
+    same = PeriodCheck(0.1, count=5)
+    assert all(same.add(100 + j) is None for j in (-5, 0, 5, 0, 3, 0, 0))  # jitter is fine
+    slow = PeriodCheck(0.1, count=5)
+    said = [slow.add(200) for _ in range(8)]
+    assert said[:4] == [None] * 4 and said[5:] == [None] * 3
+    assert "every 200 ms" in said[4] and "dt_s is 0.1 s" in said[4]
+    gaps = PeriodCheck(0.1, count=5)  # a resent or repeated stamp (0) is not an interval
+    assert all(gaps.add(d) is None for d in (0, 100, 0, 100, 100, 300, 100))

@@ -398,8 +398,11 @@ def _read_with_extends(path: Path, *, seen: tuple[Path, ...]) -> dict[str, Any]:
         data = read_yaml(path)
     except CompanionError as exc:
         raise ExperimentError(str(exc)) from None
-    if data is None:
-        data = {}
+    if data is None:  # it would run the whole default grid, 6,000 episodes: surely a mistake
+        raise ExperimentError(
+            f"{path}: the file is empty; an experiment names what it runs (or extends one: "
+            "extends: paper.yaml)"
+        )
     if not isinstance(data, dict):
         raise ExperimentError(
             f"{path}: expected a mapping at the top level, got {type(data).__name__}"
@@ -559,6 +562,19 @@ def _parse(data: Any, source: str) -> Experiment:
                 f"pilot.{key}: set by the grid (use the top-level "
                 f"{'models' if key == 'model' else 'observations'} key)"
             )
+    # what each simulated episode sets itself (simbridge.sim.episode.run_episode): written in
+    # the file it would be listed as a setting in tables.md and have no effect
+    if "dt_s" in pilot_data:
+        raise ExperimentError(
+            "pilot.dt_s: the Pilot steps once per plant step, every 0.1 s in these grids (the "
+            "paper's); it is not a setting of an experiment"
+        )
+    navigation = pilot_data.get("navigation")
+    if isinstance(navigation, dict) and "goal" in navigation:
+        raise ExperimentError(
+            "pilot.navigation.goal: each episode's goal is its scenario's target (the origin "
+            "in these grids, the paper's); it is not a setting of an experiment"
+        )
     try:
         pilot = load_mapping(PilotConfig, pilot_data, source="pilot")
     except CompanionError as exc:

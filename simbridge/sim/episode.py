@@ -385,6 +385,8 @@ def run_episode(
     ``autopilot`` ``ardusub`` puts ArduSub's GUIDED between the Pilot and the plant: the
     Pilot's u_n becomes the velocity setpoint the companion sends (``v̂_n + u_n·lead``,
     :func:`companion.nav.navigation.velocity_setpoint`), as over MAVLink.
+    The scenario sets two of the Pilot's settings: its target is the Pilot's goal, and its
+    ``dynamics.dt`` the Pilot's period ``dt_s`` (one Pilot step per plant step).
     """
     from companion.nav.pilot import Phase  # here: the vehicle imports this module, no Pilot
 
@@ -402,6 +404,8 @@ def run_episode(
         config = config.replace(exploration=replace(config.exploration, steps=burn_in_steps))
     if config.navigation.goal != scenario.target_ne_m:  # the scenario's target is the goal
         config = config.replace(navigation=replace(config.navigation, goal=scenario.target_ne_m))
+    if config.dt_s != scenario.dt_s:  # one Pilot step per plant step: the plant's period
+        config = config.replace(dt_s=scenario.dt_s)
     pilot = make_pilot(config, scenario, truth, rng=streams.exploration, executor=executor)
     quant = _q32 if wire_float32 else (lambda x: np.asarray(x, dtype=float))
 

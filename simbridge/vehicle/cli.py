@@ -370,20 +370,25 @@ def run_pair(
 ) -> dict[str, Any]:
     """Start the companion then the vehicle on a free loopback port, wait for the episode,
     stop both; returns both summaries and the output files.  The scenario's ``target`` is the
-    companion's ``--goal``.  ``echo`` (optional) is handed each line of the companion's output
-    as it comes (the demo shows the compile line of a cold cache), ``echo_vehicle`` the
-    vehicle's (``benchmarks/demo_time.py`` timestamps both).
+    companion's ``--goal``, and its ``dynamics.dt`` the companion's ``dt_s`` (a copy of
+    ``config`` with it, when they differ).  ``echo`` (optional) is handed each line of the
+    companion's output as it comes (the demo shows the compile line of a cold cache),
+    ``echo_vehicle`` the vehicle's (``benchmarks/demo_time.py`` timestamps both).
 
     The end: once the vehicle says its episode is over (or exits), the companion is stopped
     (SIGTERM: it disarms the vehicle unless it saw it disarm, writes its log and summary)
     while the vehicle still lingers (``--linger``, 0.3 s) and answers; then the vehicle, whose
     linger has no one left to answer.  Waiting for the vehicle's own exit first cost the
     linger and its log's close on top of the companion's exit."""
+    from companion.nav.config import load_pilot_config
     from simbridge.sim.scenario import load_scenario
 
-    target = load_scenario(scenario).target_ne_m
+    loaded = load_scenario(scenario)
+    target = loaded.target_ne_m
     port = free_udp_port()
     workdir.mkdir(parents=True, exist_ok=True)
+    if load_pilot_config(config).dt_s != loaded.dt_s:  # the companion steps with the vehicle
+        config = config_with(config, workdir / "companion-period.yaml", dt_s=loaded.dt_s)
     vjson, cjson = workdir / "vehicle.json", workdir / "companion.json"
     logs = ["--log-dir", log_dir] if log_dir else ["--no-log"]
     key = ["--signing-key", signing_key] if signing_key else []
@@ -635,6 +640,12 @@ def _bench_row(args: argparse.Namespace, seed: int, workdir: Path, config: str |
 
 def _k_config(config: str | None, tmp: Path) -> str:
     """A copy of the companion config ``config`` (None: the built-in one) with ``model: K``."""
+    return config_with(config, tmp / "baseline-k.yaml", model="K")
+
+
+def config_with(config: str | None, path: Path, **keys: Any) -> str:
+    """A copy of the companion config ``config`` (None: the built-in one) with the top-level
+    ``keys`` set, written to ``path``; returns its name."""
     import yaml
 
     from companion.nav.config import read_yaml
@@ -645,8 +656,7 @@ def _k_config(config: str | None, tmp: Path) -> str:
         if not isinstance(data, dict):
             kind = type(data).__name__
             raise SimbridgeError(f"--config {config}: expected a mapping, got {kind}")
-    data["model"] = "K"
-    path = tmp / "baseline-k.yaml"
+    data.update(keys)
     path.write_text(yaml.safe_dump(data), encoding="utf-8")
     return str(path)
 

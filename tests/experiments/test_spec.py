@@ -30,6 +30,10 @@ from simbridge.experiments.spec import load_experiment
             "episode.reach_radius: 100.0 m covers every initial position",
         ),
         (b"distributions: {position_range: 0}\n", "(distributions.position_range)"),
+        (b"pilot: {dt_s: 0.05}\n", "pilot.dt_s: the Pilot steps once per plant step"),
+        (b"", "the file is empty"),
+        (b"# only a comment\n", "the file is empty"),
+        (b"pilot: {navigation: {goal: [5, 5]}}\n", "pilot.navigation.goal: each episode's goal"),
     ],
 )
 def test_fuzz_findings_are_experiment_errors(tmp_path, data, needle):

@@ -333,3 +333,24 @@ def test_until_decides_when_an_episode_ends():
     for _ in range(10):  # past the step cap
         never.advance(np.full(2, 2.0))
     assert not never.done and never.end_reason is None
+
+
+def test_the_pilot_steps_at_the_scenarios_period(monkeypatch):
+    """A scenario with ``dynamics.dt: 0.2``: the Pilot's dt_s is 0.2 whatever the config says
+    (one Pilot step per plant step), as its goal is the scenario's target."""
+    import dataclasses
+
+    import simbridge.sim.episode as episode
+
+    seen = []
+    real = episode.make_pilot
+
+    def spy(config, scenario, truth, **kw):
+        seen.append(config)
+        return real(config, scenario, truth, **kw)
+
+    monkeypatch.setattr(episode, "make_pilot", spy)
+    base = load_scenario("swirl").resolve(episode_streams(0))
+    scenario = dataclasses.replace(base, dt_s=0.2, target_ne_m=(1.0, -1.0))
+    run_episode(scenario, PilotConfig(model=ModelKind.T), seed=0)
+    assert seen[0].dt_s == 0.2 and seen[0].navigation.goal == (1.0, -1.0)

@@ -25,23 +25,31 @@ def test_a_target_with_a_negative_north_reaches_the_companion(tmp_path: Path):
     assert res["companion"]["steps"] > 0
 
 
-def test_a_companion_that_refuses_its_config_ends_the_run_with_its_own_error(tmp_path: Path):
+def test_a_companion_that_refuses_its_goal_ends_the_run_with_its_own_error(tmp_path: Path):
     """The wait ends when the companion exits (not at the timeout), and the error quotes the
     end of its output: the log's directory may be gone when the user reads it."""
-    bad = tmp_path / "bad.yaml"
-    bad.write_text("model: 3\n", encoding="utf-8")
     timeout_s = 120.0
     t0 = time.monotonic()
     with pytest.raises(SimbridgeError) as err:
         run_pair(
-            scenario="default", seed=0, workdir=tmp_path / "run", config=str(bad),
-            timeout_s=timeout_s,
+            scenario="default", seed=0, workdir=tmp_path / "run", timeout_s=timeout_s,
+            extra_companion=["--goal=99,99"],  # outside the operating area: refused
         )  # fmt: skip
     waited = time.monotonic() - t0
     text = str(err.value)
     assert "the companion wrote no summary, exit 2" in text
-    assert "model: expected one of" in text  # the companion's own line, quoted
+    assert "--goal 99,99" in text and "outside" in text  # the companion's own line, quoted
     assert waited < timeout_s / 2  # it did not sit out the timeout
+
+
+def test_a_config_that_does_not_load_is_refused_before_anything_starts(tmp_path: Path):
+    from companion.errors import ConfigError
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("model: 3\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"bad.yaml: model: expected one of"):
+        run_pair(scenario="default", seed=0, workdir=tmp_path / "run", config=str(bad))
+    assert not (tmp_path / "run" / "companion.log").exists()
 
 
 def test_a_vehicle_that_refuses_its_arguments_is_the_one_reported(tmp_path: Path):
@@ -53,3 +61,18 @@ def test_a_vehicle_that_refuses_its_arguments_is_the_one_reported(tmp_path: Path
             extra_vehicle=["--autopilot", "nonsense"],
         )  # fmt: skip
     assert "--autopilot" in str(err.value)
+
+
+def test_the_companion_steps_at_the_scenarios_period(tmp_path: Path):
+    """A scenario stepping at 0.2 s: the companion is given dt_s 0.2 (a copy of its config),
+    so it does not warn that the vehicle's position comes at another period than its own."""
+    scenario = tmp_path / "slow.yaml"
+    scenario.write_text(
+        "disturbance: {type: none}\ninitial_state: [5.0, 5.0, 0.0, 0.0]\ndynamics: {dt: 0.2}\n",
+        encoding="utf-8",
+    )
+    res = run_pair(scenario=str(scenario), seed=0, workdir=tmp_path / "run", timeout_s=120.0)
+    log = Path(res["companion_log"]).read_text()
+    assert res["companion"]["steps"] > 20
+    assert "position comes every" not in log
+    assert "dt_s: 0.2" in (tmp_path / "run" / "companion-period.yaml").read_text()
