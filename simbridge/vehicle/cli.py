@@ -264,6 +264,13 @@ def _run(args: argparse.Namespace) -> int:
         f"{metadata['mode']}, signing {metadata['signing']}) -> {metadata['outputs']}",
         flush=True,
     )
+    if scenario.target_ne_m != (0.0, 0.0):  # the companion flies to its own --goal (the origin)
+        north, east = scenario.target_ne_m
+        print(
+            f"simbridge: the scenario's target is north {north:g} m, east {east:g} m: start "
+            f"the companion with --goal={north!r},{east!r} (simbridge demo does)",
+            flush=True,
+        )
     summary = vehicle.run()
     summary |= {
         "seed": args.seed,

@@ -23,6 +23,8 @@ def test_a_target_with_a_negative_north_reaches_the_companion(tmp_path: Path):
     res = run_pair(scenario=str(scenario), seed=0, workdir=tmp_path / "run", timeout_s=120.0)
     assert res["vehicle"]["reached"], Path(res["companion_log"]).read_text()
     assert res["companion"]["steps"] > 0
+    # simbridge run says it, for the two-terminal loop where no one passes --goal
+    assert "start the companion with --goal=-3.0,2.0" in Path(res["vehicle_log"]).read_text()
 
 
 def test_a_companion_that_refuses_its_goal_ends_the_run_with_its_own_error(tmp_path: Path):
