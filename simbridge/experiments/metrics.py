@@ -18,13 +18,15 @@ key                         meaning
 ``model_error``             ||A - Â||_F^2 + ||B - B̂||_F^2 of the last model (None for K)
 ``detected``                last selected family (``none`` when no fit was ever accepted)
 ``true_<p>``, ``det_<p>``   true / last estimated parameters, ``<p>`` in k, alpha, x0, y0, width
-``box_violation_steps``     steps whose TRUE state left |x|,|y| <= 10, |v| <= 2
+``box_violation_steps``     steps whose TRUE state left the MPC's box: the operating area
+                            (``navigation.area``, the paper's |x|,|y| <= 10) and its speed
+                            bound (``mpc.state_bound``, the paper's |v| <= 2)
 ``max_box_excess``          the largest excess over that box (m or m/s)
 ``mpc_box_violation_steps`` the same over the steps the MPC controlled (no exploration);
 ``mpc_max_box_excess``      None in files written before these columns existed
 ``mpc_steps``               steps the MPC controlled; of those
 ``velocity_violation_steps`` true |v_x| or |v_y| above 1.005 x the MPC's bound, and
-``position_violation_steps`` true |x| or |y| above the MPC's bound
+``position_violation_steps`` true x or y outside the operating area (the MPC's bound)
 ==========================  ================================================================
 
 Definitions, and how we resolved what the paper leaves open

@@ -43,6 +43,21 @@ __all__ = [
 
 #: The MPC's state box |x|,|y| <= 10 m, |v| <= 2 m/s, to report how often the truth leaves it.
 STATE_BOX = np.array([10.0, 10.0, 2.0, 2.0])
+
+#: The paper's box as (lower (2,) m, upper (2,) m, speed bound (2,) m/s): |x|, |y| <= 10, |v| <= 2.
+PAPER_BOX = (-STATE_BOX[:2], STATE_BOX[:2], STATE_BOX[2:])
+
+
+def box_excess(
+    state: np.ndarray, lower_ne_m: np.ndarray, upper_ne_m: np.ndarray, speed_bound_m_s: np.ndarray
+) -> float:
+    """The largest excess of ``state (4,)`` over the box: positions within ``[lower_ne_m,
+    upper_ne_m]`` ``(2,)`` m, speeds ``|v| <= speed_bound_m_s`` ``(2,)`` m/s (m or m/s; <= 0
+    inside).  With :data:`PAPER_BOX` it is ``max(|s| - STATE_BOX)``."""
+    p, v = state[:2], state[2:]
+    return float(
+        max(np.max(lower_ne_m - p), np.max(p - upper_ne_m), np.max(np.abs(v) - speed_bound_m_s))
+    )
 #: A true velocity component above this multiple of the MPC's bound counts as a violation
 #: (0.5 % above: solver round-off at the bound is not one).
 VELOCITY_VIOLATION_RATIO = 1.005
@@ -213,9 +228,11 @@ class EpisodeStepper:
         until: Until = Until.REACHED,
         plant_rng: np.random.Generator | None = None,
         sensor_rng: np.random.Generator | None = None,
+        box: tuple[np.ndarray, np.ndarray, np.ndarray] = PAPER_BOX,
     ) -> None:
         self.scenario = scenario
         self.until = Until(until)
+        self.box = box  # (lower, upper, speed bound): the MPC's box the violations count
         self.mission_complete = False
         self.truth = make_truth(
             scenario, noise_rng=noise_rng, plant_rng=plant_rng, sensor_rng=sensor_rng
@@ -307,7 +324,7 @@ class EpisodeStepper:
         self.states.append(s_next)
         self.commands.append(u)
         self.observations.append(obs)
-        self.last_box_excess = excess = float(np.max(np.abs(s_next) - STATE_BOX))
+        self.last_box_excess = excess = box_excess(s_next, *self.box)
         if excess > 0:
             self.box_violation_steps += 1
             self.max_box_excess = max(self.max_box_excess, excess)
@@ -395,9 +412,12 @@ def run_episode(
             f"burn_in_source: expected one of {', '.join(BURN_IN_SOURCES)}, got {burn_in_source!r}"
         )
     streams = episode_streams(seed)
+    area = config.navigation.area  # the MPC's position box is the operating area
+    speed_bound = np.asarray(config.mpc.state_bound, dtype=float)[2:]
+    box = (area.lower_ne_m, area.upper_ne_m, speed_bound)
     stepper = EpisodeStepper(
         scenario, noise_rng=streams.noise, wire_float32=wire_float32,
-        plant_rng=streams.plant, sensor_rng=streams.sensors,
+        plant_rng=streams.plant, sensor_rng=streams.sensors, box=box,
     )
     vehicle = stepper.truth
     if burn_in_steps > 0:
@@ -430,7 +450,6 @@ def run_episode(
     mpc_box_steps, mpc_max_excess = 0, 0.0
     mpc_steps, velocity_violations, mpc_cost = 0, 0, 0.0
     v_bound = np.asarray(config.mpc.state_bound, dtype=float)[2:]
-    p_bound = np.asarray(config.mpc.state_bound, dtype=float)[:2]
     position_violations, max_position_excess = 0, 0.0
     true_kind = scenario.disturbance.kind
     identified_step: int | None = None  # first step of the current run of the true family
@@ -467,7 +486,8 @@ def run_episode(
             mpc_cost += stepper.cost - cost_before
             velocity = np.abs(stepper.states[-1][2:])
             velocity_violations += int(np.any(velocity > VELOCITY_VIOLATION_RATIO * v_bound))
-            position_excess = float(np.max(np.abs(stepper.states[-1][:2]) - p_bound))
+            p = stepper.states[-1][:2]
+            position_excess = float(max(np.max(box[0] - p), np.max(p - box[1])))
             if position_excess > 0:
                 position_violations += 1
                 max_position_excess = max(max_position_excess, position_excess)

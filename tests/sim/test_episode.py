@@ -354,3 +354,41 @@ def test_the_pilot_steps_at_the_scenarios_period(monkeypatch):
     scenario = dataclasses.replace(base, dt_s=0.2, target_ne_m=(1.0, -1.0))
     run_episode(scenario, PilotConfig(model=ModelKind.T), seed=0)
     assert seen[0].dt_s == 0.2 and seen[0].navigation.goal == (1.0, -1.0)
+
+
+def test_the_box_excess_is_the_papers_with_its_box_and_follows_a_shifted_area():
+    from simbridge.sim.episode import PAPER_BOX, STATE_BOX, box_excess
+
+    rng = np.random.default_rng(5)
+    for s in rng.uniform(-14.0, 14.0, size=(200, 4)):
+        assert box_excess(s, *PAPER_BOX) == float(np.max(np.abs(s) - STATE_BOX))
+    area = (np.array([0.0, 0.0]), np.array([30.0, 30.0]), np.array([2.0, 2.0]))
+    assert box_excess(np.array([27.0, 26.0, 0.0, 0.0]), *area) < 0  # inside the area
+    assert box_excess(np.array([-1.0, 5.0, 0.0, 0.0]), *area) == 1.0
+    assert box_excess(np.array([5.0, 5.0, 0.0, -2.5]), *area) == 0.5
+
+
+def test_an_episode_in_a_shifted_area_counts_no_box_violation_inside_it():
+    """The audit's case: area north/east [0, 30], target (20, 20), start (27, 26): the state
+    never leaves the area, and no step is counted outside the box."""
+    import dataclasses
+
+    from companion.nav.config import load_mapping
+
+    cfg = load_mapping(PilotConfig, {
+        "model": "T", "navigation": {"area": {"north": [0, 30], "east": [0, 30]}, "goal": [20, 20]},
+    }, source="test")  # fmt: skip
+    base = load_scenario("constant").resolve(episode_streams(1))
+    scenario = dataclasses.replace(
+        base, initial_state=(27.0, 26.0, 0.0, 0.0), target_ne_m=(20.0, 20.0)
+    )
+    from simbridge.sim.episode import PAPER_BOX, box_excess
+
+    result = run_episode(scenario, cfg, seed=1)
+    states = np.asarray(result.states)
+    inside = np.all((states[:, :2] >= 0) & (states[:, :2] <= 30))
+    assert result.reached and inside and result.position_violation_steps == 0
+    area_box = (np.zeros(2), np.full(2, 30.0), np.full(2, 2.0))
+    counted = sum(box_excess(s, *area_box) > 0 for s in states[1:])  # speeds above 2 m/s only
+    assert result.box_violation_steps == counted
+    assert sum(box_excess(s, *PAPER_BOX) > 0 for s in states[1:]) > counted  # the old count
