@@ -18,6 +18,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from companion.errors import CompanionError
 from simbridge import bench, bench_hold, bench_mission
+from simbridge.argtypes import non_negative_int
 from simbridge.errors import SimbridgeError
 from simbridge.experiments import cli as experiments_cli
 from simbridge.vehicle import cli as vehicle_cli
@@ -117,7 +118,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, Handler]]:
     ep.add_argument("--config", default=None, help="companion config YAML (default: built-in)")
     ep.add_argument(
         "--burn-in",
-        type=int,
+        type=non_negative_int,
         default=0,
         help="authors' random-control burn-in steps before the episode (default 0)",
     )

@@ -152,6 +152,10 @@ def _float_tuple(name: str, value: object, length: int) -> tuple[float, ...]:
     return out
 
 
+#: The longest horizon accepted (steps): 50 s at the paper's 0.1 s, 25× its 20 steps.
+MAX_HORIZON = 500
+
+
 def _positive(name: str, value: object, *, integer: bool = False) -> float | int:
     if isinstance(value, bool) or (integer and not isinstance(value, int | np.integer)):
         raise ConfigError(f"MpcSettings.{name} must be a positive integer, got {value!r}")
@@ -193,6 +197,10 @@ class MpcSettings:
     def __post_init__(self) -> None:
         set_ = object.__setattr__
         set_(self, "horizon", _positive("horizon", self.horizon, integer=True))
+        if self.horizon > MAX_HORIZON:  # 100,000 hung while building the QP; 2,000 solves in 75 ms
+            raise ConfigError(
+                f"MpcSettings.horizon must be at most {MAX_HORIZON} steps, got {self.horizon}"
+            )
         set_(self, "max_iter", _positive("max_iter", self.max_iter, integer=True))
         q = _float_tuple("q_diag", self.q_diag, N_STATE)
         if any(v < 0 for v in q):

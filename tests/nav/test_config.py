@@ -149,3 +149,12 @@ def test_read_yaml_refuses_a_key_given_twice_and_names_it(tmp_path):
     pattern = r"(?s)twice.yaml: .*the key 'horizon' twice \(first on line 3\)"
     with pytest.raises(ConfigError, match=pattern):
         read_yaml(path)
+
+
+def test_a_horizon_beyond_the_cap_is_refused_naming_it(tmp_path):
+    path = tmp_path / "long.yaml"
+    path.write_text("mpc: {horizon: 100000}\n", encoding="utf-8")  # it hung building the QP
+    with pytest.raises(ConfigError, match=r"horizon must be at most 500 steps, got 100000"):
+        load_pilot_config(path)
+    path.write_text("mpc: {horizon: 500}\n", encoding="utf-8")
+    assert load_pilot_config(path).mpc.horizon == 500
