@@ -474,3 +474,13 @@ def test_serial_open_failure_is_a_link_error(tmp_path):
         SerialTransport(str(tmp_path / "nope"), 115200)
     with pytest.raises(LinkError, match="baud"):
         SerialTransport("/dev/null", 12345)
+
+
+def test_udpout_to_a_host_that_does_not_resolve_is_refused_at_open():
+    """Its sends ignore errors (a GCS not started yet is normal), so a misspelt host would
+    have run silently sending nothing: it is resolved when the transport opens."""
+    from companion.mavlink.transport import UdpClientTransport
+
+    with pytest.raises(LinkError, match=r"udpout:nosuch\.invalid:14550: cannot resolve"):
+        UdpClientTransport([("nosuch.invalid", 14550)])
+    UdpClientTransport([("localhost", 14550)]).close()
