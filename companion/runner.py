@@ -263,15 +263,15 @@ class FollowCheck:
     It follows if it echoed a setpoint in POSITION_TARGET_LOCAL_NED (simbridge's ideal
     vehicle does; ArduSub sends none, and drops acceleration-only targets, so with
     ``needs_echo`` an echo is the only proof), or if its velocity answers the commands: over
-    non-overlapping windows of ``lag_steps`` steps, the observed velocity change regressed on
+    every window of ``lag_steps`` steps (overlapping), the observed velocity change regressed on
     the commanded one, ``sum(u_j dt)``, has a positive slope (under exploration the commands
     are independent of the observation noise).  :meth:`add` returns None while it follows or
     is undecided, else the reason (``"no echo"`` with ``needs_echo``, else ``"no
     response"``) once per transition to not following.
     """
 
-    #: the regression decides on at least this many windows of ``lag_steps``
-    MIN_WINDOWS = 4
+    #: the regression decides on at least this many (overlapping) windows of ``lag_steps``
+    MIN_WINDOWS = 8
 
     def __init__(
         self, window_s: float, dt_s: float, *, needs_echo: bool = False, lag_steps: int = 4
@@ -298,7 +298,7 @@ class FollowCheck:
             self._start_ms = t_ms
         self._v.append(np.array(velocity_m_s, dtype=float))
         self._u.append(np.array(command, dtype=float))
-        if t_ms - self._start_ms < self.window_ms or len(self._v) <= self.MIN_WINDOWS * self.lag:
+        if t_ms - self._start_ms < self.window_ms or len(self._v) < self.lag + self.MIN_WINDOWS:
             return None  # (a longer dt_s gives fewer samples a window: wait for enough)
         responds = not self.needs_echo and self._responds()
         was = self.following
@@ -313,7 +313,11 @@ class FollowCheck:
 
     def _responds(self) -> bool:
         v, u, lag = np.array(self._v), np.array(self._u), self.lag
-        k = np.arange(0, len(v) - lag, lag)
+        # every window, overlapping: with a fast velocity loop (ArduSub at a long dt_s, the
+        # ideal vehicle's deadbeat loop) a window's change follows its last command more than
+        # the sum, and four disjoint windows of 17 samples could all but cancel (a dt-0.2 run
+        # that followed at a one-step correlation of 0.9 was said not to)
+        k = np.arange(0, len(v) - lag)
         if k.size == 0:
             return False
         dv = np.stack([v[i + lag] - v[i] for i in k])  # (windows, 2)
