@@ -158,3 +158,10 @@ def test_a_horizon_beyond_the_cap_is_refused_naming_it(tmp_path):
         load_pilot_config(path)
     path.write_text("mpc: {horizon: 500}\n", encoding="utf-8")
     assert load_pilot_config(path).mpc.horizon == 500
+
+
+def test_a_fit_window_shorter_than_its_minimum_is_refused(tmp_path):
+    path = tmp_path / "short.yaml"
+    path.write_text("trajectory: {max_samples: 5}\n", encoding="utf-8")  # no update ever fits
+    with pytest.raises(ConfigError, match=r"max_samples: expected >= min_samples \(10\), got 5"):
+        load_pilot_config(path)
