@@ -144,11 +144,11 @@ def _float_tuple(name: str, value: object, length: int) -> tuple[float, ...]:
     try:
         out = tuple(float(v) for v in value)  # type: ignore[union-attr]
     except (TypeError, ValueError) as exc:
-        raise ConfigError(f"MpcSettings.{name} must be {length} numbers, got {value!r}") from exc
+        raise ConfigError(f"{name} must be {length} numbers, got {value!r}") from exc
     if len(out) != length:
-        raise ConfigError(f"MpcSettings.{name} must have {length} values, got {len(out)}")
+        raise ConfigError(f"{name} must have {length} values, got {len(out)}")
     if not all(math.isfinite(v) for v in out):
-        raise ConfigError(f"MpcSettings.{name} must be finite, got {out}")
+        raise ConfigError(f"{name} must be finite, got {out}")
     return out
 
 
@@ -158,13 +158,13 @@ MAX_HORIZON = 500
 
 def _positive(name: str, value: object, *, integer: bool = False) -> float | int:
     if isinstance(value, bool) or (integer and not isinstance(value, int | np.integer)):
-        raise ConfigError(f"MpcSettings.{name} must be a positive integer, got {value!r}")
+        raise ConfigError(f"{name} must be a positive integer, got {value!r}")
     try:
         num = int(value) if integer else float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError) as exc:
-        raise ConfigError(f"MpcSettings.{name} must be a positive number, got {value!r}") from exc
+        raise ConfigError(f"{name} must be a positive number, got {value!r}") from exc
     if not (math.isfinite(num) and num > 0):
-        raise ConfigError(f"MpcSettings.{name} must be positive and finite, got {value!r}")
+        raise ConfigError(f"{name} must be positive and finite, got {value!r}")
     return num
 
 
@@ -199,21 +199,21 @@ class MpcSettings:
         set_(self, "horizon", _positive("horizon", self.horizon, integer=True))
         if self.horizon > MAX_HORIZON:  # 100,000 hung while building the QP; 2,000 solves in 75 ms
             raise ConfigError(
-                f"MpcSettings.horizon must be at most {MAX_HORIZON} steps, got {self.horizon}"
+                f"horizon must be at most {MAX_HORIZON} steps, got {self.horizon}"
             )
         set_(self, "max_iter", _positive("max_iter", self.max_iter, integer=True))
         q = _float_tuple("q_diag", self.q_diag, N_STATE)
         if any(v < 0 for v in q):
-            raise ConfigError(f"MpcSettings.q_diag must be non-negative, got {q}")
+            raise ConfigError(f"q_diag must be non-negative, got {q}")
         set_(self, "q_diag", q)
         r = _float_tuple("r_diag", self.r_diag, N_INPUT)
         if any(v <= 0 for v in r):
-            raise ConfigError(f"MpcSettings.r_diag must be positive, got {r}")
+            raise ConfigError(f"r_diag must be positive, got {r}")
         set_(self, "r_diag", r)
         for name, length in (("state_bound", N_STATE), ("input_bound", N_INPUT)):
             vals = _float_tuple(name, getattr(self, name), length)
             if any(v <= 0 for v in vals):
-                raise ConfigError(f"MpcSettings.{name} must be positive, got {vals}")
+                raise ConfigError(f"{name} must be positive, got {vals}")
             set_(self, name, vals)
         for name in (
             "slack_linear_penalty",
