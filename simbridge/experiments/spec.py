@@ -467,7 +467,8 @@ def parse_experiment(data: Any, *, source: str) -> Experiment:
     except ExperimentError as exc:
         raise ExperimentError(f"{source}: {exc}") from None
     except (CompanionError, ScenarioError) as exc:
-        raise ExperimentError(f"{source}: {exc}") from None
+        text = str(exc)  # a scenario's error already names the file (and the disturbance)
+        raise ExperimentError(text if text.startswith(source) else f"{source}: {text}") from None
 
 
 def _parse(data: Any, source: str) -> Experiment:

@@ -66,3 +66,12 @@ def test_overrides_merge_over_the_file_as_an_extending_file_would(tmp_path):
 def test_a_bad_override_is_named():
     with pytest.raises(ExperimentError, match="seed"):
         load_experiment("config/experiments/ours.yaml", overrides={"seed": -1})
+
+
+def test_a_scenario_key_error_names_the_file_once(tmp_path):
+    path = tmp_path / "ap.yaml"
+    path.write_text("autopilot: bogus\n", encoding="utf-8")
+    with pytest.raises(ExperimentError) as exc:
+        load_experiment(path)
+    text = str(exc.value)
+    assert text.count(str(path)) == 1 and "autopilot: expected one of" in text
