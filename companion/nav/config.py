@@ -428,8 +428,9 @@ _LOADER: Any = None
 def _loader() -> Any:
     """PyYAML's SafeLoader with two changes for hand-written configs: a number in exponent form
     without a dot (``1e-2``, which YAML 1.1 reads as a string) is a float, as YAML 1.2 and
-    Python read it; and a key given twice in one mapping is an error naming it (PyYAML keeps
-    the last one without a word)."""
+    Python read it (so a name such as ``1e3`` must be quoted to stay text); and a key given
+    twice in one mapping is an error naming it (PyYAML keeps the last one without a word).
+    Merge keys (``<<: *anchor``) still merge, and the mapping's own keys override them."""
     global _LOADER
     if _LOADER is not None:
         return _LOADER
@@ -442,6 +443,8 @@ def _loader() -> Any:
             if isinstance(node, yaml.MappingNode):
                 seen: dict[Any, Any] = {}
                 for key_node, _value in node.value:
+                    if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: *anchor`: merged
+                        continue  # by SafeLoader (its keys may be overridden, by design)
                     key = self.construct_object(key_node, deep=True)
                     try:
                         first = seen.setdefault(key, key_node)

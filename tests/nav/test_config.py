@@ -165,3 +165,17 @@ def test_a_fit_window_shorter_than_its_minimum_is_refused(tmp_path):
     path.write_text("trajectory: {max_samples: 5}\n", encoding="utf-8")  # no update ever fits
     with pytest.raises(ConfigError, match=r"max_samples: expected >= min_samples \(10\), got 5"):
         load_pilot_config(path)
+
+
+def test_read_yaml_still_merges_anchors_and_lets_keys_override_them(tmp_path):
+    path = tmp_path / "merge.yaml"
+    path.write_text(
+        "base: &b {horizon: 20, time_budget_s: 0.05}\n"
+        "other: &o {r_diag: [0.2, 0.2]}\n"
+        "mpc: {<<: *b, horizon: 12}\n"
+        "mpc2: {<<: [*b, *o]}\n",
+        encoding="utf-8",
+    )
+    data = read_yaml(path)
+    assert data["mpc"] == {"horizon": 12, "time_budget_s": 0.05}
+    assert data["mpc2"] == {"horizon": 20, "time_budget_s": 0.05, "r_diag": [0.2, 0.2]}
