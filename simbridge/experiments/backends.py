@@ -17,7 +17,6 @@ from simbridge.experiments.tasks import (
 
 __all__ = [
     "run_task",
-    "mpc_box_statistics",
     "run_task_result",
     "run_tasks",
 ]
@@ -66,31 +65,7 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
         keep_records=True,
         autopilot=scenario.autopilot or "ideal",
     )
-    summary = result.summary()
-    if "mpc_box_violation_steps" not in summary:
-        summary.update(mpc_box_statistics(result))
-    return row_from_summary(task, summary)
-
-
-def mpc_box_statistics(result: Any) -> dict[str, Any]:
-    """Box violations of the TRUE state over the steps the MPC controlled (not the random
-    exploration): ``{"mpc_box_violation_steps": int, "mpc_max_box_excess": float}``.
-    ``result`` is an EpisodeResult run with ``keep_records=True``."""
-    import numpy as np
-
-    from companion.nav.pilot import Phase
-    from simbridge.sim.episode import STATE_BOX
-
-    steps = 0
-    worst = 0.0
-    for rec, s_next in zip(result.records, result.states[1:], strict=True):
-        if rec.phase != Phase.MPC:
-            continue
-        excess = float(np.max(np.abs(s_next) - STATE_BOX))
-        if excess > 0:
-            steps += 1
-            worst = max(worst, excess)
-    return {"mpc_box_violation_steps": steps, "mpc_max_box_excess": worst}
+    return row_from_summary(task, result.summary())
 
 
 def run_task_result(task: EpisodeTask):  # -> EpisodeResult (for figures)

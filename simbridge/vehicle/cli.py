@@ -122,7 +122,9 @@ def _add_run(sub: Any) -> None:
     p.add_argument(
         "--config",
         default=None,
-        help="companion YAML whose navigation.area bounds uploaded missions (default +-10 m)",
+        help="companion YAML whose navigation.area bounds uploaded missions and, with "
+        "mpc.state_bound's speeds, the box the summary counts violations of (default +-10 m, "
+        "2 m/s)",
     )
     p.add_argument(
         "--autopilot",
@@ -196,7 +198,8 @@ def _run(args: argparse.Namespace) -> int:
             raise SimbridgeError(f"--max-steps: expected an integer >= 1, got {args.max_steps}")
         scenario = replace(scenario, max_steps=args.max_steps)
     autopilot = resolve_autopilot(args.autopilot, scenario)
-    area = load_pilot_config(args.config).navigation.area
+    companion_config = load_pilot_config(args.config)
+    area = companion_config.navigation.area
     mission = MissionStore(
         home_deg=SIM_ORIGIN_DEG,
         area=area,
@@ -242,9 +245,11 @@ def _run(args: argparse.Namespace) -> int:
     recorder, log_path = _truth_recorder(
         args, metadata=metadata, attachments=attachments, scenario=scenario
     )
-    stepper = EpisodeStepper(
+    speed_bound = np.asarray(companion_config.mpc.state_bound, dtype=float)[2:]
+    stepper = EpisodeStepper(  # box violations against the companion's box, as in-process
         scenario, noise_rng=streams.noise, until=Until(args.until),
         plant_rng=streams.plant, sensor_rng=streams.sensors,
+        box=(area.lower_ne_m, area.upper_ne_m, speed_bound),
     )
     common = dict(settings=settings, recorder=recorder, epoch_unix_us=epoch_us, mission=mission)
     if autopilot == "ardusub":
