@@ -471,6 +471,10 @@ def parse_experiment(data: Any, *, source: str) -> Experiment:
         raise ExperimentError(text if text.startswith(source) else f"{source}: {text}") from None
 
 
+#: The plant's period in every grid (the paper's; an experiment has no ``dynamics`` key).
+GRID_DT_S = 0.1
+
+
 def _parse(data: Any, source: str) -> Experiment:
     if data is None:
         data = {}
@@ -565,16 +569,18 @@ def _parse(data: Any, source: str) -> Experiment:
             )
     # what each simulated episode sets itself (simbridge.sim.episode.run_episode): written in
     # the file it would be listed as a setting in tables.md and have no effect
-    if "dt_s" in pilot_data:
+    # (the values they take anyway, e.g. config/companion.yaml's blocks pasted in, are fine)
+    if "dt_s" in pilot_data and pilot_data["dt_s"] != GRID_DT_S:
         raise ExperimentError(
-            "pilot.dt_s: the Pilot steps once per plant step, every 0.1 s in these grids (the "
-            "paper's); it is not a setting of an experiment"
+            f"pilot.dt_s: the Pilot steps once per plant step, every {GRID_DT_S} s in these "
+            f"grids (the paper's); it is not a setting of an experiment (got {pilot_data['dt_s']})"
         )
     navigation = pilot_data.get("navigation")
-    if isinstance(navigation, dict) and "goal" in navigation:
+    goal = navigation.get("goal") if isinstance(navigation, dict) else None
+    if goal is not None and list(goal) != [0, 0]:
         raise ExperimentError(
             "pilot.navigation.goal: each episode's goal is its scenario's target (the origin "
-            "in these grids, the paper's); it is not a setting of an experiment"
+            f"in these grids, the paper's); it is not a setting of an experiment (got {goal})"
         )
     try:
         pilot = load_mapping(PilotConfig, pilot_data, source="pilot")

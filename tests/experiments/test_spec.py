@@ -75,3 +75,14 @@ def test_a_scenario_key_error_names_the_file_once(tmp_path):
         load_experiment(path)
     text = str(exc.value)
     assert text.count(str(path)) == 1 and "autopilot: expected one of" in text
+
+
+def test_the_grid_s_own_period_and_goal_may_be_written_in_pilot(tmp_path):
+    """config/companion.yaml's dt_s and navigation block pasted in: the values each episode
+    takes anyway are accepted; only another period or goal is refused."""
+    path = tmp_path / "pasted.yaml"
+    path.write_text(
+        "pilot: {dt_s: 0.1, navigation: {goal: [0.0, 0.0], area: {north: [-10, 10]}}}\n",
+        encoding="utf-8",
+    )
+    assert load_experiment(path).pilot.dt_s == 0.1
