@@ -471,6 +471,8 @@ def run_pair(
             while not over.wait(0.2):
                 if comp.poll() is not None or time.monotonic() >= deadline:
                     break
+            companion_quit = comp.poll() is not None and not over.is_set()
+            timed_out = not over.is_set() and not companion_quit
         finally:
             _stop(comp)
             if veh is not None:
@@ -487,16 +489,30 @@ def run_pair(
     }
     procs = {"companion": comp, "vehicle": veh}
     summaries = {"vehicle": vjson, "companion": cjson}
-    # the side that failed by itself (an exit code > 0, not our SIGTERM) is the one to show
-    order = sorted(procs, key=lambda n: not (procs[n] is not None and procs[n].returncode > 0))
-    for name in order:
-        if not summaries[name].is_file():
+
+    def failed(name: str) -> bool:  # by itself: an exit code > 0, not our SIGTERM
+        proc = procs[name]
+        return proc is not None and proc.returncode is not None and proc.returncode > 0
+
+    if timed_out and not any(failed(n) for n in procs):
+        raise SimbridgeError(
+            f"the episode did not end within {timeout_s:g} s; the end of the companion's "
+            f"output:\n{_tail(Path(out['companion_log']))}\nand of the vehicle's:\n"
+            f"{_tail(Path(out['vehicle_log']))}"
+        )
+    for name in sorted(procs, key=lambda n: not failed(n)):  # who failed by itself first
+        # no summary; or an error exit with one (the companion's handshake timeout, exit 3,
+        # writes its summary of 0 steps; so does a companion that quit before the episode)
+        quit_early = name == "companion" and companion_quit
+        if not summaries[name].is_file() or failed(name) or quit_early:
             proc = procs[name]
             code = "" if proc is None or proc.returncode is None else f", exit {proc.returncode}"
+            what = "wrote no summary" if not summaries[name].is_file() else "failed"
+            if quit_early and not failed(name) and summaries[name].is_file():
+                what = "stopped before the episode ended"
             log = Path(out[name + "_log"])
             raise SimbridgeError(
-                f"the {name} wrote no summary{code}; the end of its output "
-                f"({log}):\n{_tail(log)}"
+                f"the {name} {what}{code}; the end of its output ({log}):\n{_tail(log)}"
             )
     for name, path in (("vehicle", vjson), ("companion", cjson)):
         out[name] = json.loads(path.read_text(encoding="utf-8"))

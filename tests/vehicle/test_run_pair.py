@@ -78,3 +78,16 @@ def test_the_companion_steps_at_the_scenarios_period(tmp_path: Path):
     assert res["companion"]["steps"] > 20
     assert "position comes every" not in log
     assert "dt_s: 0.2" in (tmp_path / "run" / "companion-period.yaml").read_text()
+
+
+def test_an_episode_that_never_starts_is_an_error_at_the_timeout(tmp_path: Path):
+    """A signed companion and an unsigned vehicle never shake hands: at the timeout the run
+    is an error quoting both sides, not a summary of 0 steps."""
+    key = tmp_path / "key"
+    key.write_text("aa" * 32, encoding="utf-8")
+    with pytest.raises(SimbridgeError, match=r"the episode did not end within 6 s") as err:
+        run_pair(
+            scenario="default", seed=0, workdir=tmp_path / "run", timeout_s=6.0,
+            extra_companion=["--signing-key", str(key)],
+        )  # fmt: skip
+    assert "the companion's output" in str(err.value) and "the vehicle's" in str(err.value)
