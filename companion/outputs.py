@@ -4,6 +4,7 @@ if the write still fails (the disk filled, the folder went away)."""
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -13,8 +14,8 @@ __all__ = ["check_output_file", "write_or_say"]
 
 
 def check_output_file(path: str | Path, flag: str) -> Path:
-    """``path`` as a Path once its folder exists and it is not itself a folder; a ConfigError
-    naming ``flag`` otherwise.  Nothing is created."""
+    """``path`` as a Path once its folder exists, it is not itself a folder and it (or, new,
+    its folder) is writable; a ConfigError naming ``flag`` otherwise.  Nothing is created."""
     out = Path(path)
     parent = out.parent
     if out.is_dir():
@@ -22,6 +23,9 @@ def check_output_file(path: str | Path, flag: str) -> Path:
     if not parent.is_dir():
         what = "is a file, not a folder" if parent.exists() else "does not exist"
         raise ConfigError(f"{flag} {path}: its folder {parent} {what}")
+    if not os.access(out if out.exists() else parent, os.W_OK):
+        where = "the file" if out.exists() else f"its folder {parent}"
+        raise ConfigError(f"{flag} {path}: {where} is not writable")
     return out
 
 

@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from simbridge.argtypes import positive_int
+
 __all__ = ["register", "run_bench"]
 
 #: The companion's default identification worker (companion.cli).
@@ -247,8 +249,10 @@ def _bench(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction, handlers: dict) -> None:
     p = sub.add_parser("bench", help="time the MPC (vs SLSQP and DAQP), Pilot.step and FDE")
-    p.add_argument("--seeds", type=int, default=4, help="episodes per shipped scenario")
-    p.add_argument("--slsqp-every", type=int, default=10, help="SLSQP solves every k-th state")
+    p.add_argument("--seeds", type=positive_int, default=4, help="episodes per shipped scenario")
+    p.add_argument(
+        "--slsqp-every", type=positive_int, default=10, help="SLSQP solves every k-th state"
+    )
     p.add_argument(
         "--executor",
         choices=["inline", "thread", "process"],

@@ -48,7 +48,7 @@ def test_period_check_warns_once_when_the_vehicle_steps_at_another_period():
     assert said[:4] == [None] * 4 and said[5:] == [None] * 3
     assert "every 200 ms" in said[4] and "dt_s is 0.1 s" in said[4]
     gaps = PeriodCheck(0.1, count=5)  # a resent or repeated stamp (0) is not an interval
-    assert all(gaps.add(d) is None for d in (0, 100, 0, 100, 100, 300, 100))
+    assert all(gaps.add(d) is None for d in (0, 0, 0, 100, 100, 100, 100, 100))
 
 
 #: (vx, vy) observed and (ux, uy) commanded, m/s and m/s^2, the first 22 steps of the audit's

@@ -23,6 +23,19 @@ def test_check_output_file_names_what_is_wrong(tmp_path):
     assert not (tmp_path / "s.json").exists()  # nothing created
 
 
+def test_check_output_file_refuses_what_it_may_not_write(tmp_path, monkeypatch):
+    """os.access stands in for a read-only folder or file (root may write anywhere, so a
+    chmod would not refuse it where the suite runs as root)."""
+    import companion.outputs as outputs
+
+    monkeypatch.setattr(outputs.os, "access", lambda path, mode: False)
+    with pytest.raises(ConfigError, match=r"its folder .* is not writable"):
+        check_output_file(tmp_path / "s.json", "--summary-json")
+    (tmp_path / "old.json").write_text("{}")
+    with pytest.raises(ConfigError, match=r"old.json: the file is not writable"):
+        check_output_file(tmp_path / "old.json", "--summary-json")
+
+
 def test_a_failed_write_puts_the_summary_on_stderr(tmp_path, capsys):
     gone = tmp_path / "gone" / "s.json"  # its folder does not exist: the write fails
     assert write_or_say(gone, '{"steps": 3}', "--summary-json", "companion") is False

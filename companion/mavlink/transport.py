@@ -103,12 +103,15 @@ class UdpClientTransport:
         self.destinations = list(destinations)
         if not self.destinations:
             raise LinkError("udpout: at least one destination is needed")
+        resolved = []
         for host, port in self.destinations:  # sendto's errors are ignored later: resolve now
             try:
-                socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
+                info = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
             except (OSError, UnicodeError) as exc:
                 why = getattr(exc, "strerror", None) or exc
                 raise LinkError(f"udpout:{host}:{port}: cannot resolve the host: {why}") from None
+            resolved.append(info[0][4][:2])  # the address, once: sendto would look it up again
+        self.destinations = resolved
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         loopback = all(h == "localhost" or h.startswith("127.") for h, _ in self.destinations)
         self.sock.bind(("127.0.0.1" if loopback else "0.0.0.0", 0))  # not on the LAN if not needed

@@ -644,8 +644,9 @@ def ar_log_likelihood_at(
     AR(``order``) coefficients of each block (0: positions, 1: velocities) by least squares
     on the lagged values of every run longer than ``order``.  The regression is solved by
     Gram-Schmidt with one re-orthogonalisation, as :func:`project_qr`; a lag column whose
-    orthogonal part is at most ``eps·n`` of its norm is dropped (numpy's ``lstsq`` cut-off,
-    ``rcond=None``, on R's diagonal instead of the singular values)."""
+    orthogonal part is at most ``eps·n`` of its own norm is dropped (the scale of numpy's
+    ``lstsq`` cut-off, ``rcond=None``, but relative to each column rather than to the largest
+    singular value).  A residual that is not finite gives NaN (the caller refuses it)."""
     total = 0.0
     for kind in range(2):
         n = 0

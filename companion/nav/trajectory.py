@@ -1098,7 +1098,10 @@ def ar_log_likelihood(
         raise ValueError(f"ar_log_likelihood: residual {r.shape} does not fit lengths {lengths}")
     # compiled (companion.nav.filters): in numpy its gathers and two lstsq calls held the GIL
     # for some 30 % of an update's Python time (docs/performance.md, session 14)
-    return float(filters.ar_log_likelihood_at(r, n_rows, int(order), float(floor_m) ** 2))
+    value = float(filters.ar_log_likelihood_at(r, n_rows, int(order), float(floor_m) ** 2))
+    if not math.isfinite(value):  # a NaN would pass every selection test (NaN <= x is False)
+        raise np.linalg.LinAlgError("ar_log_likelihood: the residual is not finite")
+    return value
 
 
 def select_family(fits: list[TrajectoryFit], opts: TrajectoryOptions) -> TrajectoryFit:

@@ -48,6 +48,9 @@ STATE_BOX = np.array([10.0, 10.0, 2.0, 2.0])
 PAPER_BOX = (-STATE_BOX[:2], STATE_BOX[:2], STATE_BOX[2:])
 
 
+_NO_SPEED_BOUND = np.full(2, np.inf)  # box_excess of the positions alone
+
+
 def box_excess(
     state: np.ndarray, lower_ne_m: np.ndarray, upper_ne_m: np.ndarray, speed_bound_m_s: np.ndarray
 ) -> float:
@@ -486,8 +489,7 @@ def run_episode(
             mpc_cost += stepper.cost - cost_before
             velocity = np.abs(stepper.states[-1][2:])
             velocity_violations += int(np.any(velocity > VELOCITY_VIOLATION_RATIO * v_bound))
-            p = stepper.states[-1][:2]
-            position_excess = float(max(np.max(box[0] - p), np.max(p - box[1])))
+            position_excess = box_excess(stepper.states[-1], box[0], box[1], _NO_SPEED_BOUND)
             if position_excess > 0:
                 position_violations += 1
                 max_position_excess = max(max_position_excess, position_excess)

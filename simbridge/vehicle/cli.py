@@ -273,7 +273,7 @@ def _run(args: argparse.Namespace) -> int:
         north, east = scenario.target_ne_m
         print(
             f"simbridge: the scenario's target is north {north:g} m, east {east:g} m: start "
-            f"the companion with --goal={north!r},{east!r} (simbridge demo does)",
+            f"the companion with {goal_flag(scenario.target_ne_m)} (simbridge demo does)",
             flush=True,
         )
     summary = vehicle.run()
@@ -418,8 +418,7 @@ def run_pair(
         *key,
         *(["--config", config] if config else []),
         *(["--lockstep"] if lockstep else []),  # wait for updates: the run stays deterministic
-        # "--goal=N,E": a negative north would read as a flag after a separate "--goal"
-        *([f"--goal={target[0]!r},{target[1]!r}"] if target != (0.0, 0.0) else []),
+        *([goal_flag(target)] if target != (0.0, 0.0) else []),
         *(extra_companion or []),
     ]
     vcmd = [
@@ -517,6 +516,12 @@ def run_pair(
     for name, path in (("vehicle", vjson), ("companion", cjson)):
         out[name] = json.loads(path.read_text(encoding="utf-8"))
     return out
+
+
+def goal_flag(target_ne_m: tuple[float, float]) -> str:
+    """The companion's ``--goal=N,E`` for a target: one word, since after a separate
+    ``--goal`` a negative north ("-3.0,2.0") would read as a flag."""
+    return f"--goal={target_ne_m[0]!r},{target_ne_m[1]!r}"
 
 
 def _tail(path: Path, lines: int = 8) -> str:

@@ -257,3 +257,27 @@ def test_the_ar_likelihood_of_a_zero_or_constant_residual_is_the_floor():
         got = filters.ar_log_likelihood_at(r, lengths, 2, 1e-12)
         assert got == pytest.approx(-n_fit * np.log(1e-12), rel=1e-12)
         assert _ar_reference(r, [10], 2, 1e-12) == pytest.approx(got, rel=1e-9)
+
+
+def test_exactly_dependent_lags_are_dropped_not_divided_by():
+    """Per block a geometric run c^t (c 0.93 for positions, 0.97 for velocities) with only its
+    last value moved: the two lag columns are exactly dependent, yet the residual is above the
+    floor. Dropping the dependent column gives lstsq's answer; keeping it (no cut-off) does
+    not (found by a reviewer's mutation of the kernel)."""
+    n = 40
+    t = np.arange(n, dtype=float)
+    r = np.concatenate([0.93**t, 0.93**t, 0.97**t, 0.97**t])
+    for b in range(4):
+        r[(b + 1) * n - 1] += 0.01
+    lengths = np.array([n], dtype=np.int64)
+    got = filters.ar_log_likelihood_at(r, lengths, 2, 1e-12)
+    assert got == pytest.approx(_ar_reference(r, [n], 2, 1e-12), rel=1e-9)
+
+
+def test_a_residual_that_is_not_finite_is_refused():
+    from companion.nav.trajectory import ar_log_likelihood
+
+    r = np.ones(40)
+    r[7] = np.nan
+    with pytest.raises(np.linalg.LinAlgError, match="not finite"):
+        ar_log_likelihood(r, [10])
