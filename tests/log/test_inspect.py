@@ -20,6 +20,21 @@ EPOCH_NS = 1_750_000_000_000_000_000
 DT_NS = 100_000_000
 
 
+def _record_both(rec, truth, result, scenario) -> int:
+    """Every step of ``result`` into both logs, then the terminal state into the truth log as
+    the vehicle records it; returns the number of steps."""
+    for n, r in enumerate(result.records):
+        t_ns = EPOCH_NS + n * DT_NS
+        rec.record_step(r, log_time_ns=t_ns)
+        truth.record(n, log_time_ns=t_ns, state=result.states[n],
+                     field_accel=scenario.disturbance.accel(result.states[n][:2]),
+                     command=result.commands[n], noise=result.observations[n] - result.states[n])
+    n = len(result.records)
+    truth.record(n, log_time_ns=EPOCH_NS + n * DT_NS, state=result.states[n],
+                 field_accel=np.zeros(2), command=np.zeros(2), noise=np.zeros(4))
+    return n
+
+
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     """A real in-process episode logged by both recorders, as the MAVLink run would."""
@@ -33,15 +48,7 @@ def run(tmp_path_factory):
                        writer="thread")
     truth = TruthRecorder(truth_path, metadata={}, attachments={},
                           disturbance=scenario.disturbance, writer="thread")
-    for n, r in enumerate(result.records):
-        t_ns = EPOCH_NS + n * DT_NS
-        rec.record_step(r, log_time_ns=t_ns)
-        truth.record(n, log_time_ns=t_ns, state=result.states[n],
-                     field_accel=scenario.disturbance.accel(result.states[n][:2]),
-                     command=result.commands[n], noise=result.observations[n] - result.states[n])
-    n = len(result.records)  # the terminal state, as the vehicle records it
-    truth.record(n, log_time_ns=EPOCH_NS + n * DT_NS, state=result.states[n],
-                 field_accel=np.zeros(2), command=np.zeros(2), noise=np.zeros(4))
+    n = _record_both(rec, truth, result, scenario)
     rec.log_event("info", "vehicle: episode over: reached the target after 154 steps",
                   log_time_ns=EPOCH_NS + n * DT_NS)
     rec.close()
@@ -190,15 +197,7 @@ def target_run(tmp_path_factory):
     truth = TruthRecorder(truth_path, metadata={"role": "simbridge", "target_ne_m": "2.5,-1.5"},
                           attachments={}, disturbance=scenario.disturbance,
                           target_ne_m=(2.5, -1.5), writer="thread")
-    for n, r in enumerate(result.records):
-        t_ns = EPOCH_NS + n * DT_NS
-        rec.record_step(r, log_time_ns=t_ns)
-        truth.record(n, log_time_ns=t_ns, state=result.states[n],
-                     field_accel=scenario.disturbance.accel(result.states[n][:2]),
-                     command=result.commands[n], noise=result.observations[n] - result.states[n])
-    n = len(result.records)
-    truth.record(n, log_time_ns=EPOCH_NS + n * DT_NS, state=result.states[n],
-                 field_accel=np.zeros(2), command=np.zeros(2), noise=np.zeros(4))
+    _record_both(rec, truth, result, scenario)
     rec.close()
     truth.close()
     return result, log_path, truth_path
