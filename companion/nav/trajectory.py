@@ -248,7 +248,7 @@ class TrajectoryOptions:
                 raise ConfigError(f"{name}: expected an integer >= 1, got {getattr(self, name)}")
         if self.min_samples < 4:
             raise ConfigError(f"min_samples: expected >= 4, got {self.min_samples}")
-        if self.max_samples < self.min_samples:  # 5 of 20: no update ever had enough to fit
+        if self.max_samples < self.min_samples:  # 5 against 10: no update ever had enough to fit
             raise ConfigError(
                 f"max_samples: expected >= min_samples ({self.min_samples}), got "
                 f"{self.max_samples}"
