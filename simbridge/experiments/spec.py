@@ -416,7 +416,8 @@ def _read_with_extends(path: Path, *, seen: tuple[Path, ...]) -> dict[str, Any]:
     if parent_path in seen or parent_path == path.resolve():
         raise ExperimentError(f"{path}: extends: cycle through {parent_path}")
     if not parent_path.is_file():
-        raise ExperimentError(f"{path}: extends: no such file {parent_path}")
+        what = "is a folder, not a file" if parent_path.is_dir() else "no such file"
+        raise ExperimentError(f"{path}: extends: {what}: {parent_path}")
     base = _read_with_extends(parent_path, seen=(*seen, path.resolve()))
     return _merge(base, data)
 

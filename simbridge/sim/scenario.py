@@ -482,6 +482,8 @@ def load_scenario(name_or_file: str | None) -> ScenarioSpec:
                 raise ScenarioError(f"cannot read scenario: {exc}") from None
             spec = parse_scenario(data, source=str(path))
             return spec
+    if Path(name_or_file).is_dir():
+        raise ScenarioError(f"scenario {name_or_file!r}: is a folder, not a scenario file")
     known = ", ".join(scenario_names()) or "(none found)"
     raise ScenarioError(
         f"scenario {name_or_file!r}: no such file, and not a known name (known: {known})"

@@ -86,3 +86,16 @@ def test_the_grid_s_own_period_and_goal_may_be_written_in_pilot(tmp_path):
         encoding="utf-8",
     )
     assert load_experiment(path).pilot.dt_s == 0.1
+
+
+def test_a_folder_where_a_file_is_expected_is_named_as_one(tmp_path):
+    from simbridge.errors import ScenarioError
+    from simbridge.sim.scenario import load_scenario
+
+    (tmp_path / "adir").mkdir()
+    with pytest.raises(ScenarioError, match="is a folder, not a scenario file"):
+        load_scenario(str(tmp_path / "adir"))
+    child = tmp_path / "child.yaml"
+    child.write_text("extends: adir\n", encoding="utf-8")
+    with pytest.raises(ExperimentError, match="extends: is a folder, not a file"):
+        load_experiment(child)
