@@ -116,6 +116,12 @@ class ArduSubVehicle(Vehicle):
         the fused sensors' estimate when they are on (``truth.nav_state()``)."""
         return self.stepper.truth.nav_state()
 
+    def _yaw_rad(self) -> float:
+        """The vehicle's heading (its AHRS's, taken as exact): the BlueROV2's yaw; the paper
+        plant has none and points north."""
+        plant = getattr(self.stepper.truth, "plant", None)
+        return float(getattr(plant, "psi_rad", 0.0))
+
     @property
     def _t_s(self) -> float:
         return self.t_ms / 1000.0
@@ -245,14 +251,17 @@ class ArduSubVehicle(Vehicle):
         if t_ms == self.t_ms and self._observation_sent_s is not None:
             self.answer_s.append(now - self._observation_sent_s)
             self._observation_sent_s = None
+        estimate = self._estimate()
+        position, velocity = modes.setpoint_in_local_ned(  # body and offset frames
+            int(sp.frame),
+            (sp.position_m[0], sp.position_m[1]),
+            (sp.velocity_m_s[0], sp.velocity_m_s[1]),
+            (float(estimate[0]), float(estimate[1])),
+            self._yaw_rad(),
+        )
         self.profile.guided(
-            Setpoint(
-                t_ms,
-                kind,
-                position_m=(sp.position_m[0], sp.position_m[1]),
-                velocity_m_s=(sp.velocity_m_s[0], sp.velocity_m_s[1]),
-            ),
-            self._estimate(),
+            Setpoint(t_ms, kind, position_m=position, velocity_m_s=velocity),
+            estimate,
             self._t_s,
         )
         self.setpoints_applied += 1

@@ -400,7 +400,9 @@ class Vehicle:
             out = self.mission.set_current(-1 if seq is None else seq, auto=self.mode == MODE_AUTO)
             self._out.extend(out)
             ok = out and not isinstance(out[0], StatusText)
-            result = MAV.MAV_RESULT_ACCEPTED if ok else MAV.MAV_RESULT_DENIED
+            # GCS_Common.cpp handle_command_do_set_mission_current: set_current_cmd failing is
+            # MAV_RESULT_FAILED (docs/ardusub-behaviour.md section 4)
+            result = MAV.MAV_RESULT_ACCEPTED if ok else MAV.MAV_RESULT_FAILED
         elif c == MAV.MAV_CMD_GET_HOME_POSITION:
             self._ack(item, c, MAV.MAV_RESULT_ACCEPTED)
             self._send_requested(MAV.MAVLINK_MSG_ID_HOME_POSITION)

@@ -204,3 +204,21 @@ def test_package_imports_no_io_no_mavlink_no_vehicle():
                 assert not n.startswith(forbidden), f"{path.name} imports {n}"
                 assert n.split(".")[0] in {"__future__", "math", "dataclasses", "enum",
                                            "numpy", "simbridge"}, f"{path.name} imports {n}"
+
+
+def test_body_and_offset_frames_become_local_ned_targets():
+    """GCS_MAVLink_Sub.cpp: body frames (8, 9, 12) rotate position and velocity by the
+    vehicle's yaw; offset frames (7, 8, 9, 12) add its position; LOCAL_NED (1) is as given."""
+    import math
+
+    from simbridge.sim.ardusub.modes import setpoint_in_local_ned
+
+    here, east = (5.5, 7.1), math.pi / 2  # heading east: body forward is east
+    assert setpoint_in_local_ned(1, (1.0, 0.0), (0.5, 0.0), here, east) == ((1.0, 0.0), (0.5, 0.0))
+    assert setpoint_in_local_ned(7, (1.0, 0.0), (0.5, 0.0), here, east) == ((6.5, 7.1), (0.5, 0.0))
+    for frame in (8, 9, 12):
+        (pn, pe), (vn, ve) = setpoint_in_local_ned(frame, (1.0, 0.0), (0.5, 0.0), here, east)
+        assert (pn, pe) == pytest.approx((5.5, 8.1)) and (vn, ve) == pytest.approx((0.0, 0.5))
+    # body y is right: heading north, a step right is a step east
+    (pn, pe), _ = setpoint_in_local_ned(9, (0.0, 1.0), (0.0, 0.0), (0.0, 0.0), 0.0)
+    assert (pn, pe) == pytest.approx((0.0, 1.0))

@@ -246,6 +246,10 @@ def test_every_command_long_is_acknowledged():
     assert acks(fc.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1e5)) == [
         (511, MAV.MAV_RESULT_DENIED)
     ]
+    # an item that does not exist: set_current_cmd fails, MAV_RESULT_FAILED (GCS_Common.cpp)
+    assert acks(fc.command(MAV.MAV_CMD_DO_SET_MISSION_CURRENT, 5)) == [
+        (224, MAV.MAV_RESULT_FAILED)
+    ]
     got = fc.command(MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     assert acks(got) == [(512, MAV.MAV_RESULT_ACCEPTED)] and of_type(got, AutopilotVersion)
     got = fc.command(MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED)

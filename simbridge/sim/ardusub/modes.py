@@ -7,6 +7,7 @@ Every rule names the file and function it transcribes; the facts with quotes are
 
 from __future__ import annotations
 
+import math
 from enum import Enum, IntEnum
 
 from simbridge.errors import SimbridgeError
@@ -26,6 +27,9 @@ __all__ = [
     "MAV_RESULT_FAILED",
     "MODE_NAMES",
     "POS_TARGET_FRAMES_LOCAL_NED",
+    "POS_TARGET_BODY_FRAMES",
+    "POS_TARGET_OFFSET_FRAMES",
+    "setpoint_in_local_ned",
     "TYPE_MASK_ACC_IGNORE",
     "TYPE_MASK_FORCE",
     "TYPE_MASK_POS_IGNORE",
@@ -120,6 +124,35 @@ TYPE_MASK_YAW_RATE_IGNORE = 1 << 11
 # MAV_FRAME_LOCAL_OFFSET_NED 7, MAV_FRAME_BODY_NED 8, MAV_FRAME_BODY_OFFSET_NED 9,
 # MAV_FRAME_BODY_FRD 12 (frame 12 is in the master copy; not verified for 4.5)
 POS_TARGET_FRAMES_LOCAL_NED = frozenset({1, 7, 8, 9, 12})
+
+
+#: Frames whose vectors are in the vehicle's body frame (rotated by its yaw), and frames whose
+#: position is relative to the vehicle's (``rotate_body_frame_to_NE``, then
+#: ``pos_vector += inertial_nav position``, in the same handler).
+POS_TARGET_BODY_FRAMES = frozenset({8, 9, 12})
+POS_TARGET_OFFSET_FRAMES = frozenset({7, 8, 9, 12})
+
+
+def setpoint_in_local_ned(
+    frame: int,
+    position_m: tuple[float, float],
+    velocity_m_s: tuple[float, float],
+    vehicle_ne_m: tuple[float, float],
+    yaw_rad: float,
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """A SET_POSITION_TARGET_LOCAL_NED's horizontal position ``(2,)`` m and velocity ``(2,)`` m/s
+    in ``frame`` as LOCAL_NED targets, as ArduSub's handler converts them: body frames (8, 9,
+    12) rotate both by the vehicle's yaw (body x forward, y right, to north and east); offset
+    frames (7, 8, 9, 12) add the vehicle's position ``vehicle_ne_m`` to the position.  Frame
+    1 is returned as it is."""
+    (px, py), (vx, vy) = position_m, velocity_m_s
+    if frame in POS_TARGET_BODY_FRAMES:
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        px, py = c * px - s * py, s * px + c * py
+        vx, vy = c * vx - s * vy, s * vx + c * vy
+    if frame in POS_TARGET_OFFSET_FRAMES:
+        px, py = px + vehicle_ne_m[0], py + vehicle_ne_m[1]
+    return (px, py), (vx, vy)
 
 
 class SetpointKind(Enum):
