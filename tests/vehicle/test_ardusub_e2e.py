@@ -232,3 +232,41 @@ def test_poshold_holds_where_it_was_entered(procs, tmp_path, gcs_port):
         assert drift < 0.3, drift
     finally:
         gcs.close()
+
+
+def test_an_offset_frame_position_target_is_relative_to_the_vehicle(procs, tmp_path, gcs_port):
+    """GCS_MAVLink_Sub.cpp adds the vehicle's position to a MAV_FRAME_LOCAL_OFFSET_NED (7)
+    target: (1, 0) from (3, 2) is (4, 2), not the absolute (1, 0)."""
+    (tmp_path / "still.yaml").write_text(NO_FIELD)
+    gcs = Gcs(gcs_port)
+    try:
+        _vehicle(procs, gcs_port, scenario="still.yaml", extra=("--observation", "total"))
+        gcs.wait(lambda: gcs.heartbeat is not None and gcs.positions, 20, "the vehicle", procs)
+        gcs.command(MAV.MAV_CMD_DO_SET_MODE, 1, GUIDED)
+        gcs.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        gcs.wait(lambda: gcs.armed() and gcs.heartbeat.custom_mode == GUIDED, 5, "GUIDED", procs)
+        x0, y0 = gcs.positions[-1][2:]
+        gcs.conn.mav.set_position_target_local_ned_send(
+            0, 1, 1, MAV.MAV_FRAME_LOCAL_OFFSET_NED, 0x0DF8, 1.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0
+        )  # once: a resent offset target would add the position again
+        gcs.wait(
+            lambda: math.hypot(gcs.positions[-1][2] - x0 - 1.0, gcs.positions[-1][3] - y0) < 0.1,
+            20, "the vehicle at the offset target", procs,
+        )  # fmt: skip
+    finally:
+        gcs.close()
+
+
+def test_do_set_mission_current_to_a_missing_item_fails(procs, gcs_port):
+    """GCS_Common.cpp handle_command_do_set_mission_current: set_current_cmd fails (no such
+    item), MAV_RESULT_FAILED."""
+    gcs = Gcs(gcs_port)
+    try:
+        _vehicle(procs, gcs_port)
+        gcs.wait(lambda: gcs.heartbeat is not None, 20, "the vehicle", procs)
+        gcs.command(MAV.MAV_CMD_DO_SET_MISSION_CURRENT, 5)
+        gcs.wait(lambda: any(a.command == 224 for a in gcs.acks), 5, "the ack", procs)
+        ack = next(a for a in gcs.acks if a.command == 224)
+        assert ack.result == MAV.MAV_RESULT_FAILED
+    finally:
+        gcs.close()
