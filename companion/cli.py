@@ -23,20 +23,10 @@ from typing import Any
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+from companion.argtypes import positive_int
 from companion.errors import CompanionError, HandshakeTimeout
 
 __all__ = ["main", "build_parser"]
-
-
-def _positive_int(text: str) -> int:
-    """argparse type: an integer >= 1 (argparse names the flag in its error)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--serial", metavar="DEVICE", default=None, help="talk to real hardware on a serial device"
     )
     p.add_argument(
-        "--baud", type=_positive_int, default=115200, help="serial baud rate (default 115200)"
+        "--baud", type=positive_int, default=115200, help="serial baud rate (default 115200)"
     )
     p.add_argument("--config", default=None, help="companion YAML (default: built-in defaults)")
     p.add_argument("--log-dir", default="logs", help="where the MCAP log goes (default logs/)")

@@ -237,18 +237,16 @@ class PeriodCheck:
         self.count = count
         self.tolerance = tolerance
         self._intervals_ms: list[int] = []
-        self.said = False
 
     def add(self, interval_ms: int) -> str | None:
-        if self.said or len(self._intervals_ms) >= self.count or interval_ms <= 0:
-            return None
+        if len(self._intervals_ms) >= self.count or interval_ms <= 0:
+            return None  # decided (said or not) once ``count`` are in
         self._intervals_ms.append(interval_ms)
         if len(self._intervals_ms) < self.count:
             return None
         median = float(np.median(self._intervals_ms))
         if abs(median - self.dt_ms) <= self.tolerance * self.dt_ms:
             return None
-        self.said = True
         return (
             f"the vehicle's position comes every {median:.0f} ms (median of {self.count}), but "
             f"dt_s is {self.dt_ms / 1000:g} s: the model's time step is wrong; set dt_s in the "

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from simbridge.argtypes import positive_int
+from companion.argtypes import positive_int
 
 __all__ = ["register", "run_bench"]
 

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from simbridge.argtypes import non_negative_float, positive_float, positive_int
+from companion.argtypes import non_negative_float, positive_float, positive_int
 
 __all__ = ["HoldResult", "hold_run", "register"]
 

@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from simbridge.argtypes import non_negative_int, positive_int
+from companion.argtypes import non_negative_int, positive_int
 from simbridge.bench_hold import FIELDS, VARYING, ratio_table
 
 __all__ = ["MissionResult", "mission_run", "cross_track_m", "register", "DEFAULT_MISSION"]

@@ -16,9 +16,9 @@ from collections.abc import Callable, Sequence
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+from companion.argtypes import non_negative_int
 from companion.errors import CompanionError
 from simbridge import bench, bench_hold, bench_mission
-from simbridge.argtypes import non_negative_int
 from simbridge.errors import SimbridgeError
 from simbridge.experiments import cli as experiments_cli
 from simbridge.vehicle import cli as vehicle_cli

@@ -1,4 +1,4 @@
-"""simbridge.argtypes: numeric flags refused before anything runs."""
+"""companion.argtypes: numeric flags refused before anything runs."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 
 import pytest
 
-from simbridge.argtypes import non_negative_float, non_negative_int, positive_float, positive_int
+from companion.argtypes import non_negative_float, non_negative_int, positive_float, positive_int
 
 
 @pytest.mark.parametrize(

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import math
 import types
 import typing
@@ -422,18 +423,13 @@ def load_mapping(cls: type, data: Any, *, source: str) -> Any:
         raise ConfigError(f"{source}: {exc}") from None
 
 
-_LOADER: Any = None
-
-
+@functools.cache
 def _loader() -> Any:
     """PyYAML's SafeLoader with two changes for hand-written configs: a number in exponent form
     without a dot (``1e-2``, which YAML 1.1 reads as a string) is a float, as YAML 1.2 and
     Python read it (so a name such as ``1e3`` must be quoted to stay text); and a key given
     twice in one mapping is an error naming it (PyYAML keeps the last one without a word).
     Merge keys (``<<: *anchor``) still merge, and the mapping's own keys override them."""
-    global _LOADER
-    if _LOADER is not None:
-        return _LOADER
     import re
 
     import yaml
@@ -464,7 +460,6 @@ def _loader() -> Any:
         re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
         list("-+0123456789"),
     )
-    _LOADER = Loader
     return Loader
 
 

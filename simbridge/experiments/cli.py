@@ -10,7 +10,7 @@ import os
 import sys
 from collections.abc import Callable
 
-from simbridge.argtypes import positive_int
+from companion.argtypes import positive_int
 
 __all__ = ["register", "sweep_main"]
 

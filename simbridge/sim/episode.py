@@ -48,7 +48,18 @@ STATE_BOX = np.array([10.0, 10.0, 2.0, 2.0])
 PAPER_BOX = (-STATE_BOX[:2], STATE_BOX[:2], STATE_BOX[2:])
 
 
-_NO_SPEED_BOUND = np.full(2, np.inf)  # box_excess of the positions alone
+def mpc_box(config: PilotConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The MPC's box for ``config`` in :data:`PAPER_BOX`'s form: the operating area
+    (``navigation.area``) and the speed bound of ``mpc.state_bound``."""
+    area = config.navigation.area
+    return area.lower_ne_m, area.upper_ne_m, np.asarray(config.mpc.state_bound, dtype=float)[2:]
+
+
+def position_excess(state: np.ndarray, lower_ne_m: np.ndarray, upper_ne_m: np.ndarray) -> float:
+    """How far ``state (4,)``'s position is outside ``[lower_ne_m, upper_ne_m]`` ``(2,)`` m
+    (<= 0 inside)."""
+    p = state[:2]
+    return float(max(np.max(lower_ne_m - p), np.max(p - upper_ne_m)))
 
 
 def box_excess(
@@ -57,10 +68,10 @@ def box_excess(
     """The largest excess of ``state (4,)`` over the box: positions within ``[lower_ne_m,
     upper_ne_m]`` ``(2,)`` m, speeds ``|v| <= speed_bound_m_s`` ``(2,)`` m/s (m or m/s; <= 0
     inside).  With :data:`PAPER_BOX` it is ``max(|s| - STATE_BOX)``."""
-    p, v = state[:2], state[2:]
-    return float(
-        max(np.max(lower_ne_m - p), np.max(p - upper_ne_m), np.max(np.abs(v) - speed_bound_m_s))
-    )
+    speed = float(np.max(np.abs(state[2:]) - speed_bound_m_s))
+    return max(position_excess(state, lower_ne_m, upper_ne_m), speed)
+
+
 #: A true velocity component above this multiple of the MPC's bound counts as a violation
 #: (0.5 % above: solver round-off at the bound is not one).
 VELOCITY_VIOLATION_RATIO = 1.005
@@ -415,9 +426,7 @@ def run_episode(
             f"burn_in_source: expected one of {', '.join(BURN_IN_SOURCES)}, got {burn_in_source!r}"
         )
     streams = episode_streams(seed)
-    area = config.navigation.area  # the MPC's position box is the operating area
-    speed_bound = np.asarray(config.mpc.state_bound, dtype=float)[2:]
-    box = (area.lower_ne_m, area.upper_ne_m, speed_bound)
+    box = mpc_box(config)  # the MPC's position box is the operating area
     stepper = EpisodeStepper(
         scenario, noise_rng=streams.noise, wire_float32=wire_float32,
         plant_rng=streams.plant, sensor_rng=streams.sensors, box=box,
@@ -489,10 +498,10 @@ def run_episode(
             mpc_cost += stepper.cost - cost_before
             velocity = np.abs(stepper.states[-1][2:])
             velocity_violations += int(np.any(velocity > VELOCITY_VIOLATION_RATIO * v_bound))
-            position_excess = box_excess(stepper.states[-1], box[0], box[1], _NO_SPEED_BOUND)
-            if position_excess > 0:
+            outside = position_excess(stepper.states[-1], box[0], box[1])
+            if outside > 0:
                 position_violations += 1
-                max_position_excess = max(max_position_excess, position_excess)
+                max_position_excess = max(max_position_excess, outside)
             if stepper.last_box_excess > 0:
                 mpc_box_steps += 1
                 mpc_max_excess = max(mpc_max_excess, stepper.last_box_excess)

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from simbridge.argtypes import non_negative_int, positive_float, positive_int
+from companion.argtypes import non_negative_int, positive_float, positive_int
 from simbridge.errors import SimbridgeError
 
 __all__ = ["register", "free_udp_port", "run_pair", "format_run"]
@@ -176,7 +176,7 @@ def _run(args: argparse.Namespace) -> int:
     from companion.mavlink.transport import open_transport, parse_endpoint
     from companion.nav.config import load_pilot_config
     from companion.outputs import check_output_file, write_or_say
-    from simbridge.sim.episode import Until
+    from simbridge.sim.episode import Until, mpc_box
     from simbridge.sim.scenario import episode_streams, load_scenario, observation_noise
     from simbridge.vehicle.autopilot import EpisodeStepper, Vehicle, VehicleSettings
     from simbridge.vehicle.mission import MissionStore
@@ -245,11 +245,9 @@ def _run(args: argparse.Namespace) -> int:
     recorder, log_path = _truth_recorder(
         args, metadata=metadata, attachments=attachments, scenario=scenario
     )
-    speed_bound = np.asarray(companion_config.mpc.state_bound, dtype=float)[2:]
     stepper = EpisodeStepper(  # box violations against the companion's box, as in-process
         scenario, noise_rng=streams.noise, until=Until(args.until),
-        plant_rng=streams.plant, sensor_rng=streams.sensors,
-        box=(area.lower_ne_m, area.upper_ne_m, speed_bound),
+        plant_rng=streams.plant, sensor_rng=streams.sensors, box=mpc_box(companion_config),
     )
     common = dict(settings=settings, recorder=recorder, epoch_unix_us=epoch_us, mission=mission)
     if autopilot == "ardusub":

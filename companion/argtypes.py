@@ -1,6 +1,6 @@
-"""argparse types for simbridge's numeric flags: a bad value is refused with the flag named
-(argparse adds it) before anything runs, instead of a run that prints ``nan`` or a table of
-zeros and exits 0."""
+"""argparse types for the numeric flags of ``companion`` and ``simbridge``: a bad value is
+refused with the flag named (argparse adds it) before anything runs, instead of a run that
+prints ``nan`` or a table of zeros and exits 0."""
 
 from __future__ import annotations
 
