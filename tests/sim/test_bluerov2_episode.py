@@ -73,3 +73,19 @@ def test_plant_paper_with_default_knobs_is_the_paper_plant_bit_for_bit():
     knobs = run(plant={"model": "paper", "drag": [0.4, 0.8], "process_noise_std": 0.05})
     assert not np.array_equal(plain.states, knobs.states)
     np.testing.assert_array_equal(knobs.states[0], plain.states[0])
+
+
+def test_the_step_mean_thrust_balances_the_drag_at_a_steady_speed():
+    # still water, heading north, the ideal autopilot holding 0.3 m/s^2 north until the speed
+    # settles: the thrust then does nothing but fight the drag, (X_u + X_uu |u|) u
+    s = _scenario(noise=0.0, disturbance={"type": "none"}, plant={"model": "bluerov2"})
+    truth = make_truth(s, noise_rng=np.random.default_rng(0), plant_rng=np.random.default_rng(1))
+    np.testing.assert_array_equal(truth.last_thrust_ned_n, np.zeros(2))
+    for _ in range(300):
+        truth.step(np.array([0.3, 0.0]))
+    p, u = truth.params, truth.state[2]
+    drag_n = (p.x_u_n_s_m + p.x_uu_n_s2_m2 * abs(u)) * u
+    assert u > 0.1 and abs(truth.state[3]) < 1e-3
+    np.testing.assert_allclose(truth.last_thrust_ned_n, [drag_n, 0.0], rtol=0.01, atol=0.05)
+    truth.reset()
+    np.testing.assert_array_equal(truth.last_thrust_ned_n, np.zeros(2))

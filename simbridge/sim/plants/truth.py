@@ -33,6 +33,10 @@ BlueROV2 (``plant: bluerov2``):
   (ArduSub's yaw hold of the heading at mode entry), and the three are mixed onto the four
   thrusters (AP_Motors6DOF).  The returned command, for the cost and the logs, is the throttle
   rotated to NED times ``limit`` (what the paper plant would have received).
+* ``last_thrust_ned_n`` ``(2,)`` N: the thrusters' horizontal force over the last step, in NED,
+  averaged over it (trapezoidal over the plant's ticks; the lagged thrust, not the command):
+  what the water and the drag were fought with, for analyses of what identification could
+  see (``benchmarks/bluerov2_identification_bound.py``).
 * The sensors advance once per scenario step ``dt`` (at the step boundaries); between them,
   over an autopilot's inner ticks, ``nav_state()`` is the estimate propagated by its own
   velocity (the EKF's constant-velocity prediction).
@@ -49,6 +53,7 @@ from simbridge.sim.physics import ACTUATOR_LIMIT_M_S2, TruthVehicle
 from simbridge.sim.plants.bluerov2 import (
     BlueROV2Params,
     BlueROV2Plant,
+    allocation_matrix,
     ideal_force_from_accel,
     rotation_2d,
 )
@@ -96,6 +101,7 @@ class BlueROV2Truth:
         self.sensor_rng = sensor_rng
         self.last_noise = np.zeros(4)
         self.last_field = np.zeros(2)
+        self._allocation_xy = allocation_matrix(self.params)[:2]  # (2, 4): thrust -> body X, Y
         self.reset()
 
     # ------------------------------------------------------------------ the interface
@@ -107,6 +113,8 @@ class BlueROV2Truth:
         self.plant = BlueROV2Plant(self.params, state_ned=s0, psi_rad=self.spec.heading_rad)
         self._steps = 0
         self._since_step_s = 0.0
+        self._impulse_ned_n_s = np.zeros(2)
+        self.last_thrust_ned_n = np.zeros(2)
         self.sensors: SensorSuite | None = None
         if self.sensor_spec is not None:
             assert self.sensor_rng is not None
@@ -141,8 +149,9 @@ class BlueROV2Truth:
         tau = ideal_force_from_accel(
             u, self.plant.psi_rad, float(self.plant.nu[2]), self.params, self.psi_target_rad
         )
+        before = self._thrust_ned_n()
         self.plant.step_force(tau, water, h)
-        self._after(h)
+        self._after(h, before)
         return self.state.copy()
 
     def apply_autopilot(self, profile: Any, accel_ned_m_s2: np.ndarray, dt_s: float) -> np.ndarray:
@@ -152,14 +161,22 @@ class BlueROV2Truth:
         fwd_lat = profile.throttle(accel_ned_m_s2, psi)
         yaw = profile.yaw_throttle(psi, r, dt_s)
         water = self._water(dt_s)
+        before = self._thrust_ned_n()
         self.plant.step(np.array([fwd_lat[0], fwd_lat[1], yaw]), water, dt_s)
-        self._after(dt_s)
+        self._after(dt_s, before)
         return rotation_2d(psi) @ fwd_lat * profile.limit
 
-    def _after(self, dt_s: float) -> None:
+    def _thrust_ned_n(self) -> np.ndarray:
+        """The thrusters' horizontal force now ``(2,)`` N, NED."""
+        return rotation_2d(self.plant.psi_rad) @ (self._allocation_xy @ self.plant.thrust_n)
+
+    def _after(self, dt_s: float, thrust_before_ned_n: np.ndarray) -> None:
         self.state = self.plant.state_ned
+        self._impulse_ned_n_s += 0.5 * (thrust_before_ned_n + self._thrust_ned_n()) * dt_s
         self._since_step_s += dt_s
         if self._since_step_s >= self.scenario.dt_s - _STEP_EPS:
+            self.last_thrust_ned_n = self._impulse_ned_n_s / self.scenario.dt_s
+            self._impulse_ned_n_s = np.zeros(2)
             self._since_step_s = 0.0
             self._steps += 1
             if self.sensors is not None:
