@@ -50,10 +50,13 @@ from companion.nav.navigation import velocity_setpoint  # noqa: E402
 from simbridge.experiments.spec import load_experiment  # noqa: E402
 from simbridge.experiments.tasks import EpisodeTask, expand  # noqa: E402
 from simbridge.sim.episode import EpisodeStepper, guided_profile, mpc_box  # noqa: E402
+from simbridge.sim.plants.bluerov2 import allocation_matrix, rotation_2d  # noqa: E402
 from simbridge.sim.plants.truth import BlueROV2Truth  # noqa: E402
 from simbridge.sim.scenario import episode_streams  # noqa: E402
 from simbridge.sim.truth import make_pilot  # noqa: E402
 
+#: Thruster lags (s) tried with ``--thrust commanded``.
+LAGS_S = (0.0, 0.05, 0.1, 0.2, 0.3)
 FIELDS = ("none", "swirl", "hcurrent", "vcurrent", "constant")
 THREE = ("swirl", "hcurrent", "vcurrent")
 
@@ -76,7 +79,8 @@ def fly(task: EpisodeTask) -> dict:
         raise SystemExit(f"{task.spec.name}: this bound is for plant: bluerov2")
     pilot = make_pilot(config, scenario, task.truth, rng=streams.exploration)
     profile = guided_profile(scenario.autopilot or "ideal", scenario, vehicle)
-    true, seen, psi, thrust = [vehicle.state.copy()], [], [], []
+    allocation_xy = allocation_matrix(vehicle.params)[:2]
+    true, seen, psi, thrust, command = [vehicle.state.copy()], [], [], [], []
     while not stepper.done:
         obs = stepper.observe()
         seen.append(obs.copy())
@@ -90,6 +94,10 @@ def fly(task: EpisodeTask) -> dict:
             )
         true.append(vehicle.state.copy())
         thrust.append(vehicle.last_thrust_ned_n.copy())
+        # the motors' command at the step's end, as a SERVO_OUTPUT_RAW sent then carries it
+        command.append(
+            rotation_2d(vehicle.psi_rad) @ allocation_xy @ vehicle.plant.thrust_command_n
+        )
     seen.append(vehicle.observe())
     psi.append(vehicle.psi_rad)
     pilot.close()
@@ -97,7 +105,7 @@ def fly(task: EpisodeTask) -> dict:
         "field": task.disturbance,
         "k": float(scenario.disturbance.params[0]) if scenario.disturbance.params else 0.0,
         "true": np.array(true), "seen": np.array(seen), "psi": np.array(psi),
-        "thrust": np.array(thrust),
+        "thrust": np.array(thrust), "command": np.array(command),
     }  # fmt: skip
 
 
@@ -162,7 +170,18 @@ def fit(kind: str, w: dict, base: np.ndarray) -> float:
     return best
 
 
-def statistics(ep: dict, states: str, window: int) -> dict[str, float]:
+def lagged(force: np.ndarray, dt_s: float, lag_s: float) -> np.ndarray:
+    """``force (n, 2)`` through a first-order lag of ``lag_s`` (0: itself), from rest."""
+    if lag_s <= 0:
+        return force
+    phi, out, f = math.exp(-dt_s / lag_s), np.empty_like(force), force[0].copy()
+    for i, row in enumerate(force):
+        f = phi * f + (1.0 - phi) * row
+        out[i] = f
+    return out
+
+
+def statistics(ep: dict, states: str, thrust: str, window: int) -> dict[str, float]:
     """Each field family's LR against "none" on the episode's last ``window`` steps."""
     s = ep["true"] if states == "truth" else ep["seen"]
     n = len(ep["thrust"])
@@ -172,6 +191,15 @@ def statistics(ep: dict, states: str, window: int) -> dict[str, float]:
         "psi": ep["psi"][lo:n], "F": ep["thrust"][lo:n], "dt": 0.1,
     }  # fmt: skip
     base = np.array([0.05, 0.05, 0.7, 0.7, 7.0, 7.0])
+    if thrust == "commanded":  # the thrusters' lag chosen for "none" from a grid, then kept
+        best = (math.inf, w["F"], base)
+        for lag_s in LAGS_S:
+            trial = {**w, "F": lagged(ep["command"], 0.1, lag_s)[lo:n]}
+            b = base.copy()
+            rss = fit("none", trial, b)
+            if rss < best[0]:
+                best = (rss, trial["F"], b)
+        w["F"], base = best[1], best[2]
     rss_none = fit("none", w, base)
     n_res = 2 * (n - lo)
     return {f: n_res * math.log(rss_none / fit(f, w, base.copy())) for f in FIELDS[1:]}
@@ -184,10 +212,10 @@ def select(stats: dict[str, float], threshold: float, margin: float) -> str:
     return best if stats[best] > threshold else "none"
 
 
-def _job(args: tuple[EpisodeTask, str, int]) -> tuple[str, float, dict[str, float]]:
-    task, states, window = args
+def _job(args: tuple[EpisodeTask, str, str, int]) -> tuple[str, float, dict[str, float]]:
+    task, states, thrust, window = args
     ep = fly(task)
-    return ep["field"], ep["k"], statistics(ep, states, window)
+    return ep["field"], ep["k"], statistics(ep, states, thrust, window)
 
 
 def main() -> int:
@@ -196,6 +224,7 @@ def main() -> int:
     p.add_argument("--episodes", type=int, default=12, help="initial states per field")
     p.add_argument("--seed", type=int, default=990000)
     p.add_argument("--states", choices=("truth", "observed"), default="truth")
+    p.add_argument("--thrust", choices=("actual", "commanded"), default="actual")
     p.add_argument("--window", type=int, default=300, help="the last N steps are fitted")
     p.add_argument("--false-rate", type=float, default=0.10)
     p.add_argument("--margin", type=float, default=4.0, help="simpler_margin")
@@ -209,11 +238,13 @@ def main() -> int:
              if t.model == "TFDE"]  # fmt: skip
     t0 = time.perf_counter()
     with Pool(args.workers) as pool:
-        rows = pool.map(_job, [(t, args.states, args.window) for t in tasks], chunksize=1)
+        rows = pool.map(
+            _job, [(t, args.states, args.thrust, args.window) for t in tasks], chunksize=1
+        )
     by_field = {f: [(k, st) for fam, k, st in rows if fam == f] for f in FIELDS}
     print(
         f"{args.experiment}: {len(rows)} TFDE episodes (P/KF), seeds from {args.seed}, "
-        f"states {args.states}, the thrust known; {time.perf_counter() - t0:.0f} s"
+        f"states {args.states}, thrust {args.thrust}; {time.perf_counter() - t0:.0f} s"
     )
     for f in FIELDS:
         cells = " ".join(
