@@ -88,8 +88,8 @@ TYPE_MASK_VELOCITY = 0x0DC7
 _FLOWN_MODES = (MODE_GUIDED,)  # in AUTO ArduSub flies its own mission: we stand by
 #: Streams the vehicle sends that neither the runner nor the navigator reads: the companion's
 #: link drops them undecoded, with every message we have no dataclass for (``skip_unmodelled``).
-#: ArduSub streams ATTITUDE, GLOBAL_POSITION_INT and SYS_STATUS; simbridge's vehicle adds
-#: ODOMETRY and SIM_STATE (truth): two of the four frames of a lockstep step.
+#: ArduSub streams ATTITUDE, GLOBAL_POSITION_INT, SYS_STATUS and SERVO_OUTPUT_RAW; simbridge's
+#: vehicle adds ODOMETRY and SIM_STATE (truth): two of the four frames of a lockstep step.
 UNREAD_IDS = frozenset(
     {
         MAV.MAVLINK_MSG_ID_ODOMETRY,
@@ -97,6 +97,7 @@ UNREAD_IDS = frozenset(
         MAV.MAVLINK_MSG_ID_ATTITUDE,
         MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
         MAV.MAVLINK_MSG_ID_SYS_STATUS,
+        MAV.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
     }
 )
 

@@ -48,6 +48,7 @@ __all__ = [
     "SimState",
     "StatusText",
     "Attitude",
+    "ServoOutputRaw",
     "GlobalPositionInt",
     "AutopilotVersion",
     "MissionCount",
@@ -217,6 +218,18 @@ class Attitude:
     roll_rad: float = 0.0
     pitch_rad: float = 0.0
     yaw_rad: float = 0.0
+    rollspeed_rad_s: float = 0.0
+    pitchspeed_rad_s: float = 0.0
+    yawspeed_rad_s: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class ServoOutputRaw:
+    """SERVO_OUTPUT_RAW: the outputs' pulse widths, servo1..servo16 (µs; 0: not in use)."""
+
+    time_usec: int
+    servo_raw_us: tuple[int, ...]  # 16 values
+    port: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -370,6 +383,7 @@ Message = (
     | SimState
     | StatusText
     | Attitude
+    | ServoOutputRaw
     | GlobalPositionInt
     | AutopilotVersion
     | MissionCount
@@ -529,8 +543,14 @@ _CODECS: tuple[_Codec, ...] = (
            lambda m: (m.severity, m.text.encode("utf-8")[:50]),
            lambda w: StatusText(w.severity, _text(w.text))),
     _Codec("attitude", Attitude,
-           lambda m: (m.time_boot_ms, m.roll_rad, m.pitch_rad, m.yaw_rad, *_ZERO3),
-           lambda w: Attitude(w.time_boot_ms, w.roll, w.pitch, w.yaw)),
+           lambda m: (m.time_boot_ms, m.roll_rad, m.pitch_rad, m.yaw_rad, m.rollspeed_rad_s,
+                      m.pitchspeed_rad_s, m.yawspeed_rad_s),
+           lambda w: Attitude(w.time_boot_ms, w.roll, w.pitch, w.yaw, w.rollspeed, w.pitchspeed,
+                              w.yawspeed)),
+    _Codec("servo_output_raw", ServoOutputRaw,
+           lambda m: (m.time_usec, m.port, *(tuple(m.servo_raw_us) + (0,) * 16)[:16]),
+           lambda w: ServoOutputRaw(w.time_usec, tuple(getattr(w, f"servo{i}_raw")
+                                                        for i in range(1, 17)), w.port)),
     _Codec("global_position_int", GlobalPositionInt,
            lambda m: (m.time_boot_ms, m.lat_e7, m.lon_e7, m.alt_mm, m.relative_alt_mm,
                       m.vx_cm_s, m.vy_cm_s, 0, m.heading_cdeg),

@@ -28,6 +28,17 @@ place of simbridge's own; the control arithmetic is :class:`simbridge.sim.profil
   FS_GCS_TIMEOUT 5 s without a heartbeat from MAV_GCS_SYSID (255), once one was seen.
   FS_PILOT_INPUT is compiled out of ArduSub's SITL (``#if CONFIG_HAL_BOARD != HAL_BOARD_SITL``
   in ``failsafe.cpp``), so it is not simulated either.
+* Attitude (``libraries/GCS_MAVLink/GCS_Common.cpp`` ``send_attitude``,
+  ``send_global_position_int``): ATTITUDE carries the AHRS's yaw and gyro rates, and
+  GLOBAL_POSITION_INT's ``hdg`` the yaw in centidegrees (``ahrs.yaw_sensor``): the vehicle's
+  heading (the BlueROV2's; the paper plant points north), not its direction of travel.
+* Motor outputs (``GCS_Common.cpp`` ``send_servo_output_raw``; ``AP_Motors6DOF.cpp``
+  ``calc_thrust_to_pwm``, ``output_min``): on a plant with thrusters (bluerov2),
+  SERVO_OUTPUT_RAW every ``telemetry_period_s`` (ArduSub's RC_CHANNELS stream group) and on
+  request. Motors 1-4 (the horizontal T200s) at ``1500 + 400 * output`` µs, truncated and
+  constrained to MOT_PWM_MIN/MAX 1100-1900, 1500 while disarmed; motors 5-8 (the vertical
+  thrusters: depth is not modelled) at 1500; outputs 9-16 at 0 (unused). Every MOT_n_DIRECTION
+  is taken as 1 (the plant's thrust sign).
 * Routing (``libraries/GCS_MAVLink/MAVLink_routing.cpp``): the companion's broadcast HEARTBEAT,
   STATUSTEXT and MISSION_ITEM_REACHED are forwarded to the other outputs (the ground station),
   as ArduPilot forwards between its links; messages addressed to the vehicle are not.
@@ -36,6 +47,7 @@ place of simbridge's own; the control arithmetic is :class:`simbridge.sim.profil
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -44,10 +56,13 @@ from companion.mavlink.link import Inbound
 from companion.mavlink.messages import (
     MAV,
     MODE_AUTO,
+    Attitude,
     CommandLong,
+    GlobalPositionInt,
     Heartbeat,
     Message,
     MissionItemReached,
+    ServoOutputRaw,
     SetpointLocalNed,
     StatusText,
 )
@@ -77,6 +92,17 @@ _FORWARDED = (Heartbeat, StatusText, MissionItemReached)
 _GCS_LOST_REPEAT_S = 30.0  # failsafe.cpp: "heartbeat lost" is said again every 30 s
 
 
+#: MOT_PWM_MIN / MOT_PWM_MAX, ArduSub's defaults (µs).
+MOT_PWM_MIN_US, MOT_PWM_MAX_US = 1100, 1900
+
+
+def motor_pwm_us(output: float) -> int:
+    """``AP_Motors6DOF::calc_thrust_to_pwm``: ``constrain_int16(1500 + thrust_in * 400,
+    min, max)`` of a motor output in [-1, 1] (the float truncated to an integer, as C++'s
+    conversion to int16_t does)."""
+    return min(max(int(1500 + output * 400), MOT_PWM_MIN_US), MOT_PWM_MAX_US)
+
+
 class ArduSubVehicle(Vehicle):
     """See the module docstring; ``position_source`` is the scenario's (dvl, gps or none)."""
 
@@ -103,6 +129,8 @@ class ArduSubVehicle(Vehicle):
         self._gcs_lost_said_s = -math.inf
         self._latest_t_ms: int | None = None
         self._hold_since_s: float | None = None  # AUTO: at the waypoint since (vehicle time)
+        if hasattr(getattr(stepper.truth, "plant", None), "motor_output"):  # it has thrusters
+            self._add_wall_stream(MAV.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW)
 
     # ------------------------------------------------------------------ what it knows
 
@@ -121,6 +149,30 @@ class ArduSubVehicle(Vehicle):
         plant has none and points north."""
         plant = getattr(self.stepper.truth, "plant", None)
         return float(getattr(plant, "psi_rad", 0.0))
+
+    def _yaw_rate_rad_s(self) -> float:
+        """The heading's rate (the BlueROV2's r; 0 on the paper plant)."""
+        plant = getattr(self.stepper.truth, "plant", None)
+        return float(plant.nu[2]) if plant is not None and hasattr(plant, "nu") else 0.0
+
+    def _wall_message(self, mid: int) -> Message:
+        if mid == MAV.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
+            return self._servo_output_raw()
+        msg = super()._wall_message(mid)
+        yaw = self._yaw_rad()
+        if isinstance(msg, Attitude):  # send_attitude: ahrs.yaw and the gyro's rates
+            return replace(msg, yaw_rad=yaw, yawspeed_rad_s=self._yaw_rate_rad_s())
+        if isinstance(msg, GlobalPositionInt):  # send_global_position_int: ahrs.yaw_sensor
+            return replace(msg, heading_cdeg=round(math.degrees(yaw) % 360 * 100) % 36000)
+        return msg
+
+    def _servo_output_raw(self) -> ServoOutputRaw:
+        """The outputs as ``hal.rcout`` holds them (module docstring)."""
+        motors = [1500] * 8
+        if self.armed:
+            out = self.stepper.truth.plant.motor_output
+            motors[:4] = [motor_pwm_us(float(v)) for v in out]
+        return ServoOutputRaw(self.t_ms * 1000, tuple(motors) + (0,) * 8)
 
     @property
     def _t_s(self) -> float:

@@ -595,7 +595,7 @@ class Vehicle:
             MAV.MAVLINK_MSG_ID_HEARTBEAT,
             MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
             *_STEP_STREAMS,
-            *_WALL_STREAMS,
+            *self._wall_period_s,
         )
 
     def _send_requested(self, msg_id: int | None) -> None:
@@ -611,7 +611,7 @@ class Vehicle:
             self._out.append(AutopilotVersion(caps))
         elif msg_id in _STEP_STREAMS:
             self._out.extend(self._step_messages(only=msg_id))
-        elif msg_id in _WALL_STREAMS:
+        elif msg_id in self._wall_period_s:
             self._out.append(self._wall_message(msg_id))
 
     # ------------------------------------------------------------------ time and the episode
@@ -825,6 +825,12 @@ class Vehicle:
                 acc = st.commands[-1] if st.commands else np.zeros(2)
                 out.append(SimState(s[0], s[1], s[2], s[3], acc[0], acc[1]))
         return out
+
+    def _add_wall_stream(self, msg_id: int) -> None:
+        """One more stream sent every ``telemetry_period_s`` (and by SET_MESSAGE_INTERVAL and
+        REQUEST_MESSAGE), built by :meth:`_wall_message`."""
+        self._wall_next_s[msg_id] = self.clock()
+        self._wall_period_s[msg_id] = self.settings.telemetry_period_s
 
     def _wall_message(self, mid: int) -> Message:
         t_ms = self.t_ms

@@ -203,3 +203,17 @@ def test_bad_inputs_are_rejected():
         plant.step(np.zeros(3), ZERO2, 0.0)
     with pytest.raises(ValueError, match="water"):
         plant.step(np.zeros(3), np.array([np.nan, 0.0]), 0.1)
+
+
+def test_motor_output_is_the_command_as_ardusub_outputs_it():
+    # the plant's thrust command read back as the [-1, 1] motor outputs it came from
+    from simbridge.sim.plants.bluerov2 import thrust_from_motor_output
+
+    plant = BlueROV2Plant(P, state_ned=np.zeros(4))
+    np.testing.assert_array_equal(plant.motor_output, np.zeros(4))
+    throttle = np.array([0.6, -0.3, 0.2])
+    plant.step(throttle, ZERO2, 0.1)
+    np.testing.assert_allclose(plant.motor_output, mix_throttle(throttle), atol=1e-12)
+    np.testing.assert_allclose(
+        thrust_from_motor_output(plant.motor_output, P), plant.thrust_command_n, atol=1e-12
+    )

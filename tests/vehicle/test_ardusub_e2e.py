@@ -270,3 +270,77 @@ def test_do_set_mission_current_to_a_missing_item_fails(procs, gcs_port):
         assert ack.result == MAV.MAV_RESULT_FAILED
     finally:
         gcs.close()
+
+
+ROV_EAST = """disturbance: {type: none}
+initial_state: [0.0, 0.0, 0.0, 0.0]
+plant: {model: bluerov2, heading: 1.5707963}
+observation: {noise_std: 0.05}
+episode: {reach_radius: 1.0e-6, max_steps: 100000}
+"""
+
+
+def test_attitude_is_the_heading_and_servo_output_raw_the_motors(procs, tmp_path, gcs_port):
+    """GCS_Common.cpp: ATTITUDE and GLOBAL_POSITION_INT carry the AHRS's yaw, and
+    SERVO_OUTPUT_RAW the outputs' PWM (AP_Motors6DOF.cpp: 1500 disarmed, 1500 + 400 * output
+    armed). A BlueROV2 heading east, driven north in GUIDED: its yaw stays east while it moves
+    north, and the four horizontal motors' PWM, turned back into thrust through the vectored
+    frame and rotated by that yaw, pushes north."""
+    from simbridge.sim.plants.bluerov2 import (
+        BlueROV2Params,
+        allocation_matrix,
+        rotation_2d,
+        thrust_from_motor_output,
+    )
+
+    (tmp_path / "east.yaml").write_text(ROV_EAST)
+    gcs = Gcs(gcs_port)
+    servos, attitudes, headings = [], [], []
+
+    def recv(timeout_s: float = 0.05):
+        m = Gcs.recv(gcs, timeout_s)
+        kind = m.get_type() if m is not None else None
+        if kind == "SERVO_OUTPUT_RAW":
+            servos.append((gcs.armed(), [getattr(m, f"servo{i}_raw") for i in range(1, 17)]))
+        elif kind == "ATTITUDE":
+            attitudes.append(m.yaw)
+        elif kind == "GLOBAL_POSITION_INT":
+            headings.append(m.hdg)
+        return m
+
+    gcs.recv = recv
+    try:
+        _vehicle(procs, gcs_port, scenario="east.yaml")
+        gcs.wait(lambda: gcs.heartbeat is not None and gcs.positions, 20, "the vehicle", procs)
+        for msg_id in (36, 30, 33):  # SERVO_OUTPUT_RAW, ATTITUDE, GLOBAL_POSITION_INT at 10 Hz
+            gcs.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 100000)
+        gcs.wait(lambda: servos, 5, "SERVO_OUTPUT_RAW", procs)
+        assert all(v[:8] == [1500] * 8 and v[8:] == [0] * 8 for _a, v in servos), servos
+        gcs.command(MAV.MAV_CMD_DO_SET_MODE, 1, GUIDED)
+        gcs.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        gcs.wait(lambda: gcs.armed() and gcs.heartbeat.custom_mode == GUIDED, 5, "GUIDED", procs)
+        first = len(servos)
+        for _ in range(20):
+            gcs.conn.mav.set_position_target_local_ned_send(
+                0, 1, 1, MAV.MAV_FRAME_LOCAL_NED, 0x0DC7, 0, 0, 0, 0.5, 0, 0, 0, 0, 0, 0, 0
+            )
+            gcs.pump(0.1)
+    finally:
+        gcs.close()
+    assert max(vn for vn, _ve, _x, _y in gcs.positions) > 0.2  # it moved north
+    assert min(attitudes[-10:]) > math.pi / 2 - 0.15 and max(attitudes[-10:]) < math.pi / 2 + 0.15
+    assert all(abs(h - 9000) < 900 for h in headings[-10:]), headings[-10:]
+    params = BlueROV2Params()
+    allocation = allocation_matrix(params)[:2]
+    armed = [v for a, v in servos[first:] if a]
+    assert len(armed) >= 10
+    assert all(v[4:8] == [1500] * 4 and v[8:] == [0] * 8 for v in armed)
+    assert all(1100 <= p <= 1900 for v in armed for p in v[:4])
+    pushes = []
+    for v in armed[:10]:  # the first second: accelerating north
+        out = [(p - 1500) / 400 for p in v[:4]]
+        body_n = allocation @ thrust_from_motor_output(out, params)
+        pushes.append(rotation_2d(math.pi / 2) @ body_n)
+    north = sum(p[0] for p in pushes) / len(pushes)
+    east = sum(p[1] for p in pushes) / len(pushes)
+    assert north > 5.0 and abs(east) < 0.5 * north, pushes

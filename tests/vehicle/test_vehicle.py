@@ -706,3 +706,16 @@ def test_speedup_without_lockstep_is_refused_before_anything_starts(capsys):
 
     assert simbridge_main(["run", "--speedup", "3", "--no-log"]) != 0
     assert "--speedup 3: only with --lockstep" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("output", "pwm"),
+    [(0.0, 1500), (1.0, 1900), (-1.0, 1100), (0.5, 1700), (0.0049, 1501), (-0.0049, 1498),
+     (1.7, 1900), (-2.0, 1100)],
+)  # fmt: skip
+def test_motor_pwm_is_ardusubs_calc_thrust_to_pwm(output, pwm):
+    # AP_Motors6DOF::calc_thrust_to_pwm: 1500 + 400 * output, truncated to an integer (C++'s
+    # float -> int16_t), constrained to MOT_PWM_MIN/MAX
+    from simbridge.vehicle.ardusub import motor_pwm_us
+
+    assert motor_pwm_us(output) == pwm

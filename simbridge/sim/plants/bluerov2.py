@@ -317,6 +317,14 @@ class BlueROV2Plant:
         """Last thrust command of motors 1-4 ``(4,)`` N (within the T200 limits)."""
         return self._thrust_cmd.copy()
 
+    @property
+    def motor_output(self) -> np.ndarray:
+        """Last command of motors 1-4 as ArduSub's motor outputs ``(4,)`` in [-1, 1] (the
+        inverse of :func:`thrust_from_motor_output`)."""
+        p = self.params
+        cmd = self._thrust_cmd
+        return np.where(cmd >= 0, cmd / p.thrust_forward_max_n, cmd / p.thrust_reverse_max_n)
+
     def kinetic_energy_j(self) -> float:
         """``1/2 nu^T M nu`` with the rigid plus added mass, J."""
         nu = self._x[3:6]
