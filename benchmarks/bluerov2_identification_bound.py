@@ -20,7 +20,9 @@ simulator's plant less its Coriolis terms and its turbulence.  The statistic is
 ``N log(RSS_none / RSS_f)`` and the rule the companion's (``select_family``: a field above the
 threshold; the constant one unless a three-parameter family beats it by ``--margin``).  The
 threshold is set on the SAME no-field episodes, at the lowest that keeps their false-field rate
-at or under ``--false-rate``, which flatters the estimator: a bound, not a result.
+at or under ``--false-rate``, which flatters the estimator: a bound, not a result; with
+``--threshold-seed`` it is set on the no-field episodes of another seed set instead, as a
+calibration would set it.
 
 ``--states truth`` (default) fits the true states; ``--states observed`` the fused estimate the
 companion gets.  Run: ``python benchmarks/bluerov2_identification_bound.py [--episodes 12]
@@ -228,19 +230,33 @@ def main() -> int:
     p.add_argument("--window", type=int, default=300, help="the last N steps are fitted")
     p.add_argument("--false-rate", type=float, default=0.10)
     p.add_argument("--margin", type=float, default=4.0, help="simpler_margin")
+    p.add_argument("--threshold-seed", type=int, default=None,
+                   help="set the threshold on the no-field episodes of these seeds instead "
+                        "(a calibration set disjoint from --seed's)")  # fmt: skip
     p.add_argument("--workers", type=int, default=2)
     args = p.parse_args()
-    overrides = {
-        "seed": args.seed, "episodes": args.episodes, "models": ["TFDE"],
-        "observations": [["partial", "kf"]], "plants": None,
-    }  # fmt: skip
-    tasks = [t for t in expand(load_experiment(args.experiment, overrides=overrides))
-             if t.model == "TFDE"]  # fmt: skip
+
+    def tfde_tasks(seed: int) -> list[EpisodeTask]:
+        overrides = {
+            "seed": seed, "episodes": args.episodes, "models": ["TFDE"],
+            "observations": [["partial", "kf"]], "plants": None,
+        }  # fmt: skip
+        experiment = load_experiment(args.experiment, overrides=overrides)
+        return [t for t in expand(experiment) if t.model == "TFDE"]
+
+    tasks = tfde_tasks(args.seed)
+    calibration = []
+    if args.threshold_seed is not None:
+        calibration = [t for t in tfde_tasks(args.threshold_seed) if t.disturbance == "none"]
+        if {t.seed for t in calibration} & {t.seed for t in tasks}:
+            raise SystemExit("--threshold-seed: its episodes' seeds overlap --seed's")
     t0 = time.perf_counter()
     with Pool(args.workers) as pool:
         rows = pool.map(
-            _job, [(t, args.states, args.thrust, args.window) for t in tasks], chunksize=1
-        )
+            _job, [(t, args.states, args.thrust, args.window) for t in tasks + calibration],
+            chunksize=1,
+        )  # fmt: skip
+    rows, calibration_rows = rows[: len(tasks)], rows[len(tasks) :]
     by_field = {f: [(k, st) for fam, k, st in rows if fam == f] for f in FIELDS}
     print(
         f"{args.experiment}: {len(rows)} TFDE episodes (P/KF), seeds from {args.seed}, "
@@ -252,9 +268,14 @@ def main() -> int:
             for k, st in by_field[f]
         )
         print(f"  {f:9s} k:true/best LR  {cells}")
-    nulls = sorted(max(st.values()) for _k, st in by_field["none"])
+    null_rows = calibration_rows if calibration else [("none", k, st) for k, st in by_field["none"]]
+    nulls = sorted(max(st.values()) for _f, _k, st in null_rows)
     allowed = math.floor(args.false_rate * len(nulls))  # no-field episodes allowed over it
     threshold = nulls[len(nulls) - 1 - allowed] if allowed < len(nulls) else 0.0
+    where = (
+        f"set on the {len(nulls)} no-field episodes of seeds from {args.threshold_seed}"
+        if calibration else "set on these no-field episodes"
+    )  # fmt: skip
     shares, found = [], []
     for f in FIELDS:
         picks = [select(st, threshold, args.margin) for _k, st in by_field[f]]
@@ -262,7 +283,7 @@ def main() -> int:
         shares.append(f"{'false fields' if f == 'none' else f} {hits}/{len(picks)}")
         if f != "none":
             found.append(f"{f} {sum(pk != 'none' for pk in picks)}/{len(picks)}")
-    print(f"  threshold {threshold:.0f} (set on these no-field episodes): " + ", ".join(shares))
+    print(f"  threshold {threshold:.0f} ({where}): " + ", ".join(shares))
     print("  a field of any family found: " + ", ".join(found))
     return 0
 
