@@ -16,7 +16,8 @@ the velocity through the water and ``F`` the thrust in the body frame::
 ``v_c(p)`` the family's water velocity (the shapes of ``companion.nav.model.field_accel`` read
 as m/s, as ``simbridge.sim.water`` does), least squares on the velocity increments
 (scipy's ``least_squares``, each family from the best three of a θ grid).  That is the
-simulator's plant less its Coriolis terms and its turbulence.  The statistic is
+simulator's plant less its Coriolis terms, its turbulence and its sub-steps (one Euler step a
+control period).  The statistic is
 ``N log(RSS_none / RSS_f)`` and the rule the companion's (``select_family``: a field above the
 threshold; the constant one unless a three-parameter family beats it by ``--margin``).  The
 threshold is set on the SAME no-field episodes, at the lowest that keeps their false-field rate
@@ -49,10 +50,12 @@ from scipy.optimize import least_squares  # noqa: E402
 
 from companion.nav.model import DisturbanceKind, field_accel  # noqa: E402
 from companion.nav.navigation import velocity_setpoint  # noqa: E402
+from simbridge.experiments.backends import _limit_threads  # noqa: E402
 from simbridge.experiments.spec import load_experiment  # noqa: E402
 from simbridge.experiments.tasks import EpisodeTask, expand  # noqa: E402
 from simbridge.sim.episode import EpisodeStepper, guided_profile, mpc_box  # noqa: E402
 from simbridge.sim.plants.bluerov2 import allocation_matrix, rotation_2d  # noqa: E402
+from simbridge.sim.plants.spec import BlueROV2Spec  # noqa: E402
 from simbridge.sim.plants.truth import BlueROV2Truth  # noqa: E402
 from simbridge.sim.scenario import episode_streams  # noqa: E402
 from simbridge.sim.truth import make_pilot  # noqa: E402
@@ -66,23 +69,40 @@ THREE = ("swirl", "hcurrent", "vcurrent")
 def fly(task: EpisodeTask) -> dict:
     """One episode as ``run_episode`` flies it through GUIDED, with the per-step records."""
     scenario = task.spec.resolve(episode_streams(task.seed), noise_std=task.noise_std)
-    if task.burn_in_steps:
-        raise SystemExit("this bound flies no burn-in; the file asks for one")
     streams = episode_streams(task.seed)
     config = task.pilot
     config = config.replace(navigation=replace(config.navigation, goal=scenario.target_ne_m))
     config = config.replace(dt_s=scenario.dt_s)
     stepper = EpisodeStepper(
-        scenario, noise_rng=streams.noise, plant_rng=streams.plant,
-        sensor_rng=streams.sensors, box=mpc_box(config),
-    )  # fmt: skip
+        scenario,
+        noise_rng=streams.noise,
+        wire_float32=False,
+        plant_rng=streams.plant,
+        sensor_rng=streams.sensors,
+        box=mpc_box(config),
+    )  # fmt: skip  (run_episode's stepper: no float32 wire)
     vehicle = stepper.truth
-    if not isinstance(vehicle, BlueROV2Truth):
-        raise SystemExit(f"{task.spec.name}: this bound is for plant: bluerov2")
+    if not isinstance(vehicle, BlueROV2Truth):  # main() checks the file first
+        raise ValueError(f"{task.spec.name}: this bound is for plant: bluerov2")
     pilot = make_pilot(config, scenario, task.truth, rng=streams.exploration)
     profile = guided_profile(scenario.autopilot or "ideal", scenario, vehicle)
     allocation_xy = allocation_matrix(vehicle.params)[:2]
     true, seen, psi, thrust, command = [vehicle.state.copy()], [], [], [], []
+    try:
+        _fly_steps(stepper, pilot, profile, config, allocation_xy, true, seen, psi, thrust, command)
+    finally:
+        pilot.close()
+    return {
+        "field": task.disturbance, "dt_s": scenario.dt_s,
+        "k": float(scenario.disturbance.params[0]) if scenario.disturbance.params else 0.0,
+        "true": np.array(true), "seen": np.array(seen), "psi": np.array(psi),
+        "thrust": np.array(thrust), "command": np.array(command),
+    }  # fmt: skip
+
+
+def _fly_steps(stepper, pilot, profile, config, allocation_xy, true, seen, psi, thrust, command):
+    """The episode's steps (``fly``), appending to its lists."""
+    vehicle = stepper.truth
     while not stepper.done:
         obs = stepper.observe()
         seen.append(obs.copy())
@@ -102,13 +122,6 @@ def fly(task: EpisodeTask) -> dict:
         )
     seen.append(vehicle.observe())
     psi.append(vehicle.psi_rad)
-    pilot.close()
-    return {
-        "field": task.disturbance,
-        "k": float(scenario.disturbance.params[0]) if scenario.disturbance.params else 0.0,
-        "true": np.array(true), "seen": np.array(seen), "psi": np.array(psi),
-        "thrust": np.array(thrust), "command": np.array(command),
-    }  # fmt: skip
 
 
 def _body(psi_rad: np.ndarray, ned: np.ndarray) -> np.ndarray:
@@ -173,7 +186,8 @@ def fit(kind: str, w: dict, base: np.ndarray) -> float:
 
 
 def lagged(force: np.ndarray, dt_s: float, lag_s: float) -> np.ndarray:
-    """``force (n, 2)`` through a first-order lag of ``lag_s`` (0: itself), from rest."""
+    """``force (n, 2)`` through a first-order lag of ``lag_s`` (0: itself), starting at the
+    first force (``lagged_controls``' convention)."""
     if lag_s <= 0:
         return force
     phi, out, f = math.exp(-dt_s / lag_s), np.empty_like(force), force[0].copy()
@@ -190,17 +204,19 @@ def statistics(ep: dict, states: str, thrust: str, window: int) -> dict[str, flo
     lo = max(0, n - window)
     w = {
         "p": s[lo:n, :2], "v": s[lo:n, 2:], "dv": s[lo + 1 : n + 1, 2:] - s[lo:n, 2:],
-        "psi": ep["psi"][lo:n], "F": ep["thrust"][lo:n], "dt": 0.1,
+        "psi": ep["psi"][lo:n], "F": ep["thrust"][lo:n], "dt": ep["dt_s"],
     }  # fmt: skip
     base = np.array([0.05, 0.05, 0.7, 0.7, 7.0, 7.0])
     if thrust == "commanded":  # the thrusters' lag chosen for "none" from a grid, then kept
-        best = (math.inf, w["F"], base)
+        best = None
         for lag_s in LAGS_S:
-            trial = {**w, "F": lagged(ep["command"], 0.1, lag_s)[lo:n]}
+            trial = {**w, "F": lagged(ep["command"], ep["dt_s"], lag_s)[lo:n]}
             b = base.copy()
             rss = fit("none", trial, b)
-            if rss < best[0]:
+            if math.isfinite(rss) and (best is None or rss < best[0]):
                 best = (rss, trial["F"], b)
+        if best is None:
+            raise ValueError("no thruster lag gave a finite fit of the commanded thrust")
         w["F"], base = best[1], best[2]
     rss_none = fit("none", w, base)
     n_res = 2 * (n - lo)
@@ -245,13 +261,21 @@ def main() -> int:
         return [t for t in expand(experiment) if t.model == "TFDE"]
 
     tasks = tfde_tasks(args.seed)
+    for t in tasks[:1]:  # checked here: a worker's error would hang the pool
+        if t.burn_in_steps:
+            raise SystemExit(f"{args.experiment}: this bound flies no burn-in; it asks for one")
+        plant = t.spec.resolve(episode_streams(t.seed), noise_std=t.noise_std).plant
+        if not isinstance(plant, BlueROV2Spec):
+            raise SystemExit(f"{args.experiment}: this bound is for plant: bluerov2")
     calibration = []
     if args.threshold_seed is not None:
         calibration = [t for t in tfde_tasks(args.threshold_seed) if t.disturbance == "none"]
+        if not calibration:
+            raise SystemExit(f"--threshold-seed: {args.experiment} has no no-field episodes")
         if {t.seed for t in calibration} & {t.seed for t in tasks}:
             raise SystemExit("--threshold-seed: its episodes' seeds overlap --seed's")
     t0 = time.perf_counter()
-    with Pool(args.workers) as pool:
+    with Pool(args.workers, initializer=_limit_threads) as pool:
         rows = pool.map(
             _job, [(t, args.states, args.thrust, args.window) for t in tasks + calibration],
             chunksize=1,

@@ -68,6 +68,7 @@ from companion.mavlink.messages import (
 )
 from simbridge.sim.ardusub import modes
 from simbridge.sim.ardusub.modes import ModeNumber
+from simbridge.sim.plants.truth import BlueROV2Truth
 from simbridge.sim.profiles import ArduSubProfile, Setpoint
 from simbridge.sim.scenario import POSITION_SOURCES
 from simbridge.vehicle.autopilot import Vehicle, _Setpoint
@@ -129,7 +130,7 @@ class ArduSubVehicle(Vehicle):
         self._gcs_lost_said_s = -math.inf
         self._latest_t_ms: int | None = None
         self._hold_since_s: float | None = None  # AUTO: at the waypoint since (vehicle time)
-        if hasattr(getattr(stepper.truth, "plant", None), "motor_output"):  # it has thrusters
+        if isinstance(stepper.truth, BlueROV2Truth):  # a plant with thrusters
             self._add_wall_stream(MAV.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW)
 
     # ------------------------------------------------------------------ what it knows
@@ -147,13 +148,13 @@ class ArduSubVehicle(Vehicle):
     def _yaw_rad(self) -> float:
         """The vehicle's heading (its AHRS's, taken as exact): the BlueROV2's yaw; the paper
         plant has none and points north."""
-        plant = getattr(self.stepper.truth, "plant", None)
-        return float(getattr(plant, "psi_rad", 0.0))
+        truth = self.stepper.truth
+        return truth.psi_rad if isinstance(truth, BlueROV2Truth) else 0.0
 
     def _yaw_rate_rad_s(self) -> float:
         """The heading's rate (the BlueROV2's r; 0 on the paper plant)."""
-        plant = getattr(self.stepper.truth, "plant", None)
-        return float(plant.nu[2]) if plant is not None and hasattr(plant, "nu") else 0.0
+        truth = self.stepper.truth
+        return float(truth.plant.nu[2]) if isinstance(truth, BlueROV2Truth) else 0.0
 
     def _wall_message(self, mid: int) -> Message:
         if mid == MAV.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:

@@ -76,16 +76,27 @@ def test_plant_paper_with_default_knobs_is_the_paper_plant_bit_for_bit():
 
 
 def test_the_step_mean_thrust_balances_the_drag_at_a_steady_speed():
-    # still water, heading north, the ideal autopilot holding 0.3 m/s^2 north until the speed
-    # settles: the thrust then does nothing but fight the drag, (X_u + X_uu |u|) u
-    s = _scenario(noise=0.0, disturbance={"type": "none"}, plant={"model": "bluerov2"})
+    # still water, heading 1 rad, the ideal autopilot holding 0.3 m/s^2 north until the speed
+    # settles: the thrust then does nothing but fight the drag, per body axis
+    # (X_u + X_uu |u|) u and (Y_v + Y_vv |v|) v, rotated back to NED (R(psi), not R(psi)^T)
+    from simbridge.sim.plants.bluerov2 import rotation_2d
+
+    s = _scenario(
+        noise=0.0, disturbance={"type": "none"}, plant={"model": "bluerov2", "heading": 1.0}
+    )
     truth = make_truth(s, noise_rng=np.random.default_rng(0), plant_rng=np.random.default_rng(1))
     np.testing.assert_array_equal(truth.last_thrust_ned_n, np.zeros(2))
     for _ in range(300):
         truth.step(np.array([0.3, 0.0]))
-    p, u = truth.params, truth.state[2]
-    drag_n = (p.x_u_n_s_m + p.x_uu_n_s2_m2 * abs(u)) * u
-    assert u > 0.1 and abs(truth.state[3]) < 1e-3
-    np.testing.assert_allclose(truth.last_thrust_ned_n, [drag_n, 0.0], rtol=0.01, atol=0.05)
+    p, psi = truth.params, truth.psi_rad
+    u, v = rotation_2d(psi).T @ truth.state[2:]
+    drag_body = [
+        (p.x_u_n_s_m + p.x_uu_n_s2_m2 * abs(u)) * u,
+        (p.y_v_n_s_m + p.y_vv_n_s2_m2 * abs(v)) * v,
+    ]
+    assert truth.state[2] > 0.1 and abs(psi - 1.0) < 0.1  # steady, with a sway component
+    np.testing.assert_allclose(
+        truth.last_thrust_ned_n, rotation_2d(psi) @ drag_body, rtol=0.01, atol=0.05
+    )
     truth.reset()
     np.testing.assert_array_equal(truth.last_thrust_ned_n, np.zeros(2))

@@ -320,13 +320,17 @@ def test_attitude_is_the_heading_and_servo_output_raw_the_motors(procs, tmp_path
         gcs.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         gcs.wait(lambda: gcs.armed() and gcs.heartbeat.custom_mode == GUIDED, 5, "GUIDED", procs)
         first = len(servos)
-        for _ in range(20):
+        deadline = time.monotonic() + 15.0  # 2 s of driving at least, 10 armed frames
+        while time.monotonic() < deadline and (
+            len(servos) - first < 10 or time.monotonic() < deadline - 13.0
+        ):
             gcs.conn.mav.set_position_target_local_ned_send(
                 0, 1, 1, MAV.MAV_FRAME_LOCAL_NED, 0x0DC7, 0, 0, 0, 0.5, 0, 0, 0, 0, 0, 0, 0
             )
             gcs.pump(0.1)
     finally:
         gcs.close()
+    assert len(attitudes) >= 10 and len(headings) >= 10, (len(attitudes), len(headings))
     assert max(vn for vn, _ve, _x, _y in gcs.positions) > 0.2  # it moved north
     assert min(attitudes[-10:]) > math.pi / 2 - 0.15 and max(attitudes[-10:]) < math.pi / 2 + 0.15
     assert all(abs(h - 9000) < 900 for h in headings[-10:]), headings[-10:]
@@ -337,7 +341,7 @@ def test_attitude_is_the_heading_and_servo_output_raw_the_motors(procs, tmp_path
     assert all(v[4:8] == [1500] * 4 and v[8:] == [0] * 8 for v in armed)
     assert all(1100 <= p <= 1900 for v in armed for p in v[:4])
     pushes = []
-    for v in armed[:10]:  # the first second: accelerating north
+    for v in armed[:10]:  # the first frames: accelerating north
         out = [(p - 1500) / 400 for p in v[:4]]
         body_n = allocation @ thrust_from_motor_output(out, params)
         pushes.append(rotation_2d(math.pi / 2) @ body_n)
