@@ -483,4 +483,5 @@ def test_udpout_to_a_host_that_does_not_resolve_is_refused_at_open():
 
     with pytest.raises(LinkError, match=r"udpout:nosuch\.invalid:14550: cannot resolve"):
         UdpClientTransport([("nosuch.invalid", 14550)])
-    UdpClientTransport([("localhost", 14550)]).close()
+    # a numeric address: "localhost" needs the machine's hosts file (a bare chroot has none)
+    UdpClientTransport([("127.0.0.1", 14550)]).close()
