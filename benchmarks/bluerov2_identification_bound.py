@@ -38,7 +38,6 @@ import math
 import os
 import sys
 import time
-from dataclasses import replace
 from multiprocessing import Pool
 from pathlib import Path
 
@@ -49,11 +48,11 @@ import numpy as np  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
 from companion.nav.model import DisturbanceKind, field_accel  # noqa: E402
-from companion.nav.navigation import velocity_setpoint  # noqa: E402
+from simbridge.bench_hold import pilot_stepper  # noqa: E402
 from simbridge.experiments.backends import _limit_threads  # noqa: E402
 from simbridge.experiments.spec import load_experiment  # noqa: E402
 from simbridge.experiments.tasks import EpisodeTask, expand  # noqa: E402
-from simbridge.sim.episode import EpisodeStepper, guided_profile, mpc_box  # noqa: E402
+from simbridge.sim.episode import EpisodeStepper, episode_config, mpc_box  # noqa: E402
 from simbridge.sim.plants.bluerov2 import allocation_matrix, rotation_2d  # noqa: E402
 from simbridge.sim.plants.spec import BlueROV2Spec  # noqa: E402
 from simbridge.sim.plants.truth import BlueROV2Truth  # noqa: E402
@@ -70,58 +69,39 @@ def fly(task: EpisodeTask) -> dict:
     """One episode as ``run_episode`` flies it through GUIDED, with the per-step records."""
     scenario = task.spec.resolve(episode_streams(task.seed), noise_std=task.noise_std)
     streams = episode_streams(task.seed)
-    config = task.pilot
-    config = config.replace(navigation=replace(config.navigation, goal=scenario.target_ne_m))
-    config = config.replace(dt_s=scenario.dt_s)
+    config = episode_config(task.pilot, scenario)
     stepper = EpisodeStepper(
-        scenario,
-        noise_rng=streams.noise,
-        wire_float32=False,
-        plant_rng=streams.plant,
-        sensor_rng=streams.sensors,
-        box=mpc_box(config),
+        scenario, noise_rng=streams.noise, wire_float32=False, plant_rng=streams.plant,
+        sensor_rng=streams.sensors, box=mpc_box(config),
     )  # fmt: skip  (run_episode's stepper: no float32 wire)
     vehicle = stepper.truth
     if not isinstance(vehicle, BlueROV2Truth):  # main() checks the file first
         raise ValueError(f"{task.spec.name}: this bound is for plant: bluerov2")
     pilot = make_pilot(config, scenario, task.truth, rng=streams.exploration)
-    profile = guided_profile(scenario.autopilot or "ideal", scenario, vehicle)
+    step = pilot_stepper(stepper, pilot, scenario, config, scenario.autopilot or "ideal")
     allocation_xy = allocation_matrix(vehicle.params)[:2]
     true, seen, psi, thrust, command = [vehicle.state.copy()], [], [], [], []
     try:
-        _fly_steps(stepper, pilot, profile, config, allocation_xy, true, seen, psi, thrust, command)
+        while not stepper.done:
+            seen.append(stepper.observe())  # the draw the Pilot gets (observe() repeats it)
+            psi.append(vehicle.psi_rad)
+            step(False)
+            true.append(vehicle.state.copy())
+            thrust.append(vehicle.last_thrust_ned_n.copy())
+            # the motors' command at the step's end, as a SERVO_OUTPUT_RAW sent then carries it
+            command.append(
+                rotation_2d(vehicle.psi_rad) @ allocation_xy @ vehicle.plant.thrust_command_n
+            )
     finally:
         pilot.close()
+    seen.append(vehicle.observe())
+    psi.append(vehicle.psi_rad)
     return {
         "field": task.disturbance, "dt_s": scenario.dt_s,
         "k": float(scenario.disturbance.params[0]) if scenario.disturbance.params else 0.0,
         "true": np.array(true), "seen": np.array(seen), "psi": np.array(psi),
         "thrust": np.array(thrust), "command": np.array(command),
     }  # fmt: skip
-
-
-def _fly_steps(stepper, pilot, profile, config, allocation_xy, true, seen, psi, thrust, command):
-    """The episode's steps (``fly``), appending to its lists."""
-    vehicle = stepper.truth
-    while not stepper.done:
-        obs = stepper.observe()
-        seen.append(obs.copy())
-        psi.append(vehicle.psi_rad)
-        u, rec = pilot.step(obs)
-        if profile is None:
-            stepper.advance(u)
-        else:
-            stepper.advance_velocity(
-                profile, velocity_setpoint(rec.state_estimate, u, config.velocity_lead_s)
-            )
-        true.append(vehicle.state.copy())
-        thrust.append(vehicle.last_thrust_ned_n.copy())
-        # the motors' command at the step's end, as a SERVO_OUTPUT_RAW sent then carries it
-        command.append(
-            rotation_2d(vehicle.psi_rad) @ allocation_xy @ vehicle.plant.thrust_command_n
-        )
-    seen.append(vehicle.observe())
-    psi.append(vehicle.psi_rad)
 
 
 def _body(psi_rad: np.ndarray, ned: np.ndarray) -> np.ndarray:

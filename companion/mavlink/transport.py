@@ -113,7 +113,7 @@ class UdpClientTransport:
             resolved.append(info[0][4][:2])  # the address, once: sendto would look it up again
         self.destinations = resolved
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        loopback = all(h == "localhost" or h.startswith("127.") for h, _ in self.destinations)
+        loopback = all(h.startswith("127.") for h, _ in self.destinations)  # resolved above
         self.sock.bind(("127.0.0.1" if loopback else "0.0.0.0", 0))  # not on the LAN if not needed
         self.sock.setblocking(False)
         self.address = self.sock.getsockname()

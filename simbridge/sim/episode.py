@@ -38,6 +38,7 @@ __all__ = [
     "run_episode",
     "percentiles_us",
     "guided_profile",
+    "episode_config",
     "STATE_BOX",
 ]
 
@@ -46,6 +47,16 @@ STATE_BOX = np.array([10.0, 10.0, 2.0, 2.0])
 
 #: The paper's box as (lower (2,) m, upper (2,) m, speed bound (2,) m/s): |x|, |y| <= 10, |v| <= 2.
 PAPER_BOX = (-STATE_BOX[:2], STATE_BOX[:2], STATE_BOX[2:])
+
+
+def episode_config(config: PilotConfig, scenario: Scenario) -> PilotConfig:
+    """``config`` with the two settings a scenario sets: its target is the Pilot's goal, and
+    its ``dynamics.dt`` the Pilot's period ``dt_s`` (one Pilot step per plant step)."""
+    if config.navigation.goal != scenario.target_ne_m:
+        config = config.replace(navigation=replace(config.navigation, goal=scenario.target_ne_m))
+    if config.dt_s != scenario.dt_s:
+        config = config.replace(dt_s=scenario.dt_s)
+    return config
 
 
 def mpc_box(config: PilotConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -434,10 +445,7 @@ def run_episode(
     vehicle = stepper.truth
     if burn_in_steps > 0:
         config = config.replace(exploration=replace(config.exploration, steps=burn_in_steps))
-    if config.navigation.goal != scenario.target_ne_m:  # the scenario's target is the goal
-        config = config.replace(navigation=replace(config.navigation, goal=scenario.target_ne_m))
-    if config.dt_s != scenario.dt_s:  # one Pilot step per plant step: the plant's period
-        config = config.replace(dt_s=scenario.dt_s)
+    config = episode_config(config, scenario)
     pilot = make_pilot(config, scenario, truth, rng=streams.exploration, executor=executor)
     quant = _q32 if wire_float32 else (lambda x: np.asarray(x, dtype=float))
 

@@ -114,6 +114,7 @@ class BlueROV2Truth:
         self._steps = 0
         self._since_step_s = 0.0
         self._impulse_ned_n_s = np.zeros(2)
+        self._thrust_now_ned_n = self._thrust_ned_n()  # the ticks' trapezoid starts here
         self.last_thrust_ned_n = np.zeros(2)
         self.sensors: SensorSuite | None = None
         if self.sensor_spec is not None:
@@ -149,9 +150,8 @@ class BlueROV2Truth:
         tau = ideal_force_from_accel(
             u, self.plant.psi_rad, float(self.plant.nu[2]), self.params, self.psi_target_rad
         )
-        before = self._thrust_ned_n()
         self.plant.step_force(tau, water, h)
-        self._after(h, before)
+        self._after(h)
         return self.state.copy()
 
     def apply_autopilot(self, profile: Any, accel_ned_m_s2: np.ndarray, dt_s: float) -> np.ndarray:
@@ -161,18 +161,18 @@ class BlueROV2Truth:
         fwd_lat = profile.throttle(accel_ned_m_s2, psi)
         yaw = profile.yaw_throttle(psi, r, dt_s)
         water = self._water(dt_s)
-        before = self._thrust_ned_n()
         self.plant.step(np.array([fwd_lat[0], fwd_lat[1], yaw]), water, dt_s)
-        self._after(dt_s, before)
+        self._after(dt_s)
         return rotation_2d(psi) @ fwd_lat * profile.limit
 
     def _thrust_ned_n(self) -> np.ndarray:
         """The thrusters' horizontal force now ``(2,)`` N, NED."""
         return rotation_2d(self.plant.psi_rad) @ (self._allocation_xy @ self.plant.thrust_n)
 
-    def _after(self, dt_s: float, thrust_before_ned_n: np.ndarray) -> None:
+    def _after(self, dt_s: float) -> None:
         self.state = self.plant.state_ned
-        self._impulse_ned_n_s += 0.5 * (thrust_before_ned_n + self._thrust_ned_n()) * dt_s
+        before, self._thrust_now_ned_n = self._thrust_now_ned_n, self._thrust_ned_n()
+        self._impulse_ned_n_s += 0.5 * (before + self._thrust_now_ned_n) * dt_s
         self._since_step_s += dt_s
         if self._since_step_s >= self.scenario.dt_s - _STEP_EPS:
             self.last_thrust_ned_n = self._impulse_ned_n_s / self.scenario.dt_s
