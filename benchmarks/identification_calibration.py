@@ -126,6 +126,78 @@ def mismatch_calibration(
     return 0
 
 
+#: The experiment whose no-field world ``--thrust`` calibrates on (its own seeds are not used).
+THRUST_EXPERIMENT = "config/experiments/real-water.yaml"
+
+
+def _final_thrust_lr(task) -> tuple[float | None, str]:
+    """One no-field episode as ``simbridge sweep`` flies it: the best field's thrust statistic
+    at the last accepted update (None if no update had the thrust) and the final detection."""
+    from simbridge.experiments.backends import _limit_threads
+    from simbridge.sim.episode import run_episode
+
+    _limit_threads()
+    scenario = task.spec.resolve(episode_streams(task.seed), noise_std=task.noise_std)
+    last: dict = {}
+
+    def keep(pilot: Pilot) -> None:
+        last["est"] = pilot.trajectory_estimate
+
+    r = run_episode(scenario, task.pilot, seed=task.seed, truth=task.truth, between_steps=keep,
+                    autopilot=scenario.autopilot or "ideal")  # fmt: skip
+    est = last.get("est")
+    lrs = [v for k, v in (est.meta if est is not None else {}).items()
+           if k.startswith("thrust_lr_")]  # fmt: skip
+    return (max(lrs) if lrs else None), (r.disturbance_detected or "none")
+
+
+def thrust_calibration(episodes: int, seed_offset: int, target: float, workers: int) -> int:
+    """``--thrust``: the thrusters' selection threshold (``trajectory.thrust.threshold``) on
+    the no-field world of :data:`THRUST_EXPERIMENT` (the BlueROV2 behind GUIDED, turbulence,
+    realistic sensors; TFDE, P/KF, its own initial-state distributions), ``episodes`` initial
+    states on the experiment seed ``seed_offset`` (default 940000: no reported grid's).  Prints
+    the best field's statistic at the final update per episode, the lowest threshold whose
+    false-field share is at most ``target``, and the shipped threshold's share with a Wilson
+    interval; exits 1 when the shipped threshold's final false-field share is above
+    ``target``."""
+    from multiprocessing import Pool
+
+    from simbridge.experiments.spec import load_experiment
+    from simbridge.experiments.tasks import expand
+
+    overrides = {"seed": seed_offset, "episodes": episodes, "models": ["TFDE"],
+                 "observations": [["partial", "kf"]]}  # fmt: skip
+    tasks = [t for t in expand(load_experiment(THRUST_EXPERIMENT, overrides=overrides))
+             if t.disturbance == "none"]  # fmt: skip
+    shipped = tasks[0].pilot.trajectory.thrust.threshold
+    t0 = time.perf_counter()
+    with Pool(workers) as pool:
+        rows = pool.map(_final_thrust_lr, tasks, chunksize=1)
+    lrs = sorted(v for v, _ in rows if v is not None)
+    n = len(rows)
+    print(f"{THRUST_EXPERIMENT}, no field: {n} TFDE episodes (P/KF), experiment seed "
+          f"{seed_offset}; {len(lrs)} with the thrust at the final update; "
+          f"{time.perf_counter() - t0:.0f} s")  # fmt: skip
+    if not lrs:
+        print("FAILED: no episode had the thrusters' outputs")
+        return 1
+    q = np.percentile(lrs, [50, 90, 95, 100])
+    print(f"best field's thrust LR at the final update: p50 {q[0]:.1f}, p90 {q[1]:.1f}, "
+          f"p95 {q[2]:.1f}, max {q[3]:.1f}")  # fmt: skip
+    allowed = int(np.floor(target * n))
+    lowest = lrs[len(lrs) - 1 - allowed] if allowed < len(lrs) else 0.0
+    print(f"lowest threshold with at most {allowed}/{n} above it (<= {target:.2f}): {lowest:.1f}")
+    falses = sum(1 for _v, kind in rows if kind != "none")
+    lo, hi = wilson(falses, n)
+    print(f"shipped threshold {shipped:g}: final false fields {falses}/{n} = {falses / n:.3f} "
+          f"[{lo:.3f}, {hi:.3f}]; target <= {target:.2f}")  # fmt: skip
+    if falses / n > target:
+        print(f"FAILED: the false-field share {falses / n:.3f} is above the target {target:.2f}")
+        return 1
+    print("passed")
+    return 0
+
+
 def closed_loop_episode(family: str, seed: int, noise: float) -> dict:
     """Observations ``(n+1, 4)`` and commands ``(n, 2)`` of one K episode of the paper's grid."""
     spec = parse_scenario(
@@ -178,7 +250,13 @@ def main() -> int:
     p.add_argument("--mismatch", action="store_true", help="false fields in mismatched worlds")
     p.add_argument("--target", type=float, default=0.05, help="--mismatch: the rate to meet")
     p.add_argument("--config", default=None, help="--mismatch: a companion YAML (default: none)")
+    p.add_argument("--thrust", action="store_true",
+                   help="the thrusters' selection threshold on the BlueROV2's no-field world")
+    p.add_argument("--workers", type=int, default=2, help="--thrust: processes")
     args = p.parse_args()
+    if args.thrust:
+        offset = args.seed_offset if args.seed_offset != 5000 else 940_000
+        return thrust_calibration(args.episodes, offset, args.target, args.workers)
     if args.mismatch:
         offset = args.seed_offset if args.seed_offset != 5000 else 900_000
         return mismatch_calibration(min(args.episodes, 60), offset, args.target, args.config)

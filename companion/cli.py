@@ -211,6 +211,7 @@ def _run(args: argparse.Namespace) -> int:
         velocity_lead_s=config.velocity_lead_s,
         target_system=args.target_system,
         max_handshake_failures=args.max_handshake_failures,
+        vehicle_report=config.trajectory.thrust.enabled and config.model.estimates_transition,
     )
     key = load_signing_key(args.signing_key) if args.signing_key else None
     log_path = _log_path(args)  # before the link is opened: a bad --log-dir fails fast
@@ -221,7 +222,7 @@ def _run(args: argparse.Namespace) -> int:
         endpoint = parse_endpoint(args.udp or "127.0.0.1:14550", default_kind="udpin")
         transport = open_transport([endpoint])
         where = str(endpoint)
-    link = companion_link(transport, signing_key=key)
+    link = companion_link(transport, signing_key=key, vehicle_report=settings.vehicle_report)
     executor = make_executor(args.executor, wait=args.lockstep)
     pilot = Pilot(
         config, rng=exploration_rng(args.seed), executor=executor, kernels=kernels

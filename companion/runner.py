@@ -54,12 +54,14 @@ from companion.mavlink.messages import (
     MODE_AUTO,
     MODE_GUIDED,
     MODE_MANUAL,
+    Attitude,
     CommandAck,
     CommandLong,
     Heartbeat,
     LocalPositionNed,
     Message,
     PositionTargetLocalNed,
+    ServoOutputRaw,
     SetpointLocalNed,
     StatusText,
     SystemTime,
@@ -100,15 +102,22 @@ UNREAD_IDS = frozenset(
         MAV.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
     }
 )
+#: What the vehicle reports with each observation for the thrusters' field selection
+#: (``LinkSettings.vehicle_report``): its heading and its motors' outputs.
+REPORT_IDS = (MAV.MAVLINK_MSG_ID_ATTITUDE, MAV.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW)
 
 
-def companion_link(transport: Any, *, signing_key: bytes | None = None) -> MavlinkLink:
+def companion_link(
+    transport: Any, *, signing_key: bytes | None = None, vehicle_report: bool = False
+) -> MavlinkLink:
     """The companion's link: system 1, component 191 (MAV_COMP_ID_ONBOARD_COMPUTER), signing
-    link id 1 when signed, and the frames of :data:`UNREAD_IDS` and of every unmodelled id
-    dropped undecoded."""
+    link id 1 when signed, and the frames of :data:`UNREAD_IDS` (but those of
+    :data:`REPORT_IDS` with ``vehicle_report``) and of every unmodelled id dropped
+    undecoded."""
+    skip = UNREAD_IDS - set(REPORT_IDS) if vehicle_report else UNREAD_IDS
     return MavlinkLink(
         transport, system_id=1, component_id=191, signing_key=signing_key, signing_link_id=1,
-        skip_ids=UNREAD_IDS, skip_unmodelled=True,
+        skip_ids=skip, skip_unmodelled=True,
     )  # fmt: skip
 
 
@@ -146,6 +155,11 @@ class LinkSettings:
     # the vehicle must show it follows our setpoints this soon after control starts (vehicle
     # time): an echo in POSITION_TARGET_LOCAL_NED, or a velocity that answers them
     follow_check_s: float = 2.0
+    # ask the vehicle for ATTITUDE and SERVO_OUTPUT_RAW at the control period (best effort:
+    # a vehicle that refuses simply reports nothing) and hand the Pilot its heading and motors
+    # with each observation, when they came within report_max_age_s of it
+    vehicle_report: bool = False
+    report_max_age_s: float = 0.25
 
     def __post_init__(self) -> None:
         for name in (
@@ -158,6 +172,7 @@ class LinkSettings:
             "restart_confirm_s",
             "refusal_retry_s",
             "follow_check_s",
+            "report_max_age_s",
         ):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -174,7 +189,7 @@ class LinkSettings:
 
 
 class PilotLike(Protocol):
-    def step(self, observation: np.ndarray) -> tuple[np.ndarray, Any]: ...
+    def step(self, observation: np.ndarray, **report: Any) -> tuple[np.ndarray, Any]: ...
 
     def restart(self) -> None: ...
 
@@ -214,11 +229,12 @@ def exploration_rng(seed: int | None) -> np.random.Generator:
 
 
 def percentiles_us(seconds: list[float]) -> dict[str, float | None]:
-    """p50/p99/max of durations in seconds, in microseconds (None when empty)."""
+    """p50/p99/max/mean of durations in seconds, in microseconds (None when empty)."""
     if not seconds:
-        return {"p50": None, "p99": None, "max": None}
+        return {"p50": None, "p99": None, "max": None, "mean": None}
     arr = np.asarray(seconds, dtype=float) * 1e6
     return {
+        "mean": float(arr.mean()),
         "p50": float(np.percentile(arr, 50)),
         "p99": float(np.percentile(arr, 99)),
         "max": float(arr.max()),
@@ -394,6 +410,9 @@ class Runner:
         self._last_position_s = -math.inf  # the last LOCAL_POSITION_NED (wall clock)
         self._blind_said = False  # "no position" counted for this silence
         self._vehicle_text = ""  # its last STATUSTEXT: named when it refuses a step
+        # its last ATTITUDE yaw and SERVO_OUTPUT_RAW motors 1-4, with when they came
+        self._heading: tuple[float, float] | None = None
+        self._motors: tuple[np.ndarray, float] | None = None
         self._follow = FollowCheck(
             self.settings.follow_check_s,
             self.dt_s,
@@ -447,6 +466,10 @@ class Runner:
                 self._last_position_s = item.received_s
                 if newest is None or msg.time_boot_ms >= newest.message.time_boot_ms:  # type: ignore[union-attr]
                     newest = item
+            elif isinstance(msg, Attitude):
+                self._heading = (float(msg.yaw_rad), item.received_s)
+            elif isinstance(msg, ServoOutputRaw):
+                self._motors = (np.array(msg.servo_raw_us[:4], dtype=float), item.received_s)
             else:
                 self._on_message(msg)
         if newest is not None and self.state in (RunnerState.ACTIVE, RunnerState.PAUSED):
@@ -571,7 +594,9 @@ class Runner:
         if ack.command != step.command.command:
             return
         if ack.result == MAV.MAV_RESULT_ACCEPTED:
-            self._steps.pop(0)
+            done = self._steps.pop(0)
+            if done.command.command == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:
+                self._request_report()
             if self._steps:
                 self._send_step(self.clock())
             elif self.vehicle is not None and self.vehicle.custom_mode == MODE_AUTO:
@@ -585,6 +610,29 @@ class Runner:
             self._handshake_refused(step, ack.result, self.clock())
         elif ack.result != MAV.MAV_RESULT_IN_PROGRESS:
             self.say("warning", f"the vehicle refused {step.name} (MAV_RESULT {ack.result})")
+
+    def _request_report(self) -> None:
+        """With ``vehicle_report``: ATTITUDE and SERVO_OUTPUT_RAW at the control period, once
+        (not a handshake step: their acks are not waited for, and a refusal changes nothing
+        but the identification's source)."""
+        if not self.settings.vehicle_report:
+            return
+        s = self.settings
+        interval_us = float(round(self.dt_s * 1e6))
+        self.link.send(*(
+            CommandLong(MAV.MAV_CMD_SET_MESSAGE_INTERVAL,
+                        (float(mid), interval_us, 0.0, 0.0, 0.0, 0.0, 0.0),
+                        s.target_system, s.target_component)
+            for mid in REPORT_IDS
+        ))  # fmt: skip
+
+    def _report(self, now: float) -> dict[str, Any]:
+        """``Pilot.step``'s heading and motors keywords, when both came within
+        ``report_max_age_s`` of ``now`` (else none)."""
+        heading, motors, age = self._heading, self._motors, self.settings.report_max_age_s
+        if heading is None or motors is None or now - heading[1] > age or now - motors[1] > age:
+            return {}
+        return {"heading_rad": heading[0], "motors_pwm_us": motors[0]}
 
     def _vehicle_restarted(self, why: str) -> None:
         self.vehicle_restarts += 1
@@ -623,7 +671,7 @@ class Runner:
             self.pilot.restart()
             self._restart_pilot = False
         try:
-            command, record = self.pilot.step(obs)
+            command, record = self.pilot.step(obs, **self._report(item.received_s))
         except CompanionError as exc:
             self.say("error", f"Pilot.step failed on the observation at {t_ms} ms: {exc}")
             return

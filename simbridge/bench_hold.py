@@ -145,7 +145,7 @@ def pilot_stepper(stepper: Any, pilot: Any, scenario: Any, config: Any, autopilo
     profile = guided_profile(autopilot, scenario, stepper.truth)
 
     def step(_holding: bool) -> None:
-        u, rec = pilot.step(stepper.observe())
+        u, rec = pilot.step(stepper.observe(), **stepper.vehicle_report(autopilot))
         if profile is None:
             stepper.advance(u)
         else:

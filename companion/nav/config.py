@@ -29,6 +29,7 @@ from companion.errors import ConfigError
 from companion.nav.disturbance import FdeOptions
 from companion.nav.mpc import MpcSettings
 from companion.nav.navigation import NavigationConfig
+from companion.nav.thrust import ThrusterSpec
 from companion.nav.trajectory import TrajectoryOptions
 
 __all__ = [
@@ -301,6 +302,9 @@ class PilotConfig:
     fde: FdeOptions = field(default_factory=FdeOptions)
     trajectory: TrajectoryOptions = field(default_factory=TrajectoryOptions)
     navigation: NavigationConfig = field(default_factory=NavigationConfig)
+    #: the vehicle's horizontal thrusters, to read its motor outputs (SERVO_OUTPUT_RAW) as a
+    #: force (companion.nav.thrust)
+    thrusters: ThrusterSpec = field(default_factory=ThrusterSpec)
     #: velocity setpoints (ArduSub's GUIDED) are v̂ + u * velocity_lead_s: how far ahead of the
     #: estimate the MPC's input u (m/s^2) places the target, s (companion.nav.navigation)
     velocity_lead_s: float = 1.0

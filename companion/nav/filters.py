@@ -50,6 +50,7 @@ __all__ = [
     "grid_gains",
     "refine_grid",
     "ar_log_likelihood_at",
+    "thrust_projected_rss",
     "warm_up",
     "is_warm",
     "release_compiler_pages",
@@ -695,6 +696,84 @@ _warm = False
 COLD_COMPILE_ESTIMATE_S = 30.0
 
 
+@numba.jit(**_JIT)
+def _solve3_rss(
+    a00: float, a01: float, a02: float, a11: float, a12: float, a22: float,
+    b0: float, b1: float, b2: float, yy: float, ridge: float,
+) -> float:
+    """``yy - b^T x`` for ``(A + ridge tr(A) I) x = b``, A symmetric 3x3 (Cholesky)."""
+    lam = ridge * (a00 + a11 + a22) + 1e-300
+    a00, a11, a22 = a00 + lam, a11 + lam, a22 + lam
+    l00 = math.sqrt(a00)
+    l10, l20 = a01 / l00, a02 / l00
+    d1 = a11 - l10 * l10
+    if d1 <= 0.0:
+        return yy
+    l11 = math.sqrt(d1)
+    l21 = (a12 - l20 * l10) / l11
+    d2 = a22 - l20 * l20 - l21 * l21
+    if d2 <= 0.0:
+        return yy
+    l22 = math.sqrt(d2)
+    z0 = b0 / l00
+    z1 = (b1 - l10 * z0) / l11
+    z2 = (b2 - l20 * z0 - l21 * z1) / l22
+    return yy - (z0 * z0 + z1 * z1 + z2 * z2)  # b^T A^-1 b = |L^-1 b|^2
+
+
+@numba.jit(**_JIT)
+def thrust_projected_rss(
+    kind: int, thetas: np.ndarray, pos: np.ndarray, vel: np.ndarray, cos_psi: np.ndarray,
+    sin_psi: np.ndarray, accel_body: np.ndarray, force_body: np.ndarray, ridge: float,
+) -> np.ndarray:
+    """:mod:`companion.nav.thrust`'s least RSS ``(G,)`` over ``(beta, d1, d2)`` per body axis,
+    for the family ``kind``'s ``G`` parameter vectors ``thetas (G, P)`` (constant: north and
+    east m/s; the others: k m/s and :func:`_shape`'s θ); ``pos``, ``vel`` ``(M, 2)`` NED,
+    ``cos_psi``, ``sin_psi`` ``(M,)`` the headings', ``accel_body``, ``force_body`` ``(M, 2)``.
+    Per axis the columns are ``(F, -r, -|r| r)`` of the velocity through the water r."""
+    g_n, m = thetas.shape[0], pos.shape[0]
+    out = np.empty(g_n)
+    sff = np.zeros(2)
+    sfy = np.zeros(2)
+    syy = np.zeros(2)
+    for n in range(m):
+        for i in range(2):
+            sff[i] += force_body[n, i] * force_body[n, i]
+            sfy[i] += force_body[n, i] * accel_body[n, i]
+            syy[i] += accel_body[n, i] * accel_body[n, i]
+    for g in range(g_n):
+        s = np.zeros((2, 7))  # per axis: fr, fq, rr, rq, qq, yr, yq
+        for n in range(m):
+            wx, wy = 0.0, 0.0
+            if kind == 1:
+                wx, wy = thetas[g, 0], thetas[g, 1]
+            elif kind != 0:
+                ux, uy = _shape(kind, thetas[g, 1], thetas[g, 2], pos[n, 0], pos[n, 1])
+                wx, wy = thetas[g, 0] * ux, thetas[g, 0] * uy
+            ex, ey = vel[n, 0] - wx, vel[n, 1] - wy
+            c, sn = cos_psi[n], sin_psi[n]
+            rel0, rel1 = c * ex + sn * ey, -sn * ex + c * ey
+            for i in range(2):
+                r = rel0 if i == 0 else rel1
+                q = abs(r) * r
+                f, y = force_body[n, i], accel_body[n, i]
+                s[i, 0] += f * r
+                s[i, 1] += f * q
+                s[i, 2] += r * r
+                s[i, 3] += r * q
+                s[i, 4] += q * q
+                s[i, 5] += y * r
+                s[i, 6] += y * q
+        total = 0.0
+        for i in range(2):
+            total += _solve3_rss(
+                sff[i], -s[i, 0], -s[i, 1], s[i, 2], s[i, 3], s[i, 4],
+                sfy[i], -s[i, 5], -s[i, 6], syy[i], ridge,
+            )
+        out[g] = max(total, 0.0)
+    return out
+
+
 def kernel_names() -> list[str]:
     """The public compiled kernels of this module (what :func:`warm_up` compiles or loads; the
     private ones are compiled into them)."""
@@ -829,6 +908,10 @@ def warm_up() -> float:
     )
     jacobian_at(eta, beta, ct, qt, 1, _SWIRL, 0.1, lengths, offsets, pos, 1)
     ar_log_likelihood_at(y, lengths, 2, 1e-12)
+    for kind, n_theta in ((0, 0), (1, 2), (_SWIRL, 3)):
+        thrust_projected_rss(
+            kind, np.full((2, n_theta), 0.5), pos, pos, pos[:, 0], pos[:, 1], pos, pos, 1e-10
+        )
     for n_a in (1, 2):
         eta = np.array([0.9] * n_a + [0.5, 0.5])
         levenberg_marquardt(

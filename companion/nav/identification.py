@@ -113,7 +113,9 @@ def least_squares_ab(
 
 
 class SampleWindow:
-    """Ring buffer of the last ``capacity`` samples ``(s_n, u_n, s_{n+1})``, oldest first."""
+    """Ring buffer of the last ``capacity`` samples ``(s_n, u_n, s_{n+1})``, oldest first, each
+    with what the vehicle reported of step n when it does (NaN otherwise): its thrusters' body
+    force over the step ``(2,)`` N and its heading at s_n, rad (:mod:`companion.nav.thrust`)."""
 
     def __init__(self, capacity: int) -> None:
         if capacity < 1:
@@ -122,23 +124,43 @@ class SampleWindow:
         self._s = np.zeros((capacity, N_STATE))
         self._u = np.zeros((capacity, N_INPUT))
         self._s_next = np.zeros((capacity, N_STATE))
+        self._force = np.full((capacity, 2), np.nan)
+        self._heading = np.full(capacity, np.nan)
         self._count = 0  # total appended
         self._head = 0  # next write index
 
     def __len__(self) -> int:
         return min(self._count, self.capacity)
 
-    def append(self, state: np.ndarray, control: np.ndarray, next_state: np.ndarray) -> None:
+    def append(
+        self,
+        state: np.ndarray,
+        control: np.ndarray,
+        next_state: np.ndarray,
+        force_body_n: np.ndarray | None = None,
+        heading_rad: float | None = None,
+    ) -> None:
         self._s[self._head] = state
         self._u[self._head] = control
         self._s_next[self._head] = next_state
+        self._force[self._head] = np.nan if force_body_n is None else force_body_n
+        self._heading[self._head] = np.nan if heading_rad is None else heading_rad
         self._head = (self._head + 1) % self.capacity
         self._count += 1
 
-    def arrays(self, last: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Copies ``(state (M,4), control (M,2), next_state (M,4))``, oldest first."""
+    def _index(self, last: int | None) -> np.ndarray:
         n = len(self)
         if last is not None:
             n = min(n, last)
-        idx = (self._head - n + np.arange(n)) % self.capacity
+        return (self._head - n + np.arange(n)) % self.capacity
+
+    def arrays(self, last: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Copies ``(state (M,4), control (M,2), next_state (M,4))``, oldest first."""
+        idx = self._index(last)
         return self._s[idx], self._u[idx], self._s_next[idx]
+
+    def vehicle_arrays(self, last: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Copies ``(force_body_n (M,2), heading_rad (M,))`` of the same samples (NaN where the
+        vehicle reported nothing)."""
+        idx = self._index(last)
+        return self._force[idx], self._heading[idx]

@@ -65,6 +65,7 @@ from companion.nav.model import (
     paper_matrices,
 )
 from companion.nav.mpc import MpcController, MpcResult, PreparedModel
+from companion.nav.thrust import body_force_n
 from companion.nav.trajectory import TrajectoryEstimate
 from companion.nav.updates import (
     NO_FIT_TIMES,
@@ -202,6 +203,7 @@ class Pilot:
         self._prev_estimate: np.ndarray | None = None
         self._prev_sample: np.ndarray | None = None
         self._prev_command: np.ndarray | None = None
+        self._prev_heading_rad: float | None = None  # the vehicle's, at the last observation
         self._last_plan: MpcResult | None = None
         self._held: np.ndarray | None = None  # the open-loop draw in use (hold_steps > 1)
         self._dither: np.ndarray | None = None  # the dither in use (dither_hold_steps > 1)
@@ -223,6 +225,7 @@ class Pilot:
         self._prev_estimate = None
         self._prev_sample = None
         self._prev_command = None
+        self._prev_heading_rad = None
         self._last_plan = None
         self._held = None
         self._dither = None
@@ -281,26 +284,44 @@ class Pilot:
             self._orbit_phase = None
             self.new_goal_orbits += 1
 
+    @property
+    def trajectory_estimate(self) -> TrajectoryEstimate | None:
+        """The last accepted trajectory fit (its fits, statistics and ``meta``), if any."""
+        est = self._warm_start.get(IdentificationMethod.TRAJECTORY)
+        return est if isinstance(est, TrajectoryEstimate) else None
+
     def identification_confident(self) -> bool:
         """The last accepted trajectory fit is decisive: its family's statistic is at least
         ``exploration.confident_lr`` above every other family's (for "no field": the best
         plausible field's is that far below ``trajectory.threshold``).  False without a fit,
         or with the paper's method (it has no such statistic)."""
-        est = self._warm_start.get(IdentificationMethod.TRAJECTORY)
-        if not isinstance(est, TrajectoryEstimate) or not est.found or est.selected is None:
+        est = self.trajectory_estimate
+        if est is None or not est.found or est.selected is None:
             return False
         return selection_margin(est, self.config.trajectory.threshold) >= (
             self.config.exploration.confident_lr
         )
 
-    def step(self, observation: np.ndarray) -> tuple[np.ndarray, StepRecord]:
-        """One control step for observation ``(4,)``; returns command ``(2,)`` and the record."""
+    def step(
+        self,
+        observation: np.ndarray,
+        *,
+        heading_rad: float | None = None,
+        motors_pwm_us: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, StepRecord]:
+        """One control step for observation ``(4,)``; returns command ``(2,)`` and the record.
+
+        ``heading_rad`` (ATTITUDE's yaw) and ``motors_pwm_us`` ``(4,)`` (SERVO_OUTPUT_RAW's
+        outputs 1-4), when the vehicle reports them with the observation: its heading now and
+        its motors over the step that ends now; the identification then selects the field from
+        the thrust (:mod:`companion.nav.thrust`).  Both or neither."""
         t_start, cpu_start = time.perf_counter(), time.thread_time()
         obs = np.array(observation, dtype=float)  # a copy: the window keeps it
         if obs.shape != (N_STATE,):
             raise ShapeError(f"Pilot.step: observation must have shape (4,), got {obs.shape}")
         if not np.all(np.isfinite(obs)):
             raise ShapeError(f"Pilot.step: observation must be finite, got {obs.tolist()}")
+        force = self._vehicle_force(heading_rad, motors_pwm_us)
         cfg = self.config
         ic = cfg.identification
         n = self.n
@@ -336,7 +357,12 @@ class Pilot:
         # 2. sample window
         sample = obs if cfg.identification.samples is SampleSource.OBSERVATION else estimate
         if self._prev_sample is not None and self._prev_command is not None:
-            self.window.append(self._prev_sample, self._prev_command, sample)
+            if force is None or self._prev_heading_rad is None:
+                self.window.append(self._prev_sample, self._prev_command, sample)
+            else:
+                self.window.append(
+                    self._prev_sample, self._prev_command, sample, force, self._prev_heading_rad
+                )
 
         # 3. identification: start an update (at most one in flight); d = 0 applies it now
         submit_after_control = False
@@ -415,6 +441,7 @@ class Pilot:
         self._prev_estimate = estimate
         self._prev_sample = sample
         self._prev_command = command
+        self._prev_heading_rad = None if force is None else float(heading_rad)  # type: ignore[arg-type]
         self.n = n + 1
         total = t_end - t_start
         record = StepRecord(
@@ -470,8 +497,29 @@ class Pilot:
         else:
             self.mpc.set_model(a, b)
 
+    def _vehicle_force(
+        self, heading_rad: float | None, motors_pwm_us: np.ndarray | None
+    ) -> np.ndarray | None:
+        """The thrusters' body force ``(2,)`` N of the motors' outputs (None when the vehicle
+        reported no heading or motors); ShapeError on malformed ones."""
+        if heading_rad is None and motors_pwm_us is None:
+            return None
+        pwm = np.asarray(motors_pwm_us, dtype=float)
+        if heading_rad is None or pwm.shape != (4,):
+            raise ShapeError(
+                "Pilot.step: give heading_rad and motors_pwm_us (4,) together, got "
+                f"heading_rad={heading_rad!r}, motors_pwm_us={motors_pwm_us!r}"
+            )
+        if not (math.isfinite(heading_rad) and np.all(np.isfinite(pwm))):
+            raise ShapeError(
+                f"Pilot.step: heading and motor outputs must be finite, got {heading_rad!r}, "
+                f"{pwm.tolist()}"
+            )
+        return body_force_n(pwm, self.config.thrusters)
+
     def _snapshot(self, n: int) -> IdentificationSnapshot:
         s, u, s_next = self.window.arrays()  # copies
+        force, heading = self.window.vehicle_arrays()
         return IdentificationSnapshot(
             step=n,
             method=self.config.identification.method,
@@ -480,6 +528,8 @@ class Pilot:
             state=s,
             control=u,
             next_state=s_next,
+            force_body_n=force,
+            heading_rad=heading,
             a=None if self.a is None else self.a.copy(),
             b=None if self.b is None else self.b.copy(),
             previous=self._warm_start.get(self.config.identification.method),

@@ -79,6 +79,7 @@ from companion.nav.model import (
     DisturbanceKind,
     field_accel,
 )
+from companion.nav.thrust import ThrustOptions
 
 
 class _LazyFilters:
@@ -204,6 +205,9 @@ class TrajectoryOptions:
     min_gain_t: float = 5.0
     #: RSS floor per scalar observation, (m)^2: total observation has a zero residual.
     noise_floor_m: float = 1e-6
+    #: The family chosen from the thrusters' outputs when the vehicle reports them
+    #: (:mod:`companion.nav.thrust`), instead of by this fit's statistics.
+    thrust: ThrustOptions = field(default_factory=ThrustOptions)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kinematics", Kinematics(self.kinematics))
@@ -760,10 +764,14 @@ def fit_trajectory(
     *,
     options: TrajectoryOptions | None = None,
     previous: TrajectoryEstimate | None = None,
+    choose: DisturbanceKind | None = None,
 ) -> TrajectoryEstimate:
     """One identification update on the window (samples ``(s_n, u_n, s_{n+1})``: state
     ``(M, 4)``, control ``(M, 2)``, next_state ``(M, 4)``, raw observations): every family's
-    output-error fit, warm-started from ``previous``, and the selection (module docstring)."""
+    output-error fit, warm-started from ``previous``, and the selection (module docstring).
+    ``choose``: the family selected elsewhere (the thrusters' choice,
+    :mod:`companion.nav.thrust`; fitted on every update), used when its fit is plausible,
+    else "none"."""
     t0 = time.perf_counter()
     opts = options or TrajectoryOptions()
     index = 0 if previous is None else previous.update_index + 1
@@ -798,6 +806,8 @@ def fit_trajectory(
         families = [K.NONE] + (
             [previous.selected.kind] if previous.selected.kind in opts.families else []
         )
+        if choose is not None and choose in opts.families and choose not in families:
+            families.append(choose)
     n_obs = sum(4 * obs.shape[0] for obs, _ in segments)
     floor = n_obs * opts.noise_floor_m**2
     structures = candidate_structures(opts)
@@ -852,7 +862,7 @@ def fit_trajectory(
     if not math.isfinite(rss_none):
         return _failed("the no-field fit failed (ill-posed window)", t0, index, m, len(segments))
     scored = _score(fits, segments, kinematics, dt_s, n_obs, floor, opts)
-    selected = select_family(scored, opts)
+    selected = select_family(scored, opts) if choose is None else chosen_family(scored, choose)
     # The kinematics: the selected field's; with no field selected, those of the likeliest
     # plausible field when its statistic reaches ``kinematics_lr``.  A field too uncertain to
     # be used can still be the better account of the window, and "none"'s kinematics absorb it
@@ -1102,6 +1112,12 @@ def ar_log_likelihood(
     if not math.isfinite(value):  # a NaN would pass every selection test (NaN <= x is False)
         raise np.linalg.LinAlgError("ar_log_likelihood: the residual is not finite")
     return value
+
+
+def chosen_family(fits: list[TrajectoryFit], kind: DisturbanceKind) -> TrajectoryFit:
+    """The fit of family ``kind`` if it is plausible, else "none"'s."""
+    none = next(f for f in fits if f.kind is K.NONE)
+    return next((f for f in fits if f.kind is kind and f.plausible), none)
 
 
 def select_family(fits: list[TrajectoryFit], opts: TrajectoryOptions) -> TrajectoryFit:

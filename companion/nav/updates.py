@@ -61,7 +61,8 @@ from companion.nav.disturbance import (
 from companion.nav.identification import LeastSquaresResult, least_squares_ab
 from companion.nav.joint import joint_fit
 from companion.nav.model import DisturbanceKind, disturbance_state, field_accel, paper_matrices
-from companion.nav.trajectory import TrajectoryEstimate, fit_trajectory
+from companion.nav.thrust import select_kind, thrust_statistics
+from companion.nav.trajectory import TrajectoryEstimate, TrajectoryOptions, fit_trajectory
 from companion.osthread import name_os_thread
 from companion.shutdown import exit_now
 
@@ -103,6 +104,10 @@ class IdentificationSnapshot:
     a: np.ndarray | None
     b: np.ndarray | None
     previous: Any = None
+    #: what the vehicle reported of each sample's step (NaN where nothing): its thrusters'
+    #: body force ``(M, 2)`` N and heading ``(M,)`` rad (companion.nav.thrust); None: never
+    force_body_n: np.ndarray | None = None
+    heading_rad: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -175,6 +180,35 @@ def _cde_estimate(accel_m_s2: np.ndarray) -> DisturbanceEstimate:
     return DisturbanceEstimate(True, fit, (fit,), n, time.perf_counter() - t0, "ok")
 
 
+def thrust_choice(
+    snapshot: IdentificationSnapshot, opts: TrajectoryOptions
+) -> tuple[DisturbanceKind | None, dict[str, float]]:
+    """The family the thrusters' equation error selects (:mod:`companion.nav.thrust`) on the
+    window's last ``opts.max_samples`` samples, from the newest back to the first one the
+    vehicle reported nothing of, and what it measured (``thrust_*`` entries of the estimate's
+    ``meta``): None and nothing when ``trajectory.thrust`` is off or fewer than its
+    ``min_samples`` samples have the thrust."""
+    t_opts = opts.thrust
+    force, heading = snapshot.force_body_n, snapshot.heading_rad
+    if not t_opts.enabled or force is None or heading is None:
+        return None, {}
+    m = min(snapshot.state.shape[0], opts.max_samples)
+    known = np.all(np.isfinite(force[-m:]), axis=1) & np.isfinite(heading[-m:])
+    run = m if bool(np.all(known)) else int(m - 1 - np.flatnonzero(~known)[-1])
+    if run < t_opts.min_samples:
+        return None, {}
+    t0 = time.perf_counter()
+    stats, lag_s = thrust_statistics(
+        snapshot.state[-run:], snapshot.next_state[-run:], force[-run:], heading[-run:],
+        snapshot.dt_s, opts.families, t_opts,
+    )  # fmt: skip
+    kind = select_kind(stats, t_opts)
+    meta = {f"thrust_lr_{k.value}": v for k, v in stats.items()}
+    meta.update(thrust_samples=float(run), thrust_lag_s=lag_s,
+                thrust_fit_s=time.perf_counter() - t0)  # fmt: skip
+    return kind, meta
+
+
 def identify_trajectory(
     snapshot: IdentificationSnapshot, config: PilotConfig
 ) -> IdentificationUpdate:
@@ -189,6 +223,7 @@ def identify_trajectory(
     estimator = snapshot.model_kind.disturbance_estimator
     opts = config.trajectory
     previous = snapshot.previous if isinstance(snapshot.previous, TrajectoryEstimate) else None
+    choice, thrust_meta = thrust_choice(snapshot, opts)
     est = fit_trajectory(
         snapshot.state,
         snapshot.control,
@@ -196,7 +231,10 @@ def identify_trajectory(
         snapshot.dt_s,
         options=opts,
         previous=previous,
+        choose=choice,
     )
+    if thrust_meta:
+        est = replace(est, meta={**est.meta, **thrust_meta})
     used = None  # the TrajectoryFit whose field the model uses
     if est.found and est.selected is not None:
         if estimator == "fde":

@@ -20,6 +20,7 @@ from companion.nav.model import PARAM_NAMES, DisturbanceKind, paper_matrices
 from companion.nav.navigation import velocity_setpoint
 from simbridge.errors import SimbridgeError
 from simbridge.sim.ardusub.modes import ModeNumber
+from simbridge.sim.ardusub.motors import motor_pwm_us
 from simbridge.sim.physics import TruthVehicle, stage_cost
 from simbridge.sim.plants.truth import BlueROV2Truth, make_truth
 from simbridge.sim.profiles import ArduSubProfile, AutopilotKind, Setpoint, SetpointKind
@@ -136,11 +137,12 @@ class Until(enum.StrEnum):
 
 
 def percentiles_us(seconds: list[float] | np.ndarray) -> dict[str, float | None]:
-    """p50/p99/max of durations given in seconds, in microseconds (None when empty)."""
+    """p50/p99/max/mean of durations given in seconds, in microseconds (None when empty)."""
     arr = np.asarray(seconds, dtype=float) * 1e6
     if arr.size == 0:
-        return {"p50": None, "p99": None, "max": None}
+        return {"p50": None, "p99": None, "max": None, "mean": None}
     return {
+        "mean": float(arr.mean()),
         "p50": float(np.percentile(arr, 50)),
         "p99": float(np.percentile(arr, 99)),
         "max": float(arr.max()),
@@ -307,6 +309,19 @@ class EpisodeStepper:
         if self._obs is None:
             self._obs = self._quant(self.truth.observe())
         return self._obs.copy()
+
+    def vehicle_report(self, autopilot: AutopilotKind | str) -> dict[str, Any]:
+        """What an ArduSub on a plant with thrusters sends with o_n, as ``Pilot.step``'s
+        keywords: ATTITUDE's yaw (the heading; float32 with ``wire_float32``) and SERVO_OUTPUT_RAW's
+        motors 1-4 (their last command, :func:`~simbridge.sim.ardusub.motors.motor_pwm_us`), as
+        simbridge's ArduSub vehicle builds them; nothing for the ideal vehicle or the paper
+        plant, which report neither."""
+        truth = self.truth
+        if not takes_velocity_setpoints(autopilot) or not isinstance(truth, BlueROV2Truth):
+            return {}
+        heading = float(self._quant(np.array([truth.psi_rad]))[0])
+        pwm = np.array([motor_pwm_us(float(v)) for v in truth.plant.motor_output], dtype=float)
+        return {"heading_rad": heading, "motors_pwm_us": pwm}
 
     def last_observation(self) -> np.ndarray:
         """o_n while the episode runs; after its end the last observation the Pilot saw."""
@@ -475,7 +490,7 @@ def run_episode(
     identified_step: int | None = None  # first step of the current run of the true family
     profile = guided_profile(autopilot, scenario, vehicle)
     while not stepper.done:
-        u, rec = pilot.step(stepper.observe())
+        u, rec = pilot.step(stepper.observe(), **stepper.vehicle_report(autopilot))
         in_use = DisturbanceKind.NONE if rec.disturbance is None else rec.disturbance.kind
         if in_use is not true_kind or true_kind is DisturbanceKind.NONE:
             identified_step = None

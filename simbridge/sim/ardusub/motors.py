@@ -1,0 +1,17 @@
+"""ArduSub's motor outputs as pulse widths: what SERVO_OUTPUT_RAW carries of motors 1-4."""
+
+from __future__ import annotations
+
+__all__ = ["MOT_PWM_MAX_US", "MOT_PWM_MIN_US", "PWM_DISARMED_US", "motor_pwm_us"]
+
+#: MOT_PWM_MIN / MOT_PWM_MAX, ArduSub's defaults (µs).
+MOT_PWM_MIN_US, MOT_PWM_MAX_US = 1100, 1900
+#: Every motor while disarmed (``AP_Motors6DOF::output_min``: the neutral 1500 µs).
+PWM_DISARMED_US = 1500
+
+
+def motor_pwm_us(output: float) -> int:
+    """``AP_Motors6DOF::calc_thrust_to_pwm``: ``constrain_int16(1500 + thrust_in * 400,
+    min, max)`` of a motor output in [-1, 1] (the float truncated to an integer, as C++'s
+    conversion to int16_t does)."""
+    return min(max(int(1500 + output * 400), MOT_PWM_MIN_US), MOT_PWM_MAX_US)
