@@ -627,10 +627,12 @@ class Runner:
         ))  # fmt: skip
 
     def _report(self, now: float) -> dict[str, Any]:
-        """``Pilot.step``'s heading and motors keywords, when both came within
-        ``report_max_age_s`` of ``now`` (else none)."""
+        """``Pilot.step``'s heading and motors keywords, with ``vehicle_report``, when both came
+        within ``report_max_age_s`` of ``now`` (else none)."""
         heading, motors, age = self._heading, self._motors, self.settings.report_max_age_s
-        if heading is None or motors is None or now - heading[1] > age or now - motors[1] > age:
+        if not self.settings.vehicle_report or heading is None or motors is None:
+            return {}
+        if now - heading[1] > age or now - motors[1] > age:
             return {}
         return {"heading_rad": heading[0], "motors_pwm_us": motors[0]}
 

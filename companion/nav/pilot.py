@@ -66,7 +66,7 @@ from companion.nav.model import (
 )
 from companion.nav.mpc import MpcController, MpcResult, PreparedModel
 from companion.nav.thrust import body_force_n
-from companion.nav.trajectory import TrajectoryEstimate
+from companion.nav.trajectory import TrajectoryEstimate, TrajectoryOptions
 from companion.nav.updates import (
     NO_FIT_TIMES,
     IdentificationSnapshot,
@@ -298,7 +298,7 @@ class Pilot:
         est = self.trajectory_estimate
         if est is None or not est.found or est.selected is None:
             return False
-        return selection_margin(est, self.config.trajectory.threshold) >= (
+        return selection_margin(est, self.config.trajectory) >= (
             self.config.exploration.confident_lr
         )
 
@@ -645,19 +645,30 @@ class Pilot:
         return disturbance_state(field, self.dt_s)
 
 
-def selection_margin(estimate: TrajectoryEstimate, threshold: float) -> float:
+def selection_margin(estimate: TrajectoryEstimate, options: TrajectoryOptions) -> float:
     """How decisive a trajectory fit's selection is, in LR units: the selected field's
     statistic less the best other plausible candidate's ("none" counts 0); for "no field"
-    selected, ``threshold`` less the best plausible field's statistic."""
+    selected, the threshold less the best plausible field's statistic.  When the thrusters
+    chose the family (``thrust_lr_*`` in the estimate's ``meta``), their statistics and
+    ``options.thrust.threshold``; else the fit's and ``options.threshold``."""
     selected = estimate.selected
-    others = [
-        f.statistic
-        for f in estimate.fits
-        if f.kind is not DisturbanceKind.NONE and f.plausible and f.kind is not selected.kind
-    ]
+    thrust = {k[len("thrust_lr_"):]: v for k, v in estimate.meta.items()
+              if k.startswith("thrust_lr_")}  # fmt: skip
+    if thrust:
+        threshold = options.thrust.threshold
+        others = [v for k, v in thrust.items() if k != selected.kind.value]
+        own = thrust.get(selected.kind.value, 0.0)
+    else:
+        threshold = options.threshold
+        others = [
+            f.statistic
+            for f in estimate.fits
+            if f.kind is not DisturbanceKind.NONE and f.plausible and f.kind is not selected.kind
+        ]
+        own = selected.statistic
     if selected.kind is DisturbanceKind.NONE:
         return threshold - max(others, default=-math.inf)
-    return selected.statistic - max([0.0, *others])
+    return own - max([0.0, *others])
 
 
 def held_draw(

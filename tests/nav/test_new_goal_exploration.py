@@ -12,7 +12,7 @@ from companion.nav.config import ExplorationConfig, ModelKind, PilotConfig
 from companion.nav.model import DisturbanceKind as K
 from companion.nav.model import paper_matrices
 from companion.nav.pilot import Pilot, selection_margin
-from companion.nav.trajectory import TrajectoryEstimate, TrajectoryFit
+from companion.nav.trajectory import TrajectoryEstimate, TrajectoryFit, TrajectoryOptions
 
 
 def _fit(kind: K, statistic: float, plausible: bool = True) -> TrajectoryFit:
@@ -29,14 +29,24 @@ def _estimate(selected: K, stats: dict[K, float]) -> TrajectoryEstimate:
 
 def test_selection_margin_of_a_field_is_its_lead_over_the_runner_up():
     est = _estimate(K.SWIRL, {K.NONE: 0.0, K.SWIRL: 150.0, K.CONSTANT: 120.0, K.HCURRENT: 10.0})
-    assert selection_margin(est, 80.0) == pytest.approx(30.0)
+    assert selection_margin(est, TrajectoryOptions(threshold=80.0)) == pytest.approx(30.0)
 
 
 def test_selection_margin_of_no_field_is_the_best_fields_distance_below_the_threshold():
     est = _estimate(K.NONE, {K.NONE: 0.0, K.SWIRL: 20.0, K.CONSTANT: 35.0})
-    assert selection_margin(est, 80.0) == pytest.approx(45.0)
+    assert selection_margin(est, TrajectoryOptions(threshold=80.0)) == pytest.approx(45.0)
     implausible = replace(est, fits=(est.fits[0], _fit(K.SWIRL, 79.0, plausible=False)))
-    assert selection_margin(implausible, 80.0) == float("inf")
+    assert selection_margin(implausible, TrajectoryOptions(threshold=80.0)) == float("inf")
+
+
+def test_selection_margin_uses_the_thrusters_statistics_when_they_chose():
+    est = _estimate(K.CONSTANT, {K.NONE: 0.0, K.SWIRL: 150.0, K.CONSTANT: 20.0})
+    est = replace(est, meta={"thrust_lr_swirl": 30.0, "thrust_lr_constant": 52.0,
+                             "thrust_samples": 90.0})  # fmt: skip
+    opts = TrajectoryOptions(threshold=80.0)
+    assert selection_margin(est, opts) == pytest.approx(22.0)
+    none = replace(est, selected=est.fits[0])
+    assert selection_margin(none, opts) == pytest.approx(opts.thrust.threshold - 52.0)
 
 
 def _pilot(at_new_goal: str, model: ModelKind = ModelKind.TFDE) -> Pilot:

@@ -101,3 +101,31 @@ def test_timings_are_recorded():
         "disturbance_fit_cpu", "fde", "identification_update", "update_wait",
     }  # fmt: skip
     assert rec.timing_s["total"] >= rec.timing_s["control"] >= 0
+
+
+def test_heading_and_motors_come_together_or_not_at_all():
+    pilot = Pilot(PilotConfig(model=ModelKind.T), rng=np.random.default_rng(5))
+    obs = np.zeros(4)
+    with pytest.raises(ShapeError, match="heading_rad and motors_pwm_us"):
+        pilot.step(obs, heading_rad=0.1)
+    with pytest.raises(ShapeError, match=r"motors_pwm_us \(4,\) together"):
+        pilot.step(obs, heading_rad=0.1, motors_pwm_us=np.array([1500.0] * 3))
+    with pytest.raises(ShapeError, match="must be finite"):
+        pilot.step(obs, heading_rad=float("nan"), motors_pwm_us=np.full(4, 1500.0))
+
+
+def test_the_window_keeps_each_steps_thrust_and_its_starting_heading():
+    """Sample n is (s_n, u_n, s_{n+1}): the motors reported with o_{n+1} (their outputs over
+    step n) and the heading reported with o_n."""
+    from companion.nav.thrust import ThrusterSpec, body_force_n
+
+    pilot = Pilot(PilotConfig(model=ModelKind.T), rng=np.random.default_rng(6))
+    pwm = [np.array([1500.0 + 10 * n, 1500.0, 1600.0, 1400.0]) for n in range(4)]
+    for n in range(4):
+        pilot.step(np.full(4, 0.1 * n), heading_rad=0.2 * n, motors_pwm_us=pwm[n])
+    pilot.step(np.full(4, 0.4))  # nothing reported: a sample without thrust
+    force, heading = pilot.window.vehicle_arrays()
+    assert heading[:3].tolist() == pytest.approx([0.0, 0.2, 0.4])
+    for n in range(3):
+        assert force[n] == pytest.approx(body_force_n(pwm[n + 1], ThrusterSpec()))
+    assert np.all(np.isnan(force[3])) and np.isnan(heading[3])

@@ -569,3 +569,32 @@ def test_the_thread_executor_starts_its_worker_when_built():
     assert len(started) == 1 and started[0].is_alive()
     executor.shutdown()
     assert not started[0].is_alive()
+
+
+def _thrust_snapshot(m: int, *, known_from: int = 0) -> IdentificationSnapshot:
+    rng = np.random.default_rng(7)
+    s = rng.normal(size=(m, 4))
+    force = rng.normal(size=(m, 2))
+    heading = rng.normal(size=m)
+    force[:known_from] = np.nan
+    return IdentificationSnapshot(
+        step=m, method=IdentificationMethod.TRAJECTORY, model_kind=ModelKind.TFDE, dt_s=0.1,
+        state=s, control=rng.normal(size=(m, 2)), next_state=s + 0.01, a=None, b=None,
+        force_body_n=force, heading_rad=heading,
+    )  # fmt: skip
+
+
+def test_thrust_choice_uses_the_samples_since_the_vehicle_last_reported_nothing():
+    from companion.nav.trajectory import TrajectoryOptions
+    from companion.nav.updates import thrust_choice
+
+    opts = TrajectoryOptions()
+    kind, meta = thrust_choice(_thrust_snapshot(80, known_from=30), opts)
+    assert kind is not None and meta["thrust_samples"] == 50.0
+    assert {f"thrust_lr_{k.value}" for k in opts.families} <= set(meta)
+    # too few samples with the thrust, the option off, no thrust at all: the fit's own rule
+    assert thrust_choice(_thrust_snapshot(80, known_from=60), opts) == (None, {})
+    off = replace(opts, thrust=replace(opts.thrust, enabled=False))
+    assert thrust_choice(_thrust_snapshot(80), off) == (None, {})
+    bare = replace(_thrust_snapshot(80), force_body_n=None, heading_rad=None)
+    assert thrust_choice(bare, opts) == (None, {})
