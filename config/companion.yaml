@@ -44,6 +44,17 @@ trajectory:                 # identification.method: trajectory (companion/nav/t
   max_field_m_s2: 3.0       # an estimated |k| above this is not used
   min_field_m_s2: 0.05      # nor one below this (2.5 % of the input bound)
   min_width_m: 0.5          # nor a current narrower than this
+  thrust:                   # the family chosen from the thrusters' outputs when the vehicle reports
+                            # ATTITUDE and SERVO_OUTPUT_RAW (companion/nav/thrust.py)
+    enabled: true           # false: always this fit's own statistics
+    threshold: 35.0         # calibrated on the BlueROV2's no-field world (docs/identification.md)
+    simpler_margin: 4.0     # LR a 3-parameter family needs beyond the constant field
+    lags_s: [0.0, 0.05, 0.1, 0.2, 0.3]  # thruster time constants the no-field fit chooses among
+    min_samples: 30         # fewer samples with the thrust: this fit's own selection
+thrusters:                  # the vehicle's horizontal thrusters (vectored frame, motors 1-4)
+  forward_max_n: 50.0       # one thruster's full forward / reverse thrust (T200 at 16 V:
+  reverse_max_n: 40.2       #   5.1 / 4.1 kgf); a wrong scale is absorbed by the fit
+  angle_deg: 45.0           # their angle to the vehicle's axis
 kalman:
   observation_noise_std: [0.1, 0.1, 0.1, 0.1]
   process_noise_std: [0.01, 0.01, 0.05, 0.05]

@@ -44,7 +44,6 @@ from companion.errors import ConfigError
 from companion.nav.model import DisturbanceKind
 
 __all__ = [
-    "KGF_N",
     "ThrustOptions",
     "ThrusterSpec",
     "VECTORED_FORWARD_LATERAL",
@@ -57,9 +56,6 @@ __all__ = [
 
 K = DisturbanceKind
 _THREE = (K.SWIRL, K.HCURRENT, K.VCURRENT)
-
-#: One kilogram-force in newtons (standard gravity).
-KGF_N = 9.80665
 
 #: ArduSub ``AP_Motors6DOF::setup_motors``, ``case SUB_FRAME_VECTORED`` (ArduPilot
 #: libraries/AP_Motors/AP_Motors6DOF.cpp, ``add_motor_raw_6dof(AP_MOTORS_MOT_1, 0, 0, 1.0f, 0,
@@ -74,9 +70,9 @@ class ThrusterSpec:
     frame of four T200s (BlueROV2 and Heavy), motors 1-4 on outputs 1-4."""
 
     #: Full forward / reverse thrust of one thruster, N (Blue Robotics T200 at 16 V: 5.1 and
-    #: 4.1 kgf).
-    forward_max_n: float = 5.1 * KGF_N
-    reverse_max_n: float = 4.1 * KGF_N
+    #: 4.1 kgf, 50.0 and 40.2 N).
+    forward_max_n: float = 50.0
+    reverse_max_n: float = 40.2
     #: The thrusters' angle to the vehicle's axis, degrees (vectored frame: 45).
     angle_deg: float = 45.0
 
