@@ -3,8 +3,10 @@
 What the companion sees (docs/architecture.md §4): sysid 1 / compid 1, HEARTBEAT 1 Hz as a submarine
 (type 12, autopilot 3), disarmed in MANUAL (19) at start, GUIDED is 4.  Per step: LOCAL_POSITION_NED
 and ODOMETRY from the observation o_n (float32 on the wire, ``time_boot_ms = n·dt``) and SIM_STATE
-with the truth s_n; every ``telemetry_period_s``: SYS_STATUS, SYSTEM_TIME, ATTITUDE,
-GLOBAL_POSITION_INT.  COMMAND_LONG (and COMMAND_INT) always get a COMMAND_ACK.
+with the truth s_n (the step streams); every ``telemetry_period_s`` (or the period
+SET_MESSAGE_INTERVAL sets): SYS_STATUS, SYSTEM_TIME, ATTITUDE, GLOBAL_POSITION_INT (the wall
+streams; by the wall clock in real time, by vehicle time in lockstep, below).  REQUEST_MESSAGE
+answers at once.  COMMAND_LONG (and COMMAND_INT) always get a COMMAND_ACK.
 
 The episode follows ``run_episode``'s loop through :class:`EpisodeStepper` (observe, step, cost,
 reach/fail checks) and starts when the vehicle is first armed; before that time stands still at
@@ -13,7 +15,11 @@ n = 0 and the observation of s_0 is resent at 10 Hz.
 * lockstep: step n is integrated only when the setpoint echoing ``time_boot_ms`` of state n
   arrives, so a run is deterministic and as fast as the companion.  While no answer comes the
   observation is resent every ``resend_period_s`` and time does not advance (also during a
-  failsafe: thrust is zero because nothing is integrated).
+  failsafe: thrust is zero because nothing is integrated).  While the episode runs the wall
+  streams go by vehicle time: a stream of period P goes out on the first step at or past its
+  due time, in that step's datagram before the step streams, built from state n (P <= dt:
+  every step; 1 s: every 10th).  Before the start and after the end vehicle time stands
+  still and they keep the wall clock; a resend carries the step streams only.
 * real time: a wall-clock tick every dt integrates with the latest valid setpoint (zero thrust
   when there is none, when disarmed, outside GUIDED or in failsafe).  Steps without an answer to
   their own state count as ``missing_setpoints``, answers to an older state as ``late_setpoints``.
@@ -45,7 +51,7 @@ import math
 import threading
 import time
 from array import array
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -112,6 +118,9 @@ _STEP_STREAMS = (
     MAV.MAVLINK_MSG_ID_ODOMETRY,
     MAV.MAVLINK_MSG_ID_SIM_STATE,
 )
+#: Messages a datagram carries at most, keeping it well under a typical MTU; in lockstep a step's
+#: datagram is never split (its due wall streams and its step streams: at most 11, under 1 kB).
+_DATAGRAM_MESSAGES = 8
 _WALL_STREAMS = (
     MAV.MAVLINK_MSG_ID_SYS_STATUS,
     MAV.MAVLINK_MSG_ID_SYSTEM_TIME,
@@ -233,8 +242,10 @@ class Vehicle:
         self._wall_period_s: dict[int, float | None] = dict.fromkeys(
             _WALL_STREAMS, s.telemetry_period_s
         )
+        #: lockstep: the vehicle time (µs) each wall stream is next due at
+        self._wall_due_us: dict[int, int] = dict.fromkeys(_WALL_STREAMS, 0)
         self._step_every: dict[int, int] = dict.fromkeys(_STEP_STREAMS, 1)
-        self._out: list[Message] = []
+        self._out: list[Message | tuple[Message, ...]] = []  # a tuple: one step's datagram
         self._new_observation = False  # o_n is in _out for the first time
         self._observation_sent_s: float | None = None
         self.answer_s = array("d")  # o_n first sent -> its setpoint received (8 bytes a step)
@@ -521,6 +532,7 @@ class Vehicle:
             else:
                 period = interval_us * 1e-6 if interval_us > 0 else self.settings.telemetry_period_s
                 self._wall_period_s[msg_id] = max(period, 0.01)
+            self._wall_due_us[msg_id] = self._next_observation_us()  # lockstep: from the next step
             return MAV.MAV_RESULT_ACCEPTED
         return MAV.MAV_RESULT_DENIED
 
@@ -622,7 +634,7 @@ class Vehicle:
         self._next_step_s = math.inf if self.settings.lockstep else now + self.dt_s
         mode = "lockstep" if self.settings.lockstep else "real time"
         self.event("info", f"episode starts ({mode})")
-        self._out.extend(self._step_messages())
+        self._queue_observation()
         self._new_observation = True
         self._next_resend_s = now + self.settings.resend_period_s
 
@@ -648,7 +660,7 @@ class Vehicle:
             self._finish(now)
             return
         st.observe()
-        self._out.extend(self._step_messages())
+        self._queue_observation()
         self._new_observation = True
         self._next_resend_s = now + self.settings.resend_period_s
 
@@ -689,10 +701,11 @@ class Vehicle:
         if now >= self._next_heartbeat_s:
             self._out.append(self._heartbeat())
             self._next_heartbeat_s = now + s.heartbeat_period_s
-        for mid, period in self._wall_period_s.items():
-            if period is not None and now >= self._wall_next_s[mid]:
-                self._out.append(self._wall_message(mid))
-                self._wall_next_s[mid] = now + period
+        if not self._vehicle_timed:
+            for mid, period in self._wall_period_s.items():
+                if period is not None and now >= self._wall_next_s[mid]:
+                    self._out.append(self._wall_message(mid))
+                    self._wall_next_s[mid] = now + period
         if self._waiting and now >= self._next_resend_s:
             self._out.extend(self._step_messages())
             self._next_resend_s = now + s.resend_period_s
@@ -734,17 +747,24 @@ class Vehicle:
             self._next_step_s = now + self.dt_s
 
     @property
+    def _vehicle_timed(self) -> bool:
+        """Lockstep while the episode runs: the wall streams go by vehicle time, in the steps'
+        datagrams (before the start and after the end vehicle time stands still: wall clock)."""
+        return self.settings.lockstep and self.started and not self.stepper.done
+
+    @property
     def _waiting(self) -> bool:
         """Not started yet, or lockstep waiting for the setpoint of state n: o_n is resent."""
         return not self.started or (self.settings.lockstep and not self.stepper.done)
 
     def _timeout_s(self) -> float:
         now = self.clock()
+        wall = {} if self._vehicle_timed else self._wall_next_s  # lockstep: in the steps' datagrams
         nxt = min(
             self._next_heartbeat_s,
             self._next_step_s,
             self._next_resend_s if self._waiting else math.inf,  # resends only while waiting
-            *(t for mid, t in self._wall_next_s.items() if self._wall_period_s[mid]),
+            *(t for mid, t in wall.items() if self._wall_period_s[mid]),
         )
         return min(0.05, max(0.0, nxt - now))
 
@@ -756,8 +776,8 @@ class Vehicle:
             self._observation_sent_s = self.clock()
         if self._out:
             out, self._out = self._out, []
-            for i in range(0, len(out), 8):  # keep datagrams well under a typical MTU
-                self.link.send(*out[i : i + 8])
+            for datagram in _datagrams(out):
+                self.link.send(*datagram)
 
     def event(self, level: str, text: str) -> None:
         """A STATUSTEXT for the ground station and a line on stdout."""
@@ -826,10 +846,40 @@ class Vehicle:
                 out.append(SimState(s[0], s[1], s[2], s[3], acc[0], acc[1]))
         return out
 
+    def _queue_observation(self) -> None:
+        """Queue state n's telemetry: the step streams, and in lockstep (one datagram) first
+        the wall streams due at n's vehicle time."""
+        if self._vehicle_timed:
+            self._out.append((*self._due_wall_messages(), *self._step_messages()))
+        else:
+            self._out.extend(self._step_messages())
+
+    def _due_wall_messages(self) -> list[Message]:
+        """Lockstep: the wall streams due at step n's vehicle time, built from state n.  A
+        stream of period P is next due P (µs) after it was due, or P after n when that is
+        already past (a period under dt: every step)."""
+        now_us = self.t_ms * 1000
+        out: list[Message] = []
+        for mid, period in self._wall_period_s.items():
+            if period is None or now_us < self._wall_due_us[mid]:
+                continue
+            out.append(self._wall_message(mid))
+            period_us = round(period * 1e6)
+            due_us = self._wall_due_us[mid] + period_us
+            self._wall_due_us[mid] = due_us if due_us > now_us else now_us + period_us
+        return out
+
+    def _next_observation_us(self) -> int:
+        """The vehicle time (µs) of the next step's datagram: state 0's before the start, then
+        state n + 1's (state n's is sent)."""
+        n = self.stepper.n + (1 if self.started else 0)
+        return int(round(n * self.dt_s * 1000)) * 1000
+
     def _add_wall_stream(self, msg_id: int) -> None:
         """One more stream sent every ``telemetry_period_s`` (and by SET_MESSAGE_INTERVAL and
         REQUEST_MESSAGE), built by :meth:`_wall_message`."""
         self._wall_next_s[msg_id] = self.clock()
+        self._wall_due_us[msg_id] = self._next_observation_us()
         self._wall_period_s[msg_id] = self.settings.telemetry_period_s
 
     def _wall_message(self, mid: int) -> Message:
@@ -895,6 +945,27 @@ class Vehicle:
         except Exception as exc:  # noqa: BLE001 - logging never stops the simulation
             self.recorder = None
             self._say("error", f"truth logging stopped: {type(exc).__name__}: {exc}")
+
+
+def _datagrams(queued: list[Message | tuple[Message, ...]]) -> Iterator[list[Message]]:
+    """The queued messages in datagrams of at most ``_DATAGRAM_MESSAGES``; a step's datagram
+    (a tuple) is never split: it joins the messages queued before it when they fit together,
+    else it goes alone."""
+    batch: list[Message] = []
+    for item in queued:
+        if not isinstance(item, tuple):
+            batch.append(item)
+            if len(batch) == _DATAGRAM_MESSAGES:
+                yield batch
+                batch = []
+            continue
+        if batch and len(batch) + len(item) > _DATAGRAM_MESSAGES:
+            yield batch
+            batch = []
+        yield [*batch, *item]
+        batch = []
+    if batch:
+        yield batch
 
 
 def _as_int(value: float) -> int | None:
