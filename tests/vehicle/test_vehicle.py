@@ -16,6 +16,7 @@ from companion.errors import HandshakeTimeout
 from companion.mavlink.link import MavlinkLink
 from companion.mavlink.messages import (
     MAV,
+    Attitude,
     AutopilotVersion,
     CommandAck,
     CommandLong,
@@ -25,6 +26,7 @@ from companion.mavlink.messages import (
     PositionTargetLocalNed,
     SetpointLocalNed,
     StatusText,
+    SystemTime,
 )
 from companion.mavlink.transport import MemoryTransport
 from companion.runner import LinkSettings, Runner, RunnerState, SetpointMode, exploration_rng
@@ -274,6 +276,134 @@ def test_message_interval_disables_and_restores_a_stream():
     fc.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_ODOMETRY, 0)
     loop.clock.t += 0.2
     assert of_type(fc.send(), Odometry)
+
+
+def vehicle_datagrams(loop: Loop, since: int = 0) -> list[list]:
+    """The vehicle's datagrams from the ``since``-th on, each decoded on its own."""
+    decoder = MavlinkLink(MemoryTransport("decoder"), 255, 190)
+    out = []
+    for data in loop.va.sent[since:]:
+        decoder.transport.inject(data, "vehicle")
+        out.append([i.message for i in decoder.recv()])
+    return out
+
+
+def step_datagrams(loop: Loop, since: int) -> list[tuple[int, list]]:
+    """(time_boot_ms, datagram) of each datagram with a LOCAL_POSITION_NED (one each)."""
+    out = []
+    for datagram in vehicle_datagrams(loop, since):
+        positions = [m for m in datagram if isinstance(m, LocalPositionNed)]
+        if positions:
+            assert len(positions) == 1, datagram
+            out.append((positions[0].time_boot_ms, datagram))
+    return out
+
+
+def lockstep_steps(fc: FakeCompanion, steps: int, **setpoint) -> int:
+    """Arm, then answer ``steps`` observations with the wall clock nearly still (10 ms a step,
+    a lockstep run at 100 steps/s); the index of the first datagram sent from the arming on."""
+    loop = fc.loop
+    fc.command(MAV.MAV_CMD_DO_SET_MODE, 1, MODE_GUIDED)
+    since = len(loop.va.sent)
+    fc.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    for _ in range(steps):
+        loop.clock.t += 0.01
+        fc.setpoint(loop.vehicle.t_ms, **setpoint)
+    return since
+
+
+def before(datagram: list, cls: type, other: type) -> bool:
+    """``cls``'s message comes before ``other``'s in the datagram."""
+    kinds = [type(m) for m in datagram]
+    return kinds.index(cls) < kinds.index(other)
+
+
+@pytest.mark.parametrize("interval_us, every", [(100_000, 1), (50_000, 1), (1_000_000, 10)])
+def test_lockstep_streams_go_by_vehicle_time_in_the_steps_datagrams(interval_us, every):
+    """Lockstep: a stream of period P goes out on the first step at or past its due vehicle
+    time, in that step's datagram before LOCAL_POSITION_NED, built from that step's state;
+    the wall clock (here 10 ms a step) does not matter."""
+    loop = Loop(runner=False)
+    fc = FakeCompanion(loop)
+    fc.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_ATTITUDE, interval_us)
+    steps = step_datagrams(loop, lockstep_steps(fc, 25))
+    assert [t for t, _ in steps] == [100 * n for n in range(26)]  # no resend: one per step
+    for t, datagram in steps:
+        attitudes = [m for m in datagram if isinstance(m, Attitude)]
+        times = [m.time_boot_ms for m in datagram if isinstance(m, SystemTime)]
+        assert times == ([t] if t % 1000 == 0 else []), (t, datagram)  # telemetry_period_s
+        if (t // 100) % every:
+            assert not attitudes, (t, datagram)
+            continue
+        assert [a.time_boot_ms for a in attitudes] == [t], (t, datagram)
+        assert before(datagram, Attitude, LocalPositionNed)
+
+
+def test_lockstep_interval_changes_apply_from_the_next_step_and_requests_at_once():
+    loop = Loop(runner=False)
+    fc = FakeCompanion(loop)
+    since = lockstep_steps(fc, 3)  # the default 1 s: ATTITUDE at 0 ms only
+    got = fc.command(MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_ATTITUDE)
+    assert [a.time_boot_ms for a in of_type(got, Attitude)] == [300]  # at once, alone
+    fc.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_ATTITUDE, 200_000)
+    for _ in range(4):
+        fc.setpoint(loop.vehicle.t_ms)
+    fc.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_ATTITUDE, -1)
+    for _ in range(3):
+        fc.setpoint(loop.vehicle.t_ms)
+    sent = [m.time_boot_ms for d in vehicle_datagrams(loop, since) for m in d
+            if isinstance(m, Attitude)]  # fmt: skip
+    assert sent == [0, 300, 400, 600] and loop.vehicle.t_ms == 1000
+
+
+def test_lockstep_servo_output_raw_is_in_every_steps_datagram_on_the_bluerov2():
+    """ArduSub on the BlueROV2: SERVO_OUTPUT_RAW and ATTITUDE asked at 100 ms are in each
+    step's datagram with that step's time, motors and heading, before LOCAL_POSITION_NED."""
+    from companion.mavlink.messages import ServoOutputRaw
+    from simbridge.sim.profiles import ArduSubProfile
+    from simbridge.vehicle.ardusub import ArduSubVehicle
+
+    sc = parse_scenario(
+        {"disturbance": {"type": "none"}, "initial_state": [3.0, 2.0, 0.0, 0.0],
+         "plant": {"model": "bluerov2", "heading": 1.0}, "observation": {"noise_std": 0.0},
+         "episode": {"max_steps": 10_000, "reach_radius": 1e-6}},
+        source="test",
+    ).resolve(episode_streams(0))  # fmt: skip
+    loop = Loop(runner=False)
+    streams = episode_streams(0)
+    stepper = EpisodeStepper(
+        sc, noise_rng=streams.noise, plant_rng=streams.plant, sensor_rng=streams.sensors
+    )
+    v = loop.vehicle = ArduSubVehicle(
+        loop.vlink,
+        stepper,
+        profile=ArduSubProfile(sc.dt_s, accel_limit_m_s2=2.0),
+        settings=VehicleSettings(lockstep=True),
+        clock=loop.clock,
+        say=lambda lvl, text: loop.events.append(text),
+    )
+    fc = FakeCompanion(loop)
+    for mid in (MAV.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, MAV.MAVLINK_MSG_ID_ATTITUDE):
+        assert acks(fc.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 100_000)) == [(511, 0)]
+    fc.command(MAV.MAV_CMD_DO_SET_MODE, 1, MODE_GUIDED)
+    fc.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    motors = []
+    for _ in range(12):
+        since = len(loop.va.sent)
+        loop.clock.t += 0.01
+        fc.setpoint(v.t_ms, velocity=(0.5, 0.0, 0.0))
+        [(t, datagram)] = step_datagrams(loop, since)
+        [servo] = [m for m in datagram if isinstance(m, ServoOutputRaw)]
+        [attitude] = [m for m in datagram if isinstance(m, Attitude)]
+        assert servo.time_usec == t * 1000 and attitude.time_boot_ms == t == v.t_ms
+        assert before(datagram, ServoOutputRaw, LocalPositionNed)
+        assert before(datagram, Attitude, LocalPositionNed)
+        # built from that step's state, the one the vehicle is in now
+        assert servo.servo_raw_us == v._servo_output_raw().servo_raw_us
+        assert attitude.yaw_rad == np.float32(v._yaw_rad())
+        motors.append(servo.servo_raw_us[:4])
+    assert v.t_ms == 1200 and v.setpoints_applied == 12
+    assert len(set(motors)) > 1 and motors[-1] != (1500,) * 4  # driven, changing
 
 
 def test_invalid_setpoints_are_rejected_and_never_applied():
