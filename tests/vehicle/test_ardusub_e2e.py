@@ -8,11 +8,13 @@ from __future__ import annotations
 import json
 import math
 import re
+import socket
 import time
 
 import pytest
 from e2e_processes import Procs
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from simbridge.vehicle.cli import free_udp_port
 
@@ -348,3 +350,96 @@ def test_attitude_is_the_heading_and_servo_output_raw_the_motors(procs, tmp_path
     north = sum(p[0] for p in pushes) / len(pushes)
     east = sum(p[1] for p in pushes) / len(pushes)
     assert north > 5.0 and abs(east) < 0.5 * north, pushes
+
+
+class DatagramGcs:
+    """A ground station on a raw UDP socket: each of the vehicle's datagrams is decoded on its
+    own (pymavlink, ardupilotmega) and kept; commands go back to where they came from."""
+
+    def __init__(self, port: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.1)
+        self.mav = apm.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.vehicle: tuple[str, int] | None = None
+        self.datagrams: list[list] = []
+
+    def recv(self) -> list | None:
+        try:
+            data, self.vehicle = self.sock.recvfrom(65536)
+        except TimeoutError:
+            return None
+        messages = apm.MAVLink(None).parse_buffer(data) or []
+        self.datagrams.append(messages)
+        return messages
+
+    def wait(self, predicate, timeout_s: float, what: str, procs: Procs) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            messages = self.recv()
+            if messages and any(predicate(m) for m in messages):
+                return
+        raise AssertionError(f"timed out after {timeout_s} s waiting for {what}\n{procs.text()}")
+
+    def command(self, command: int, *params: float) -> None:
+        assert self.vehicle is not None
+        p = (list(params) + [0.0] * 7)[:7]
+        self.sock.sendto(self.mav.command_long_encode(1, 1, command, 0, *p).pack(self.mav),
+                         self.vehicle)  # fmt: skip
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def test_lockstep_sends_servo_output_raw_and_attitude_in_every_steps_datagram(
+    procs, tmp_path, gcs_port
+):
+    """Lockstep (``simbridge run --lockstep`` and ``companion --lockstep``): SERVO_OUTPUT_RAW
+    and ATTITUDE asked at 100 ms, one dt, go by the vehicle's time, not the wall clock: each
+    step's datagram carries one of each, of that step's time, before its LOCAL_POSITION_NED,
+    however many steps a wall second holds."""
+    (tmp_path / "east.yaml").write_text(ROV_EAST)
+    steps = 40
+    port = free_udp_port()
+    gcs = DatagramGcs(gcs_port)
+    try:
+        veh = _vehicle(procs, gcs_port, port, scenario="east.yaml",
+                       extra=("--lockstep", "--max-steps", str(steps)))  # fmt: skip
+        gcs.wait(lambda m: m.get_type() == "HEARTBEAT", 20, "the vehicle", procs)
+        for msg_id in (36, 30):  # SERVO_OUTPUT_RAW, ATTITUDE: before the episode starts
+            gcs.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 100000)
+            gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == 511
+                     and m.result == MAV.MAV_RESULT_ACCEPTED, 5, "the interval's ack",
+                     procs)  # fmt: skip
+        comp = procs.start(
+            "companion", "--udp", f"127.0.0.1:{port}", "--no-log", "--lockstep", "--seed", "0",
+            "--summary-json", "c.json",
+        )  # fmt: skip
+        deadline = time.monotonic() + 120.0
+        while veh.poll() is None and time.monotonic() < deadline:
+            gcs.recv()
+        while gcs.recv() is not None:  # what is still queued
+            pass
+    finally:
+        gcs.close()
+    assert veh.wait(5) == 0, procs.text()
+    assert procs.stop(comp) == 0
+    assert json.loads((tmp_path / "v.json").read_text())["steps"] == steps
+    stepped, last = [], 0  # (time, datagram, index of its LOCAL_POSITION_NED), each step once
+    for datagram in gcs.datagrams:
+        kinds = [m.get_type() for m in datagram]
+        if "LOCAL_POSITION_NED" in kinds:
+            i = kinds.index("LOCAL_POSITION_NED")
+            t = datagram[i].time_boot_ms
+            if t != last:  # a new step (not a resend, nor the observation before the start)
+                stepped.append((t, datagram, i))
+                last = t
+    assert [t for t, _d, _i in stepped] == [100 * n for n in range(1, steps)]
+    for t, datagram, i in stepped:
+        servos = [j for j, m in enumerate(datagram) if m.get_type() == "SERVO_OUTPUT_RAW"]
+        attitudes = [j for j, m in enumerate(datagram) if m.get_type() == "ATTITUDE"]
+        assert len(servos) == 1 and len(attitudes) == 1, (t, datagram)
+        assert datagram[servos[0]].time_usec == t * 1000, (t, datagram)
+        assert datagram[attitudes[0]].time_boot_ms == t, (t, datagram)
+        assert servos[0] < i and attitudes[0] < i, (t, datagram)
