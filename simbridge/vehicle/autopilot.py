@@ -51,7 +51,7 @@ import math
 import threading
 import time
 from array import array
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -947,25 +947,19 @@ class Vehicle:
             self._say("error", f"truth logging stopped: {type(exc).__name__}: {exc}")
 
 
-def _datagrams(queued: list[Message | tuple[Message, ...]]) -> Iterator[list[Message]]:
-    """The queued messages in datagrams of at most ``_DATAGRAM_MESSAGES``; a step's datagram
-    (a tuple) is never split: it joins the messages queued before it when they fit together,
-    else it goes alone."""
-    batch: list[Message] = []
-    for item in queued:
-        if not isinstance(item, tuple):
-            batch.append(item)
-            if len(batch) == _DATAGRAM_MESSAGES:
-                yield batch
-                batch = []
-            continue
-        if batch and len(batch) + len(item) > _DATAGRAM_MESSAGES:
-            yield batch
-            batch = []
-        yield [*batch, *item]
-        batch = []
-    if batch:
-        yield batch
+def _datagrams(queued: list[Message | tuple[Message, ...]]) -> list[list[Message]]:
+    """The queued messages in datagrams of at most ``_DATAGRAM_MESSAGES``, then each step's
+    datagram (a tuple), never split, joining the last of them when they fit together.  The
+    step's datagram goes last: what the handling queued with it (the arming's COMMAND_ACK)
+    reaches the companion no later than the observation it may then answer."""
+    loose = [m for m in queued if not isinstance(m, tuple)]
+    out = [loose[i : i + _DATAGRAM_MESSAGES] for i in range(0, len(loose), _DATAGRAM_MESSAGES)]
+    for step in (m for m in queued if isinstance(m, tuple)):
+        if out and len(out[-1]) + len(step) <= _DATAGRAM_MESSAGES:
+            out[-1] = [*out[-1], *step]
+        else:
+            out.append(list(step))
+    return out
 
 
 def _as_int(value: float) -> int | None:

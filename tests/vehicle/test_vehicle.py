@@ -279,8 +279,9 @@ def test_message_interval_disables_and_restores_a_stream():
 
 
 def vehicle_datagrams(loop: Loop, since: int = 0) -> list[list]:
-    """The vehicle's datagrams from the ``since``-th on, each decoded on its own."""
-    decoder = MavlinkLink(MemoryTransport("decoder"), 255, 190)
+    """The vehicle's datagrams from the ``since``-th on, each decoded on its own (as the
+    :class:`FakeCompanion`, 1/191, gets them)."""
+    decoder = MavlinkLink(MemoryTransport("decoder"), 1, 191)
     out = []
     for data in loop.va.sent[since:]:
         decoder.transport.inject(data, "vehicle")
@@ -354,6 +355,18 @@ def test_lockstep_interval_changes_apply_from_the_next_step_and_requests_at_once
     sent = [m.time_boot_ms for d in vehicle_datagrams(loop, since) for m in d
             if isinstance(m, Attitude)]  # fmt: skip
     assert sent == [0, 300, 400, 600] and loop.vehicle.t_ms == 1000
+
+
+def test_lockstep_the_arming_ack_arrives_no_later_than_the_first_observation():
+    """The first observation (with every wall stream due at 0 ms) goes after the arming's
+    COMMAND_ACK: a companion that starts on the ACK answers it at once, with no resend."""
+    loop = Loop(runner=False)
+    fc = FakeCompanion(loop)
+    fc.command(MAV.MAV_CMD_DO_SET_MODE, 1, MODE_GUIDED)
+    since = len(loop.va.sent)
+    fc.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    kinds = [type(m) for d in vehicle_datagrams(loop, since) for m in d]
+    assert kinds.index(CommandAck) < kinds.index(SystemTime) < kinds.index(LocalPositionNed)
 
 
 def test_lockstep_servo_output_raw_is_in_every_steps_datagram_on_the_bluerov2():
