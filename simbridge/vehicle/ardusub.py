@@ -34,7 +34,8 @@ place of simbridge's own; the control arithmetic is :class:`simbridge.sim.profil
   heading (the BlueROV2's; the paper plant points north), not its direction of travel.
 * Motor outputs (``GCS_Common.cpp`` ``send_servo_output_raw``; ``AP_Motors6DOF.cpp``
   ``calc_thrust_to_pwm``, ``output_min``): on a plant with thrusters (bluerov2),
-  SERVO_OUTPUT_RAW every ``telemetry_period_s`` (ArduSub's RC_CHANNELS stream group) and on
+  SERVO_OUTPUT_RAW every ``telemetry_period_s`` (ArduSub's RC_CHANNELS stream group; a wall
+  stream of :class:`~simbridge.vehicle.autopilot.Vehicle`: by vehicle time in lockstep) and on
   request. Motors 1-4 (the horizontal T200s) at ``1500 + 400 * output`` µs, truncated and
   constrained to MOT_PWM_MIN/MAX 1100-1900, 1500 while disarmed; motors 5-8 (the vertical
   thrusters: depth is not modelled) at 1500; outputs 9-16 at 0 (unused). Every MOT_n_DIRECTION
