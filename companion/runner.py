@@ -431,6 +431,7 @@ class Runner:
         self.not_following = 0  # detections that the vehicle does not follow our setpoints
         self.link_losses = 0
         self.vehicle_restarts = 0
+        self.vehicle_reports = 0  # steps given the vehicle's heading and motors (vehicle_report)
         # per-step figures for the summary's percentiles, 8 bytes each (a run lasts hours)
         self.latency_s = array("d")
         self.pilot_step_s = array("d")
@@ -520,6 +521,7 @@ class Runner:
             "not_following": self.not_following,
             "link_losses": self.link_losses,
             "vehicle_restarts": self.vehicle_restarts,
+            "vehicle_reports": self.vehicle_reports,
             "link": self.link.counters.as_dict(),
             "recorder": self._recorder_stats(),
             # late_updates, skipped_updates, failed_updates (and started, applied, rejected)
@@ -672,8 +674,10 @@ class Runner:
         if self._restart_pilot:
             self.pilot.restart()
             self._restart_pilot = False
+        report = self._report(item.received_s)
+        self.vehicle_reports += bool(report)
         try:
-            command, record = self.pilot.step(obs, **self._report(item.received_s))
+            command, record = self.pilot.step(obs, **report)
         except CompanionError as exc:
             self.say("error", f"Pilot.step failed on the observation at {t_ms} ms: {exc}")
             return

@@ -69,6 +69,7 @@ from companion.mavlink.messages import (
 )
 from simbridge.sim.ardusub import modes
 from simbridge.sim.ardusub.modes import ModeNumber
+from simbridge.sim.ardusub.motors import motor_pwm_us
 from simbridge.sim.plants.truth import BlueROV2Truth
 from simbridge.sim.profiles import ArduSubProfile, Setpoint
 from simbridge.sim.scenario import POSITION_SOURCES
@@ -92,17 +93,6 @@ _SIMULATED = (
 _SELF_FLOWN = (ModeNumber.AUTO, ModeNumber.POSHOLD)
 _FORWARDED = (Heartbeat, StatusText, MissionItemReached)
 _GCS_LOST_REPEAT_S = 30.0  # failsafe.cpp: "heartbeat lost" is said again every 30 s
-
-
-#: MOT_PWM_MIN / MOT_PWM_MAX, ArduSub's defaults (µs).
-MOT_PWM_MIN_US, MOT_PWM_MAX_US = 1100, 1900
-
-
-def motor_pwm_us(output: float) -> int:
-    """``AP_Motors6DOF::calc_thrust_to_pwm``: ``constrain_int16(1500 + thrust_in * 400,
-    min, max)`` of a motor output in [-1, 1] (the float truncated to an integer, as C++'s
-    conversion to int16_t does)."""
-    return min(max(int(1500 + output * 400), MOT_PWM_MIN_US), MOT_PWM_MAX_US)
 
 
 class ArduSubVehicle(Vehicle):

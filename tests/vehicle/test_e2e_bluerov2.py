@@ -50,3 +50,7 @@ def test_bluerov2_lockstep_equals_the_in_process_ardusub_episode(procs, tmp_path
     assert ref.reached and v["reached"] and v["steps"] == ref.steps
     np.testing.assert_array_equal(np.array(v["states"]), ref.states)
     assert v["failsafes"] == 0
+    # the thrusters' field selection ran on what the vehicle reported: its heading and motors
+    # came with every observation, o_0's included (asked during the handshake)
+    c = json.loads((tmp_path / "c.json").read_text())
+    assert c["vehicle_reports"] == c["steps"] == ref.steps

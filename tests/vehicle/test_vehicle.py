@@ -859,6 +859,6 @@ def test_speedup_without_lockstep_is_refused_before_anything_starts(capsys):
 def test_motor_pwm_is_ardusubs_calc_thrust_to_pwm(output, pwm):
     # AP_Motors6DOF::calc_thrust_to_pwm: 1500 + 400 * output, truncated to an integer (C++'s
     # float -> int16_t), constrained to MOT_PWM_MIN/MAX
-    from simbridge.vehicle.ardusub import motor_pwm_us
+    from simbridge.sim.ardusub.motors import motor_pwm_us
 
     assert motor_pwm_us(output) == pwm

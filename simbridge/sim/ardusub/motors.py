@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-__all__ = ["MOT_PWM_MAX_US", "MOT_PWM_MIN_US", "PWM_DISARMED_US", "motor_pwm_us"]
+__all__ = ["MOT_PWM_MAX_US", "MOT_PWM_MIN_US", "motor_pwm_us"]
 
 #: MOT_PWM_MIN / MOT_PWM_MAX, ArduSub's defaults (µs).
 MOT_PWM_MIN_US, MOT_PWM_MAX_US = 1100, 1900
-#: Every motor while disarmed (``AP_Motors6DOF::output_min``: the neutral 1500 µs).
-PWM_DISARMED_US = 1500
 
 
 def motor_pwm_us(output: float) -> int:
