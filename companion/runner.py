@@ -6,7 +6,9 @@ States (:class:`RunnerState`)::
        ^                               |                   |
        +------ telemetry silent for link_loss_timeout_s ---+  (and handshake timeouts)
 
-* HANDSHAKE: SET_MESSAGE_INTERVAL(LOCAL_POSITION_NED, dt), REQUEST_MESSAGE(SYSTEM_TIME),
+* HANDSHAKE: SET_MESSAGE_INTERVAL(LOCAL_POSITION_NED, dt), with ``vehicle_report``
+  SET_MESSAGE_INTERVAL(SERVO_OUTPUT_RAW, dt) then (ATTITUDE, dt) (optional: a refusal drops
+  both and the rest goes on), REQUEST_MESSAGE(SYSTEM_TIME),
   DO_SET_MODE(GUIDED), ARM, each resent every ``ack_timeout_s`` (``retries`` tries) until its
   COMMAND_ACK says ACCEPTED; on timeout we say which step failed and start over.  With an
   ``arm_gate`` (``companion --lockstep``: the identification's kernels) the ARM step is not
@@ -155,9 +157,9 @@ class LinkSettings:
     # the vehicle must show it follows our setpoints this soon after control starts (vehicle
     # time): an echo in POSITION_TARGET_LOCAL_NED, or a velocity that answers them
     follow_check_s: float = 2.0
-    # ask the vehicle for ATTITUDE and SERVO_OUTPUT_RAW at the control period (best effort:
-    # a vehicle that refuses simply reports nothing) and hand the Pilot its heading and motors
-    # with each observation, when they came within report_max_age_s of it
+    # ask the vehicle for SERVO_OUTPUT_RAW and ATTITUDE at the control period in the handshake
+    # (optional steps: a vehicle that refuses reports nothing) and hand the Pilot its heading
+    # and motors with each observation, when they came within report_max_age_s of it
     vehicle_report: bool = False
     report_max_age_s: float = 0.25
 
@@ -348,6 +350,9 @@ class _HandshakeStep:
     tries: int = 0
     sent_s: float = -math.inf
     gated: bool = False  # not sent before the runner's arm_gate is ready
+    # a refusal or a timeout drops this step and the rest of its group instead of failing the
+    # handshake (the vehicle-report streams: a vehicle without motors outputs refuses them)
+    optional_group: str | None = None
 
 
 def _stderr(level: str, text: str) -> None:
@@ -596,9 +601,7 @@ class Runner:
         if ack.command != step.command.command:
             return
         if ack.result == MAV.MAV_RESULT_ACCEPTED:
-            done = self._steps.pop(0)
-            if done.command.command == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:
-                self._request_report()
+            self._steps.pop(0)
             if self._steps:
                 self._send_step(self.clock())
             elif self.vehicle is not None and self.vehicle.custom_mode == MODE_AUTO:
@@ -608,25 +611,30 @@ class Runner:
             else:
                 self.say("info", "handshake done: GUIDED and armed, control starts")
                 self._activate()
+        elif ack.result in _REFUSALS and step.optional_group is not None:
+            self._skip_group(step, f"refused (MAV_RESULT {ack.result})")
         elif ack.result in _REFUSALS:
             self._handshake_refused(step, ack.result, self.clock())
         elif ack.result != MAV.MAV_RESULT_IN_PROGRESS:
             self.say("warning", f"the vehicle refused {step.name} (MAV_RESULT {ack.result})")
 
-    def _request_report(self) -> None:
-        """With ``vehicle_report``: ATTITUDE and SERVO_OUTPUT_RAW at the control period, once
-        (not a handshake step: their acks are not waited for, and a refusal changes nothing
-        but the identification's source)."""
+    def _report_steps(self, cmd: Callable[..., CommandLong]) -> list[_HandshakeStep]:
+        """With ``vehicle_report``: SERVO_OUTPUT_RAW, then (if the vehicle took that) ATTITUDE,
+        at the control period; optional steps, so a vehicle without motors' outputs (the
+        paper plant) is flown as before and is not asked for ATTITUDE either."""
         if not self.settings.vehicle_report:
-            return
-        s = self.settings
-        interval_us = float(round(self.dt_s * 1e6))
-        self.link.send(*(
-            CommandLong(MAV.MAV_CMD_SET_MESSAGE_INTERVAL,
-                        (float(mid), interval_us, 0.0, 0.0, 0.0, 0.0, 0.0),
-                        s.target_system, s.target_component)
-            for mid in REPORT_IDS
-        ))  # fmt: skip
+            return []
+        interval_us = round(self.dt_s * 1e6)
+        return [
+            _HandshakeStep(
+                f"the {what} stream", cmd(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, mid, interval_us),
+                optional_group="vehicle report",
+            )  # fmt: skip
+            for what, mid in (
+                ("motors' (SERVO_OUTPUT_RAW)", MAV.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW),
+                ("heading's (ATTITUDE)", MAV.MAVLINK_MSG_ID_ATTITUDE),
+            )
+        ]
 
     def _report(self, now: float) -> dict[str, Any]:
         """``Pilot.step``'s heading and motors keywords, with ``vehicle_report``, when both came
@@ -779,6 +787,7 @@ class Runner:
                     round(self.dt_s * 1e6),
                 ),
             ),
+            *self._report_steps(cmd),
             _HandshakeStep(
                 "the SYSTEM_TIME request",
                 cmd(MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_SYSTEM_TIME),
@@ -792,7 +801,9 @@ class Runner:
             ),
         ]
         if self.vehicle is not None and self.vehicle.custom_mode == MODE_AUTO:
-            del self._steps[2:]  # it flies its own mission: streams only, no GUIDED, no arming
+            # it flies its own mission: streams only, no GUIDED, no arming
+            flying = (MAV.MAV_CMD_DO_SET_MODE, MAV.MAV_CMD_COMPONENT_ARM_DISARM)
+            self._steps = [st for st in self._steps if st.command.command not in flying]
         self.state = RunnerState.HANDSHAKE
         self.handshakes += 1
         self._send_step(self.clock())
@@ -874,13 +885,23 @@ class Runner:
             if step.tries == 0:  # held for the arm gate: sent once it is ready
                 self._send_step(now)
             elif now - step.sent_s >= s.ack_timeout_s:
-                if step.tries >= s.retries:
+                if step.tries >= s.retries and step.optional_group is not None:
+                    self._skip_group(step, f"not acknowledged after {step.tries} tries")
+                elif step.tries >= s.retries:
                     self._handshake_failed(step, now)
                 else:
                     self._send_step(now)
         if self.state is RunnerState.WAITING and now - self._last_report_s >= s.report_period_s:
             self.say("info", f"waiting for a heartbeat from vehicle {s.target_system}")
             self._last_report_s = now
+
+    def _skip_group(self, step: _HandshakeStep, why: str) -> None:
+        """An optional step failed: drop it and the rest of its group, say so, go on."""
+        group = step.optional_group
+        self._steps = [st for st in self._steps if st.optional_group != group]
+        self.say("info", f"{step.name} {why}: going on without it")
+        if self._steps:
+            self._send_step(self.clock())
 
     def _handshake_refused(self, step: _HandshakeStep, result: int, now: float) -> None:
         """The vehicle said no (not a timeout): name the likely cause, count it, and try again

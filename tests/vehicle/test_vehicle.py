@@ -862,3 +862,79 @@ def test_motor_pwm_is_ardusubs_calc_thrust_to_pwm(output, pwm):
     from simbridge.sim.ardusub.motors import motor_pwm_us
 
     assert motor_pwm_us(output) == pwm
+
+
+class ReportPilot(StubPilot):
+    """A StubPilot that keeps what the runner hands it besides the observation."""
+
+    def __init__(self) -> None:
+        super().__init__(command=(0.3, 0.0))
+        self.reports: list[dict] = []
+
+    def step(self, obs, **report):
+        self.reports.append(report)
+        return super().step(obs)
+
+
+def _bluerov2_loop(pilot) -> Loop:
+    from simbridge.sim.profiles import ArduSubProfile
+    from simbridge.vehicle.ardusub import ArduSubVehicle
+
+    sc = parse_scenario(
+        {"disturbance": {"type": "none"}, "initial_state": [3.0, 2.0, 0.0, 0.0],
+         "plant": {"model": "bluerov2", "heading": 1.0}, "observation": {"noise_std": 0.0},
+         "episode": {"max_steps": 10_000, "reach_radius": 1e-6}},
+        source="test",
+    ).resolve(episode_streams(0))  # fmt: skip
+    loop = Loop(runner=False, link_settings=LinkSettings(vehicle_report=True))
+    streams = episode_streams(0)
+    stepper = EpisodeStepper(
+        sc, noise_rng=streams.noise, plant_rng=streams.plant, sensor_rng=streams.sensors
+    )
+    loop.vehicle = ArduSubVehicle(
+        loop.vlink, stepper, profile=ArduSubProfile(sc.dt_s, accel_limit_m_s2=2.0),
+        settings=VehicleSettings(lockstep=True), clock=loop.clock,
+        say=lambda lvl, text: loop.events.append(text),
+    )  # fmt: skip
+    loop.pilot = pilot
+    loop.new_runner(pilot)
+    return loop
+
+
+def test_runner_hands_the_pilot_the_bluerov2s_heading_and_motors_with_every_observation():
+    pilot = ReportPilot()
+    loop = _bluerov2_loop(pilot)
+    assert loop.run(5.0, until=lambda: loop.runner.steps >= 15)
+    assert len(pilot.reports) >= 15 and all(pilot.reports)  # o_0's included
+    v = loop.vehicle
+    assert pilot.reports[0]["heading_rad"] == pytest.approx(1.0, abs=1e-6)  # float32 wire
+    assert pilot.reports[-1]["heading_rad"] == np.float32(v._yaw_rad())
+    # the motors of the datagram's step: driven once the setpoints come
+    assert pilot.reports[0]["motors_pwm_us"].tolist() == [1500.0] * 4
+    last_motors = list(v._servo_output_raw().servo_raw_us[:4])
+    assert pilot.reports[-1]["motors_pwm_us"].tolist() == last_motors
+    assert loop.runner.summary()["vehicle_reports"] == loop.runner.steps
+
+
+def test_a_vehicle_without_motors_outputs_is_flown_without_reports_and_not_asked_for_attitude():
+    """simbridge's ideal vehicle refuses SERVO_OUTPUT_RAW: the handshake goes on, ATTITUDE is
+    not asked (its 1 s default stays), the Pilot gets the observation alone."""
+    pilot = ReportPilot()
+    loop = Loop(pilot=pilot, link_settings=LinkSettings(
+        setpoint_mode=SetpointMode.ACCEL, vehicle_report=True))  # fmt: skip
+    assert loop.run(5.0, until=lambda: loop.runner.steps >= 5)
+    assert pilot.reports and not any(pilot.reports)
+    assert any("motors' (SERVO_OUTPUT_RAW) stream refused" in e for e in loop.events)
+    assert loop.vehicle._wall_period_s[MAV.MAVLINK_MSG_ID_ATTITUDE] == 1.0
+    assert loop.runner.summary()["vehicle_reports"] == 0
+
+
+def test_a_report_older_than_report_max_age_is_not_handed_on():
+    pilot = ReportPilot()
+    loop = _bluerov2_loop(pilot)
+    r = loop.runner
+    r._heading, r._motors = (0.5, 10.0), (np.full(4, 1600.0), 10.2)
+    assert r._report(10.2) == {"heading_rad": 0.5, "motors_pwm_us": r._motors[0]}
+    assert r._report(10.26) == {}  # the heading is 0.26 s old (report_max_age_s 0.25)
+    r._heading = None
+    assert r._report(10.2) == {}
