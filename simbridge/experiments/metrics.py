@@ -420,15 +420,21 @@ def _base_model(model: str) -> str | None:
     return model[: -len("+D")] if model.endswith("+D") else None
 
 
-def extra_model_gains(rows: Sequence[Row]) -> list[dict[str, Any]]:
-    """Cost gains of every model beyond the paper's four against K, T and its base model
-    (``TFDE+D`` against ``TFDE``), keyed ``gain_<model>_<other>``."""
+def extra_model_columns(rows: Sequence[Row]) -> list[tuple[str, str, str]]:
+    """``(gain_<model>_<other>, model, other)`` for every model beyond the paper's four against
+    K, T and its base model (``TFDE+D`` against ``TFDE``)."""
     models = sorted({r["model"] for r in rows} - set(PAPER_MODELS))
     columns: list[tuple[str, str, str]] = []
     for m in models:
         for other in dict.fromkeys(("K", "T", _base_model(m))):
             if other is not None and other != m:
                 columns.append((f"gain_{m}_{other}", m, other))
+    return columns
+
+
+def extra_model_gains(rows: Sequence[Row]) -> list[dict[str, Any]]:
+    """Cost gains of :func:`extra_model_columns`, keyed ``gain_<model>_<other>``."""
+    columns = extra_model_columns(rows)
     return _cost_table(rows, columns) if columns else []
 
 

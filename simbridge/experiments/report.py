@@ -256,6 +256,17 @@ def _comparisons(
     return out
 
 
+def _attach_intervals(table: list[dict[str, Any]], comparisons: list[dict[str, Any]]) -> None:
+    """Each gain of ``table``'s cells gets its comparison's interval (``<key>_ci``) and whether
+    it excludes zero (``<key>_significant``)."""
+    for r in table:
+        for c in comparisons:
+            if (c["obs"], c["state"], c["disturbance"]) == (r["obs"], r["state"], r["disturbance"]):
+                key = f"gain_{c['first']}_{c['second']}"
+                r[key + "_ci"] = c["gain_ci"]
+                r[key + "_significant"] = c["gain_significant"]
+
+
 def build_summary(
     experiment: Any,
     rows: Sequence[dict[str, Any]],
@@ -272,12 +283,9 @@ def build_summary(
     _add_gain_intervals(t2, by_cell, "TCDE")
     columns3 = metrics.table3_columns(rows)
     comparisons = _comparisons(by_cell, columns3)
-    for r in t3:
-        for c in comparisons:
-            if (c["obs"], c["state"], c["disturbance"]) == (r["obs"], r["state"], r["disturbance"]):
-                key = f"gain_{c['first']}_{c['second']}"
-                r[key + "_ci"] = c["gain_ci"]
-                r[key + "_significant"] = c["gain_significant"]
+    _attach_intervals(t3, comparisons)
+    ours = metrics.extra_model_gains(rows)
+    _attach_intervals(ours, _comparisons(by_cell, metrics.extra_model_columns(rows)))
     summary: dict[str, Any] = {
         "table1": [
             {
@@ -328,7 +336,7 @@ def build_summary(
         "pilot_changes": experiment.pilot_changes(),
         "runs": list(runs),
         "outcomes": metrics.outcome_counts(rows),
-        "our_models": metrics.extra_model_gains(rows),
+        "our_models": ours,
         "box_violations": metrics.box_violations(rows),
         "box_violations_by_disturbance": _box_by_disturbance(rows, mpc_only=False),
         "box_violations_mpc": metrics.box_violations(rows, mpc_only=True),
@@ -699,13 +707,16 @@ def _table_lines(summary: dict[str, Any], paper_like: bool) -> list[str]:
         ]
         out += _comparison_table(summary.get("comparisons") or [])
     if summary["our_models"]:
-        keys = [k for k in summary["our_models"][0] if k.startswith("gain_")]
+        keys = [k for k in summary["our_models"][0] if k.startswith("gain_") and _is_gain(k)]
         out += _cell_table(
             "## Our models — cost gains (beyond the paper)\n\n"
-            "`gain_A_B` = 100 (C_B − C_A) / C_B: positive when A costs less than B.",
+            "`gain_A_B` = 100 (C_B − C_A) / C_B: positive when A costs less than B; its 95 % "
+            "paired bootstrap interval over the initial states, `*` where it excludes zero.",
             [k[5:].replace("_", "/") for k in keys],
             summary["our_models"],
-            lambda r, _pp: [_f(r[k]) for k in keys],
+            lambda r, _pp: [
+                "—" if _f(r[k]) == "—" else _gain_ci(r[k], r.get(k + "_ci")) for k in keys
+            ],
         )
     out += [
         "## Outcomes per model",

@@ -306,3 +306,17 @@ def test_velocity_violation_share_pools_the_mpc_steps_of_a_cell():
     assert cell["obs"] == "T" and cell["disturbance"] == "swirl"
     assert cell["K"] == 0.1
     assert math.isnan(cell["T"])
+
+
+def test_our_models_gains_carry_their_paired_intervals():
+    from simbridge.experiments import report
+
+    rows = _cell_rows()
+    ours = metrics.extra_model_gains(rows)
+    report._attach_intervals(
+        ours, report._comparisons(metrics.cells(rows), metrics.extra_model_columns(rows))
+    )
+    (cell,) = ours
+    for key in ("gain_TFDE+D_K", "gain_TFDE+D_T", "gain_TFDE+D_TFDE"):
+        lo, hi = cell[key + "_ci"]
+        assert lo <= cell[key] <= hi and cell[key + "_significant"] is True
