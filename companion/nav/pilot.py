@@ -357,12 +357,9 @@ class Pilot:
         # 2. sample window
         sample = obs if cfg.identification.samples is SampleSource.OBSERVATION else estimate
         if self._prev_sample is not None and self._prev_command is not None:
-            if force is None or self._prev_heading_rad is None:
-                self.window.append(self._prev_sample, self._prev_command, sample)
-            else:
-                self.window.append(
-                    self._prev_sample, self._prev_command, sample, force, self._prev_heading_rad
-                )
+            # the motors over the step that ends now and the heading at its start, or neither
+            heading = None if force is None else self._prev_heading_rad
+            self.window.append(self._prev_sample, self._prev_command, sample, force, heading)
 
         # 3. identification: start an update (at most one in flight); d = 0 applies it now
         submit_after_control = False
@@ -441,7 +438,7 @@ class Pilot:
         self._prev_estimate = estimate
         self._prev_sample = sample
         self._prev_command = command
-        self._prev_heading_rad = None if force is None else float(heading_rad)  # type: ignore[arg-type]
+        self._prev_heading_rad = heading_rad if force is not None else None
         self.n = n + 1
         total = t_end - t_start
         record = StepRecord(

@@ -118,9 +118,10 @@ _STEP_STREAMS = (
     MAV.MAVLINK_MSG_ID_ODOMETRY,
     MAV.MAVLINK_MSG_ID_SIM_STATE,
 )
-#: Messages a datagram carries at most, keeping it well under a typical MTU; in lockstep a step's
-#: datagram is never split (its due wall streams and its step streams: at most 11, under 1 kB).
-_DATAGRAM_MESSAGES = 8
+#: Messages a datagram carries at most, keeping it under a typical MTU (1500 bytes): in lockstep
+#: a step's datagram, never split, is at most 11 (its due wall streams and its step streams, 772
+#: bytes signed), with room for what a poll queues around it.
+_DATAGRAM_MESSAGES = 16
 _WALL_STREAMS = (
     MAV.MAVLINK_MSG_ID_SYS_STATUS,
     MAV.MAVLINK_MSG_ID_SYSTEM_TIME,
@@ -948,18 +949,18 @@ class Vehicle:
 
 
 def _datagrams(queued: list[Message | tuple[Message, ...]]) -> list[list[Message]]:
-    """The queued messages in datagrams of at most ``_DATAGRAM_MESSAGES``, then each step's
-    datagram (a tuple), never split, joining the last of them when they fit together.  The
-    step's datagram goes last: what the handling queued with it (the arming's COMMAND_ACK)
-    reaches the companion no later than the observation it may then answer."""
-    loose = [m for m in queued if not isinstance(m, tuple)]
-    out = [loose[i : i + _DATAGRAM_MESSAGES] for i in range(0, len(loose), _DATAGRAM_MESSAGES)]
-    for step in (m for m in queued if isinstance(m, tuple)):
-        if out and len(out[-1]) + len(step) <= _DATAGRAM_MESSAGES:
-            out[-1] = [*out[-1], *step]
-        else:
-            out.append(list(step))
-    return out
+    """The queued messages in their order, in datagrams of at most ``_DATAGRAM_MESSAGES``; a
+    step's datagram (a tuple) is never split.  In order, because what a poll queues after a
+    step (a command's answer, a MISSION_CURRENT that changed) describes a later state than the
+    step's; packed, because a companion handles a datagram whole (the arming's COMMAND_ACK
+    queued after the first observation still reaches it with that observation)."""
+    out: list[list[Message]] = [[]]
+    for item in queued:
+        group = list(item) if isinstance(item, tuple) else [item]
+        if out[-1] and len(out[-1]) + len(group) > _DATAGRAM_MESSAGES:
+            out.append([])
+        out[-1].extend(group)
+    return [d for d in out if d]
 
 
 def _as_int(value: float) -> int | None:

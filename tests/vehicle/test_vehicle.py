@@ -357,22 +357,39 @@ def test_lockstep_interval_changes_apply_from_the_next_step_and_requests_at_once
     assert sent == [0, 300, 400, 600] and loop.vehicle.t_ms == 1000
 
 
-def test_lockstep_the_arming_ack_arrives_no_later_than_the_first_observation():
-    """The first observation (with every wall stream due at 0 ms) goes after the arming's
-    COMMAND_ACK: a companion that starts on the ACK answers it at once, with no resend."""
+def test_lockstep_the_arming_ack_arrives_with_the_first_observation():
+    """The first observation (with every wall stream due at 0 ms) and the arming's COMMAND_ACK
+    share a datagram: a companion handles a datagram whole, so it starts on the ACK and answers
+    that observation at once, with no resend."""
     loop = Loop(runner=False)
     fc = FakeCompanion(loop)
     fc.command(MAV.MAV_CMD_DO_SET_MODE, 1, MODE_GUIDED)
     since = len(loop.va.sent)
     fc.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    kinds = [type(m) for d in vehicle_datagrams(loop, since) for m in d]
-    assert kinds.index(CommandAck) < kinds.index(SystemTime) < kinds.index(LocalPositionNed)
+    [first] = [d for d in vehicle_datagrams(loop, since)
+               if any(isinstance(m, LocalPositionNed) for m in d)][:1]  # fmt: skip
+    assert any(isinstance(m, CommandAck) for m in first)
+    assert any(isinstance(m, SystemTime) for m in first)
 
 
-def test_lockstep_servo_output_raw_is_in_every_steps_datagram_on_the_bluerov2():
-    """ArduSub on the BlueROV2: SERVO_OUTPUT_RAW and ATTITUDE asked at 100 ms are in each
-    step's datagram with that step's time, motors and heading, before LOCAL_POSITION_NED."""
-    from companion.mavlink.messages import ServoOutputRaw
+def test_datagrams_keep_the_queue_order_and_never_split_a_step():
+    """What a poll queues after a step's datagram (a command's answer) describes a later state:
+    it goes after it, never before (a ground station saw MISSION_CURRENT 3, 2, 3 when it did)."""
+    from simbridge.vehicle.autopilot import _DATAGRAM_MESSAGES, _datagrams
+
+    step = tuple(Heartbeat(12, 3) for _ in range(11))
+    ack = CommandAck(400, 0)
+    assert _datagrams([step, ack]) == [[*step, ack]]
+    loose = [CommandAck(i, 0) for i in range(10)]
+    out = _datagrams([*loose, step, ack])
+    assert [m for d in out for m in d] == [*loose, *step, ack]
+    assert all(len(d) <= _DATAGRAM_MESSAGES for d in out)
+    assert any(d[: len(step)] == list(step) for d in out)  # the step in one datagram
+
+
+def _bluerov2_loop(pilot=None) -> Loop:
+    """ArduSub on the BlueROV2 (heading 1 rad, still water, exact sensors) in lockstep, with a
+    runner that asks for the vehicle's report when ``pilot`` is given."""
     from simbridge.sim.profiles import ArduSubProfile
     from simbridge.vehicle.ardusub import ArduSubVehicle
 
@@ -382,19 +399,29 @@ def test_lockstep_servo_output_raw_is_in_every_steps_datagram_on_the_bluerov2():
          "episode": {"max_steps": 10_000, "reach_radius": 1e-6}},
         source="test",
     ).resolve(episode_streams(0))  # fmt: skip
-    loop = Loop(runner=False)
+    loop = Loop(runner=False, link_settings=LinkSettings(vehicle_report=True))
     streams = episode_streams(0)
     stepper = EpisodeStepper(
         sc, noise_rng=streams.noise, plant_rng=streams.plant, sensor_rng=streams.sensors
     )
-    v = loop.vehicle = ArduSubVehicle(
-        loop.vlink,
-        stepper,
-        profile=ArduSubProfile(sc.dt_s, accel_limit_m_s2=2.0),
-        settings=VehicleSettings(lockstep=True),
-        clock=loop.clock,
+    loop.vehicle = ArduSubVehicle(
+        loop.vlink, stepper, profile=ArduSubProfile(sc.dt_s, accel_limit_m_s2=2.0),
+        settings=VehicleSettings(lockstep=True), clock=loop.clock,
         say=lambda lvl, text: loop.events.append(text),
-    )
+    )  # fmt: skip
+    if pilot is not None:
+        loop.pilot = pilot
+        loop.new_runner(pilot)
+    return loop
+
+
+def test_lockstep_servo_output_raw_is_in_every_steps_datagram_on_the_bluerov2():
+    """ArduSub on the BlueROV2: SERVO_OUTPUT_RAW and ATTITUDE asked at 100 ms are in each
+    step's datagram with that step's time, motors and heading, before LOCAL_POSITION_NED."""
+    from companion.mavlink.messages import ServoOutputRaw
+
+    loop = _bluerov2_loop()
+    v = loop.vehicle
     fc = FakeCompanion(loop)
     for mid in (MAV.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, MAV.MAVLINK_MSG_ID_ATTITUDE):
         assert acks(fc.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 100_000)) == [(511, 0)]
@@ -874,31 +901,6 @@ class ReportPilot(StubPilot):
     def step(self, obs, **report):
         self.reports.append(report)
         return super().step(obs)
-
-
-def _bluerov2_loop(pilot) -> Loop:
-    from simbridge.sim.profiles import ArduSubProfile
-    from simbridge.vehicle.ardusub import ArduSubVehicle
-
-    sc = parse_scenario(
-        {"disturbance": {"type": "none"}, "initial_state": [3.0, 2.0, 0.0, 0.0],
-         "plant": {"model": "bluerov2", "heading": 1.0}, "observation": {"noise_std": 0.0},
-         "episode": {"max_steps": 10_000, "reach_radius": 1e-6}},
-        source="test",
-    ).resolve(episode_streams(0))  # fmt: skip
-    loop = Loop(runner=False, link_settings=LinkSettings(vehicle_report=True))
-    streams = episode_streams(0)
-    stepper = EpisodeStepper(
-        sc, noise_rng=streams.noise, plant_rng=streams.plant, sensor_rng=streams.sensors
-    )
-    loop.vehicle = ArduSubVehicle(
-        loop.vlink, stepper, profile=ArduSubProfile(sc.dt_s, accel_limit_m_s2=2.0),
-        settings=VehicleSettings(lockstep=True), clock=loop.clock,
-        say=lambda lvl, text: loop.events.append(text),
-    )  # fmt: skip
-    loop.pilot = pilot
-    loop.new_runner(pilot)
-    return loop
 
 
 def test_runner_hands_the_pilot_the_bluerov2s_heading_and_motors_with_every_observation():
