@@ -8,8 +8,14 @@ e.g. ``git show REV:companion/nav/trajectory.py > /tmp/trajectory_rev.py``; it m
 this tree's other modules), both versions replay every episode, interleaved per episode, and the
 script prints both, their ratio and how many selections differ.
 
-Run: ``python benchmarks/identification_speed.py [--episodes 4] [--against FILE]``.  It prints
-figures and asserts nothing; docs/performance.md quotes its output.
+``--thrust``: the whole update (``companion.nav.updates.identify``) on the BlueROV2's windows
+instead, with the thrusters' field selection on (``trajectory.thrust``) and off, on the same
+snapshots, interleaved: the TFDE episodes (P/KF) of ``config/experiments/real-water.yaml``,
+``--episodes`` per field on experiment seed ``--seed-offset`` (default 997000: development
+seeds, no grid reports them), every update's snapshot kept as the Pilot made it.
+
+Run: ``python benchmarks/identification_speed.py [--episodes 4] [--against FILE] [--thrust]``.
+It prints figures and asserts nothing; docs/performance.md quotes its output.
 """
 
 from __future__ import annotations
@@ -67,13 +73,63 @@ def _line(name: str, t: np.ndarray) -> str:
     )
 
 
+def thrust_speed(episodes: int, seed: int) -> int:
+    """``--thrust``: see the module docstring."""
+    from dataclasses import replace
+
+    import companion.nav.updates as updates
+    from simbridge.experiments.backends import run_task
+    from simbridge.experiments.spec import load_experiment
+    from simbridge.experiments.tasks import expand
+
+    overrides = {"seed": seed, "episodes": episodes, "models": ["TFDE"],
+                 "observations": [["partial", "kf"]]}  # fmt: skip
+    tasks = expand(load_experiment("config/experiments/real-water.yaml", overrides=overrides))
+    snapshots = []
+    run_update = updates.run_update
+
+    def keep(fn, snapshot, config, prepare=None):
+        snapshots.append((snapshot, config))
+        return run_update(fn, snapshot, config, prepare)
+
+    updates.run_update = keep  # the episodes' own updates, in the Pilot's executor
+    try:
+        for task in tasks:
+            run_task(task)
+    finally:
+        updates.run_update = run_update
+    on, off, fit = [], [], []
+    for snapshot, config in snapshots:
+        no = config.replace(trajectory=replace(config.trajectory, thrust=replace(
+            config.trajectory.thrust, enabled=False)))  # fmt: skip
+        for cfg, out in ((config, on), (no, off)):
+            t0 = time.thread_time()
+            update = updates.identify(snapshot, cfg)
+            out.append(time.thread_time() - t0)
+            if cfg is config and update.previous is not None:
+                fit.append(update.previous.meta.get("thrust_fit_s", np.nan))
+    load = os.getloadavg()[0]
+    print(f"{len(tasks)} TFDE episodes (P/KF) of real-water.yaml, experiment seed {seed}: "
+          f"{len(snapshots)} updates, CPU time of each, load average {load:.2f}")  # fmt: skip
+    print(_line("thrust on", np.asarray(on)))
+    print(_line("thrust off", np.asarray(off)))
+    f = np.asarray([v for v in fit if np.isfinite(v)])
+    print(f"  the thrusters' fit alone: p50 {np.median(f) * 1e3:.1f} ms, p99 "
+          f"{np.percentile(f, 99) * 1e3:.1f} ms (n={f.size}); ratio of medians on/off "
+          f"{np.median(on) / np.median(off):.2f}x")  # fmt: skip
+    return 0
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--episodes", type=int, default=4, help="episodes per field family")
     p.add_argument("--noise", type=float, default=0.1)
     p.add_argument("--seed-offset", type=int, default=9000)
     p.add_argument("--against", default=None, help="another version's trajectory.py")
+    p.add_argument("--thrust", action="store_true", help="the BlueROV2's updates, thrust on/off")
     args = p.parse_args()
+    if args.thrust:
+        return thrust_speed(args.episodes, args.seed_offset if args.seed_offset != 9000 else 997000)
     other = _load(args.against) if args.against else None
     print(f"kernels compiled or loaded in {filters.warm_up():.2f} s")
     episodes = [
