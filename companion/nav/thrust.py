@@ -9,7 +9,8 @@ own drag (a BlueROV2's per-family detection was 0.1-0.3).  When the vehicle repo
 (SERVO_OUTPUT_RAW) and heading (ATTITUDE), this module compares the families on what a
 vehicle physically does instead.  Per body axis i (surge, sway), with ``psi_n`` the heading,
 ``R`` the body-to-NED rotation, ``F`` the thrusters' body force (through a first-order lag
-``tau`` chosen from :attr:`ThrustOptions.lags_s` on the no-field fit), ``v_c(p)`` the family's
+``tau`` chosen from :attr:`ThrustOptions.lags_s` on the no-field fit, and for each family
+among that lag and its neighbours on the grid), ``v_c(p)`` the family's
 water velocity at the position and ``r = R(psi_n)^T (v_n - v_c(p_n))`` the velocity through
 the water::
 
@@ -205,12 +206,17 @@ def _grid(kind: DisturbanceKind, pos_m: np.ndarray) -> tuple[np.ndarray, np.ndar
     return grid, bounds, np.array([0.05, 0.5, 0.5])
 
 
-def _search(window: _Window, kind: DisturbanceKind, starts: int = 3, rounds: int = 10) -> float:
-    """The family's least RSS: the grid's best ``starts`` candidates, all moved together by a
-    pattern search (every ±step neighbour of each parameter; a start's step halves when none
-    is better) for ``rounds`` rounds."""
-    grid, bounds, step0 = _grid(kind, window.pos_m)
-    rss = window.rss(kind, grid)
+def _search(
+    windows: list[_Window], kind: DisturbanceKind, starts: int = 3, rounds: int = 10
+) -> float:
+    """The family's least RSS: its grid in each of ``windows`` (the same samples through other
+    thruster lags), then in the window whose grid did best the grid's best ``starts``
+    candidates, all moved together by a pattern search (every ±step neighbour of each
+    parameter; a start's step halves when none is better) for ``rounds`` rounds."""
+    grid, bounds, step0 = _grid(kind, windows[0].pos_m)
+    on_grid = [w.rss(kind, grid) for w in windows]
+    best = int(np.argmin([r.min() for r in on_grid]))
+    window, rss = windows[best], on_grid[best]
     order = np.argsort(rss)[:starts]
     x, fx = grid[order].copy(), rss[order].copy()  # (S, P), (S,)
     n_s, n_p = x.shape
@@ -260,12 +266,18 @@ def thrust_statistics(
     }
     none_rss = {lag: float(w.rss(K.NONE, np.zeros((1, 0)))[0]) for lag, w in windows.items()}
     lag = min(none_rss, key=lambda k: none_rss[k])
-    window, rss_none = windows[lag], none_rss[lag]
+    rss_none = none_rss[lag]
+    # each family at the no-field fit's lag and its neighbours on the grid (a field changes
+    # which lag fits best; the grid's full span cost more and gave the same selections on the
+    # development seeds, docs/identification.md)
+    lags = sorted(opts.lags_s)
+    i = lags.index(lag)
+    near = [windows[v] for v in lags[max(i - 1, 0) : i + 2]]
     n_res = 2 * m
     floor = 1e-12 * n_res
     stats = {}
     for kind in families:
-        rss_f = _search(window, kind)
+        rss_f = min(_search(near, kind), rss_none)  # the family nests "none" (k = 0)
         stats[kind] = n_res * math.log(max(rss_none, floor) / max(rss_f, floor))
     return stats, lag
 
