@@ -20,7 +20,7 @@ from companion.nav.model import PARAM_NAMES, DisturbanceKind, paper_matrices
 from companion.nav.navigation import velocity_setpoint
 from simbridge.errors import SimbridgeError
 from simbridge.sim.ardusub.modes import ModeNumber
-from simbridge.sim.ardusub.motors import motor_pwm_us
+from simbridge.sim.ardusub.motors import motors_pwm_us
 from simbridge.sim.physics import TruthVehicle, stage_cost
 from simbridge.sim.plants.truth import BlueROV2Truth, make_truth
 from simbridge.sim.profiles import ArduSubProfile, AutopilotKind, Setpoint, SetpointKind
@@ -313,14 +313,14 @@ class EpisodeStepper:
     def vehicle_report(self, autopilot: AutopilotKind | str) -> dict[str, Any]:
         """What an ArduSub on a plant with thrusters sends with o_n, as ``Pilot.step``'s
         keywords: ATTITUDE's yaw (the heading; float32 with ``wire_float32``) and SERVO_OUTPUT_RAW's
-        motors 1-4 (their last command, :func:`~simbridge.sim.ardusub.motors.motor_pwm_us`), as
+        motors 1-4 (their last command, :func:`~simbridge.sim.ardusub.motors.motors_pwm_us`), as
         simbridge's ArduSub vehicle builds them; nothing for the ideal vehicle or the paper
         plant, which report neither."""
         truth = self.truth
         if not takes_velocity_setpoints(autopilot) or not isinstance(truth, BlueROV2Truth):
             return {}
         heading = float(self._quant(np.array([truth.psi_rad]))[0])
-        pwm = np.array([motor_pwm_us(float(v)) for v in truth.plant.motor_output], dtype=float)
+        pwm = np.array(motors_pwm_us(truth.plant.motor_output), dtype=float)
         return {"heading_rad": heading, "motors_pwm_us": pwm}
 
     def last_observation(self) -> np.ndarray:

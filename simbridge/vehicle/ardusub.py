@@ -69,7 +69,7 @@ from companion.mavlink.messages import (
 )
 from simbridge.sim.ardusub import modes
 from simbridge.sim.ardusub.modes import ModeNumber
-from simbridge.sim.ardusub.motors import motor_pwm_us
+from simbridge.sim.ardusub.motors import motors_pwm_us
 from simbridge.sim.plants.truth import BlueROV2Truth
 from simbridge.sim.profiles import ArduSubProfile, Setpoint
 from simbridge.sim.scenario import POSITION_SOURCES
@@ -162,8 +162,7 @@ class ArduSubVehicle(Vehicle):
         """The outputs as ``hal.rcout`` holds them (module docstring)."""
         motors = [1500] * 8
         if self.armed:
-            out = self.stepper.truth.plant.motor_output
-            motors[:4] = [motor_pwm_us(float(v)) for v in out]
+            motors[:4] = motors_pwm_us(self.stepper.truth.plant.motor_output)
         return ServoOutputRaw(self.t_ms * 1000, tuple(motors) + (0,) * 8)
 
     @property
